@@ -1,0 +1,72 @@
+"""Opening the byte stream a device URL names, with errors people can act on."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import serial
+
+from ..exceptions import DeviceError
+from ._url import DeviceURL
+
+__all__ = ["PORT_CHECKLIST", "open_transport"]
+
+PORT_CHECKLIST = (
+    "Check that:\n"
+    "  - the device is plugged in and powered (and its cable carries data);\n"
+    "  - the port name is right (`handtool devices` lists the serial ports found);\n"
+    "  - you may open it (on Linux, add yourself to the 'dialout' group, then log in again);\n"
+    "  - no other program (a serial monitor, another handtool) holds it open."
+)
+
+
+def open_transport(
+    url: DeviceURL, *, baudrate: int, timeout: float | None = 0.1, **kwargs: Any
+) -> serial.SerialBase:
+    """Open the serial-like byte stream for a device URL.
+
+    Serial ports, TCP (through pyserial's ``socket://`` handler) and any
+    pyserial URL all come back as one pyserial interface, so a driver has a
+    single code path.
+
+    Parameters
+    ----------
+    url : DeviceURL
+        A parsed URL (see :func:`handtool.devices.parse_device_url`).
+    baudrate : int
+        Serial speed; ignored by TCP.
+    timeout : float or None, default=0.1
+        Read timeout in seconds.
+    **kwargs
+        Passed to :func:`serial.serial_for_url`.
+
+    Returns
+    -------
+    serial.SerialBase
+
+    Raises
+    ------
+    DeviceError
+        When the port cannot be opened; the message carries a checklist.
+
+    Examples
+    --------
+    >>> from handtool.devices import parse_device_url
+    >>> port = open_transport(parse_device_url("x+pyserial://loop://"), baudrate=9600)
+    >>> _ = port.write(b"ping")
+    >>> port.read(4)
+    b'ping'
+    >>> port.close()
+    """
+    if url.transport == "tcp":
+        host, port = url.host_port
+        target = f"socket://{host}:{port}"
+    else:
+        target = url.target
+    try:
+        return serial.serial_for_url(target, baudrate=baudrate, timeout=timeout, **kwargs)
+    except (serial.SerialException, OSError, ValueError) as err:
+        where = "address" if url.transport == "tcp" else "port"
+        raise DeviceError(
+            f"cannot open {url.plugin} {where} {url.target!r} ({err}).\n" + PORT_CHECKLIST
+        ) from err

@@ -1,0 +1,84 @@
+"""The exceptions handtool raises.
+
+Every error handtool raises on purpose derives from :class:`HandtoolError`.
+Each child also derives from the builtin exception a caller would naturally
+catch, so ``except OSError`` around device code or ``except ValueError``
+around a calibration keeps working without knowing about handtool.
+
+Examples
+--------
+>>> from handtool.exceptions import DeviceError, HandtoolError
+>>> try:
+...     raise DeviceError("port '/dev/ttyX' not found")
+... except OSError as err:
+...     print(type(err).__name__, isinstance(err, HandtoolError))
+DeviceError True
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "AlignmentError",
+    "CalibrationError",
+    "DeviceError",
+    "HandModelError",
+    "HandtoolError",
+    "ProtocolError",
+    "RecordingError",
+]
+
+
+class HandtoolError(Exception):
+    """Base class of every error handtool raises on purpose."""
+
+
+class HandModelError(HandtoolError, ValueError):
+    """A hand model is inconsistent: unknown sensor, cycle, duplicate joint."""
+
+
+class DeviceError(HandtoolError, OSError):
+    """A device cannot be opened, stopped answering, or was unplugged."""
+
+
+class ProtocolError(DeviceError):
+    """A device sent bytes that do not follow its protocol.
+
+    Parameters
+    ----------
+    message : str
+        What was wrong.
+    raw : bytes, default=b""
+        The offending bytes, kept so they can be logged and inspected.
+    code : str or None, default=None
+        The device's own error code, when it sent one (e.g. NDI ``"04"``).
+
+    Examples
+    --------
+    >>> err = ProtocolError("bad CRC", raw=b"OKAY0000\\r")
+    >>> err.raw
+    b'OKAY0000\\r'
+    """
+
+    def __init__(self, message: str, *, raw: bytes = b"", code: str | None = None):
+        super().__init__(message)
+        self.raw = bytes(raw)
+        self.code = code
+
+    def __reduce__(self):
+        return (_rebuild_protocol_error, (str(self), self.raw, self.code))
+
+
+def _rebuild_protocol_error(message, raw, code):
+    return ProtocolError(message, raw=raw, code=code)
+
+
+class CalibrationError(HandtoolError, ValueError):
+    """A calibration cannot be computed or loaded from what was given."""
+
+
+class AlignmentError(HandtoolError, ValueError):
+    """Streams cannot be put on one clock or one grid."""
+
+
+class RecordingError(HandtoolError, OSError):
+    """A recording cannot be written or read back."""

@@ -1,0 +1,626 @@
+"""The hand model: IMU sites, the kinematic tree and the joint definitions.
+
+A :class:`HandModel` says where the glove's IMUs sit, which segment hangs
+from which (the kinematic tree), and how each joint angle is read from the
+rotation between two neighbouring segments. The default model,
+:func:`default_hand_model`, is the 12-IMU glove of the original study with
+its 15 joints in the study's order (Shadow-hand names, j1 the most distal)::
+
+    ff_j1 ff_j2 ff_j3 ff_j4 mf_j1 mf_j2 mf_j3 mf_j4
+    th_j1 th_j2 th_j3 th_j4 th_j5 wr_j1 wr_j2
+
+Segment frames (after the static-pose calibration, see
+:class:`handtool.preprocessing.JointAngles`) follow one convention on every
+segment: x points distally along the segment, z out of the back of the hand
+(dorsal), y completes a right-handed frame. Flexion is a positive rotation
+about y (the fingertip moves towards the palm), abduction/deviation a
+rotation about z. Joint rotations are decomposed flexion first, abduction in
+the middle slot (intrinsic ``"YZX"``, the ISB recommendation), so gimbal
+lock only happens at +-90 degrees of abduction.
+
+A user with a different glove describes it in a TOML or JSON file and loads
+it with :meth:`HandModel.load`.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import tomllib
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+from .exceptions import HandModelError
+
+__all__ = ["HandModel", "Joint", "Sensor", "default_hand_model"]
+
+_SEQ_RE = re.compile(r"^(?:[XYZ]{3}|[xyz]{3})$")
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """One IMU site on the glove.
+
+    Parameters
+    ----------
+    name : str
+        Unique name, e.g. ``"ff_proximal"``.
+    parent : str or None, default=None
+        The sensor of the segment this one hangs from in the kinematic tree;
+        ``None`` for the root (the forearm in the default model).
+    description : str, default=""
+        Where the sensor sits, for people.
+
+    Examples
+    --------
+    >>> Sensor(name="hand", parent="forearm").parent
+    'forearm'
+    """
+
+    name: str
+    parent: str | None = None
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class Joint:
+    """One joint angle, read from the rotation between two sensors.
+
+    Parameters
+    ----------
+    name : str
+        Unique joint name, e.g. ``"ff_j3"``.
+    parent, child : str
+        The two sensors; ``parent`` must be ``child``'s parent in the tree.
+        The joint rotation is ``inv(R_parent) * R_child``.
+    component : {0, 1, 2}
+        Which angle of the Euler decomposition this joint is.
+    seq : str, default="YZX"
+        Euler sequence for scipy (upper case intrinsic, lower case
+        extrinsic). Joints that share a parent/child pair share ``seq``.
+    range_deg : tuple of float, default=(-180.0, 180.0)
+        Physiological range in degrees, used by the simulator.
+    description : str, default=""
+
+    Examples
+    --------
+    >>> Joint(name="wr_j1", parent="forearm", child="hand", component=0).seq
+    'YZX'
+    """
+
+    name: str
+    parent: str
+    child: str
+    component: int
+    seq: str = "YZX"
+    range_deg: tuple[float, float] = (-180.0, 180.0)
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class HandModel:
+    """IMU sites, kinematic tree and joint definitions of a glove.
+
+    Parameters
+    ----------
+    sensors : sequence of Sensor
+        The IMU sites, in the column order of the raw data: sensor ``i``
+        occupies columns ``4*i .. 4*i+3`` as (w, x, y, z). Exactly one has
+        no parent (the root).
+    joints : sequence of Joint
+        The joint angles, in output column order.
+    reference_sensor : str or None, default=None
+        The sensor whose mounting defines the anatomical axes in the
+        static-pose calibration; defaults to the root's first child (the
+        hand, in the default model), else the root.
+    name : str, default="custom"
+
+    Raises
+    ------
+    HandModelError
+        Unknown sensor, cycle, several roots, duplicate names, a joint across
+        sensors that are not parent and child, a bad component or sequence.
+
+    Examples
+    --------
+    >>> model = default_hand_model()
+    >>> model.n_sensors, model.n_joints
+    (12, 15)
+    >>> model.joint_names[:4]
+    ('ff_j1', 'ff_j2', 'ff_j3', 'ff_j4')
+    """
+
+    sensors: tuple[Sensor, ...]
+    joints: tuple[Joint, ...]
+    reference_sensor: str | None = None
+    name: str = "custom"
+    _order: tuple[int, ...] = field(init=False, repr=False, compare=False)
+    _edges: tuple[tuple[int, int, str, tuple[int, ...]], ...] = field(
+        init=False, repr=False, compare=False
+    )
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "sensors", tuple(self.sensors))
+        object.__setattr__(self, "joints", tuple(self.joints))
+        self._validate()
+
+    # ------------------------------------------------------------------ checks
+    def _validate(self) -> None:
+        if not self.sensors:
+            raise HandModelError("a hand model needs at least one sensor.")
+        names = [s.name for s in self.sensors]
+        _reject_duplicates(names, "sensor")
+        index = {n: i for i, n in enumerate(names)}
+        for s in self.sensors:
+            if s.parent is not None and s.parent not in index:
+                raise HandModelError(
+                    f"sensor {s.name!r} has unknown parent {s.parent!r}; "
+                    f"known sensors: {names!r}."
+                )
+            if s.parent == s.name:
+                raise HandModelError(f"sensor {s.name!r} is its own parent.")
+        roots = [s.name for s in self.sensors if s.parent is None]
+        if len(roots) != 1:
+            raise HandModelError(
+                f"the kinematic tree needs exactly one root sensor (no parent), "
+                f"found {len(roots)}: {roots!r}."
+            )
+        order = _topological_order(self.sensors, index)
+        object.__setattr__(self, "_order", order)
+
+        _reject_duplicates([j.name for j in self.joints], "joint")
+        if not self.joints:
+            raise HandModelError("a hand model needs at least one joint.")
+        edges: dict[tuple[str, str], list[tuple[int, Joint]]] = {}
+        for out_col, j in enumerate(self.joints):
+            for role, sensor in (("parent", j.parent), ("child", j.child)):
+                if sensor not in index:
+                    raise HandModelError(
+                        f"joint {j.name!r} names unknown {role} sensor "
+                        f"{sensor!r}; known sensors: {names!r}."
+                    )
+            if self.sensors[index[j.child]].parent != j.parent:
+                raise HandModelError(
+                    f"joint {j.name!r} spans {j.parent!r} -> {j.child!r}, but "
+                    f"{j.child!r}'s parent in the tree is "
+                    f"{self.sensors[index[j.child]].parent!r}."
+                )
+            if j.component not in (0, 1, 2):
+                raise HandModelError(
+                    f"joint {j.name!r} has component={j.component!r}; it must "
+                    "be 0, 1 or 2 (the slot in the Euler sequence)."
+                )
+            if not _SEQ_RE.match(j.seq) or j.seq[0] == j.seq[1] or (
+                j.seq[1] == j.seq[2]
+            ):
+                raise HandModelError(
+                    f"joint {j.name!r} has seq={j.seq!r}; it must be three "
+                    "axes from 'XYZ' (intrinsic) or 'xyz' (extrinsic) with no "
+                    "two neighbours equal, e.g. 'YZX'."
+                )
+            lo, hi = j.range_deg
+            if not lo < hi:
+                raise HandModelError(
+                    f"joint {j.name!r} has range_deg={j.range_deg!r}; the "
+                    "lower bound must be below the upper bound."
+                )
+            edges.setdefault((j.parent, j.child), []).append((out_col, j))
+        compiled = []
+        for (p, c), members in edges.items():
+            seqs = {j.seq for _, j in members}
+            if len(seqs) > 1:
+                raise HandModelError(
+                    f"joints {[j.name for _, j in members]!r} share the pair "
+                    f"{p!r} -> {c!r} but use different sequences {sorted(seqs)!r}."
+                )
+            comps = [j.component for _, j in members]
+            if len(set(comps)) != len(comps):
+                raise HandModelError(
+                    f"joints {[j.name for _, j in members]!r} on {p!r} -> {c!r} "
+                    f"read the same Euler component twice: {comps!r}."
+                )
+            cols = [-1, -1, -1]
+            for out_col, j in members:
+                cols[j.component] = out_col
+            compiled.append((index[p], index[c], members[0][1].seq, tuple(cols)))
+        object.__setattr__(self, "_edges", tuple(compiled))
+        ref = self.reference_sensor
+        if ref is not None and ref not in index:
+            raise HandModelError(
+                f"reference_sensor={ref!r} is not a sensor; known: {names!r}."
+            )
+
+    # -------------------------------------------------------------- properties
+    @property
+    def sensor_names(self) -> tuple[str, ...]:
+        """Sensor names in column order."""
+        return tuple(s.name for s in self.sensors)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """Joint names in output order."""
+        return tuple(j.name for j in self.joints)
+
+    @property
+    def n_sensors(self) -> int:
+        """Number of IMUs."""
+        return len(self.sensors)
+
+    @property
+    def n_joints(self) -> int:
+        """Number of joint angles."""
+        return len(self.joints)
+
+    @property
+    def root(self) -> str:
+        """The sensor at the root of the kinematic tree."""
+        return self.sensors[self._order[0]].name
+
+    @property
+    def axes_sensor(self) -> str:
+        """The sensor whose mounting defines the anatomical axes."""
+        if self.reference_sensor is not None:
+            return self.reference_sensor
+        root = self.root
+        children = [s.name for s in self.sensors if s.parent == root]
+        return children[0] if children else root
+
+    @property
+    def quaternion_feature_names(self) -> tuple[str, ...]:
+        """Names of the ``4 * n_sensors`` raw columns, e.g. ``'hand_qw'``."""
+        return tuple(f"{s}_q{c}" for s in self.sensor_names for c in "wxyz")
+
+    @property
+    def joint_ranges(self) -> NDArray[np.float64]:
+        """Physiological ranges, shape (n_joints, 2), degrees."""
+        return np.array([j.range_deg for j in self.joints], dtype=np.float64)
+
+    def sensor_index(self, name: str) -> int:
+        """Column block of a sensor (columns ``4*i .. 4*i+3``).
+
+        Examples
+        --------
+        >>> default_hand_model().sensor_index("hand")
+        1
+        """
+        for i, s in enumerate(self.sensors):
+            if s.name == name:
+                return i
+        raise HandModelError(
+            f"unknown sensor {name!r}; known sensors: {list(self.sensor_names)!r}."
+        )
+
+    def edges(self) -> list[tuple[str, str]]:
+        """(parent, child) sensor pairs of the kinematic tree, root first.
+
+        Examples
+        --------
+        >>> default_hand_model().edges()[0]
+        ('forearm', 'hand')
+        """
+        return [
+            (self.sensors[i].parent, self.sensors[i].name)  # type: ignore[misc]
+            for i in self._order[1:]
+        ]
+
+    # -------------------------------------------------------------- kinematics
+    def joint_angles(self, rotations: Sequence[Rotation]) -> NDArray[np.float64]:
+        """Read the joint angles from segment orientations.
+
+        Parameters
+        ----------
+        rotations : sequence of Rotation
+            One stack of ``n`` rotations per sensor, in sensor order, each
+            mapping the segment frame to the world.
+
+        Returns
+        -------
+        angles : ndarray of shape (n, n_joints)
+            Degrees.
+
+        Examples
+        --------
+        >>> model = default_hand_model()
+        >>> angles = np.zeros((1, 15))
+        >>> angles[0, model.joint_names.index("wr_j1")] = 30.0
+        >>> rots = model.segment_rotations(angles)
+        >>> float(np.round(model.joint_angles(rots)[0, 13], 9))
+        30.0
+        """
+        n = len(rotations[0])
+        out = np.empty((n, self.n_joints), dtype=np.float64)
+        for p, c, seq, cols in self._edges:
+            rel = rotations[p].inv() * rotations[c]
+            euler = rel.as_euler(seq, degrees=True, suppress_warnings=True)
+            for k, col in enumerate(cols):
+                if col >= 0:
+                    out[:, col] = euler[:, k]
+        return out
+
+    def segment_rotations(
+        self, angles: ArrayLike, root: Rotation | None = None
+    ) -> list[Rotation]:
+        """Forward kinematics: segment orientations from joint angles.
+
+        The Euler components no joint reads are zero; a tree edge without
+        joints is rigid.
+
+        Parameters
+        ----------
+        angles : array-like of shape (n, n_joints)
+            Degrees, in joint order.
+        root : Rotation or None, default=None
+            Orientation of the root segment in the world (one, or a stack of
+            ``n``); identity when ``None``.
+
+        Returns
+        -------
+        rotations : list of Rotation
+            One stack of ``n`` rotations per sensor, in sensor order.
+
+        Examples
+        --------
+        >>> model = default_hand_model()
+        >>> rots = model.segment_rotations(np.zeros((2, 15)))
+        >>> len(rots), len(rots[0])
+        (12, 2)
+        """
+        a = np.asarray(angles, dtype=np.float64)
+        if a.ndim != 2 or a.shape[1] != self.n_joints:
+            raise ValueError(
+                f"angles must have shape (n_samples, {self.n_joints}), "
+                f"got {a.shape!r}."
+            )
+        n = a.shape[0]
+        rel: dict[int, Rotation] = {}
+        for p, c, seq, cols in self._edges:
+            euler = np.zeros((n, 3))
+            for k, col in enumerate(cols):
+                if col >= 0:
+                    euler[:, k] = a[:, col]
+            rel[c] = Rotation.from_euler(seq, euler, degrees=True)
+        if root is None:
+            root = Rotation.identity(n)
+        elif root.single:
+            root = Rotation.from_quat(np.tile(root.as_quat(), (n, 1)))
+        rots: list[Rotation | None] = [None] * self.n_sensors
+        rots[self._order[0]] = root
+        index = {s.name: i for i, s in enumerate(self.sensors)}
+        for i in self._order[1:]:
+            parent = rots[index[self.sensors[i].parent]]  # type: ignore[index]
+            rots[i] = parent * rel[i] if i in rel else parent
+        return rots  # type: ignore[return-value]
+
+    # ------------------------------------------------------------ persistence
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form, as written by :meth:`save`.
+
+        Examples
+        --------
+        >>> d = default_hand_model().to_dict()
+        >>> sorted(d)
+        ['joints', 'name', 'reference_sensor', 'sensors']
+        """
+        sensors = []
+        for s in self.sensors:
+            entry: dict[str, Any] = {"name": s.name}
+            if s.parent is not None:
+                entry["parent"] = s.parent
+            if s.description:
+                entry["description"] = s.description
+            sensors.append(entry)
+        joints = []
+        for j in self.joints:
+            entry = {
+                "name": j.name,
+                "parent": j.parent,
+                "child": j.child,
+                "component": j.component,
+                "seq": j.seq,
+                "range_deg": [float(j.range_deg[0]), float(j.range_deg[1])],
+            }
+            if j.description:
+                entry["description"] = j.description
+            joints.append(entry)
+        out: dict[str, Any] = {"name": self.name, "sensors": sensors, "joints": joints}
+        out["reference_sensor"] = self.reference_sensor or ""
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> HandModel:
+        """Build a model from the form :meth:`to_dict` returns.
+
+        Examples
+        --------
+        >>> model = default_hand_model()
+        >>> HandModel.from_dict(model.to_dict()) == model
+        True
+        """
+        unknown = set(data) - {"name", "sensors", "joints", "reference_sensor"}
+        if unknown:
+            raise HandModelError(
+                f"unknown keys {sorted(unknown)!r} in hand model; expected "
+                "'name', 'sensors', 'joints' and optionally 'reference_sensor'."
+            )
+        try:
+            sensors = [Sensor(**dict(s)) for s in data["sensors"]]
+            joints = []
+            for j in data["joints"]:
+                j = dict(j)
+                if "range_deg" in j:
+                    j["range_deg"] = tuple(float(v) for v in j["range_deg"])
+                joints.append(Joint(**j))
+        except KeyError as err:
+            raise HandModelError(f"hand model lacks the key {err}.") from None
+        except TypeError as err:
+            raise HandModelError(f"bad entry in hand model: {err}.") from None
+        return cls(
+            sensors=tuple(sensors),
+            joints=tuple(joints),
+            reference_sensor=data.get("reference_sensor") or None,
+            name=str(data.get("name", "custom")),
+        )
+
+    def save(self, path: str | Path) -> Path:
+        """Write the model to ``path`` as TOML (``.toml``) or JSON.
+
+        Examples
+        --------
+        >>> import tempfile, pathlib
+        >>> with tempfile.TemporaryDirectory() as d:
+        ...     p = default_hand_model().save(pathlib.Path(d) / "glove.toml")
+        ...     HandModel.load(p).joint_names[-1]
+        'wr_j2'
+        """
+        path = Path(path)
+        data = self.to_dict()
+        if path.suffix.lower() == ".toml":
+            text = _to_toml(data)
+        else:
+            text = json.dumps(data, indent=2) + "\n"
+        path.write_text(text, encoding="utf-8")
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> HandModel:
+        """Read a model written by :meth:`save` (TOML or JSON, by suffix).
+
+        Raises
+        ------
+        HandModelError
+            If the file does not parse or describes an invalid model.
+        """
+        path = Path(path)
+        text = path.read_text(encoding="utf-8")
+        try:
+            if path.suffix.lower() == ".toml":
+                data = tomllib.loads(text)
+            else:
+                data = json.loads(text)
+        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as err:
+            raise HandModelError(f"cannot parse hand model {str(path)!r}: {err}") from err
+        return cls.from_dict(data)
+
+
+def _reject_duplicates(names: Iterable[str], what: str) -> None:
+    seen: set[str] = set()
+    for n in names:
+        if n in seen:
+            raise HandModelError(
+                f"duplicate {what} name {n!r}; every {what} needs its own name."
+            )
+        seen.add(n)
+
+
+def _topological_order(sensors: Sequence[Sensor], index: dict[str, int]) -> tuple[int, ...]:
+    children: dict[int, list[int]] = {i: [] for i in range(len(sensors))}
+    root = -1
+    for i, s in enumerate(sensors):
+        if s.parent is None:
+            root = i
+        else:
+            children[index[s.parent]].append(i)
+    order = [root]
+    for i in order:  # breadth first; grows while iterating
+        order.extend(children[i])
+    if len(order) != len(sensors):
+        stuck = sorted(set(range(len(sensors))) - set(order))
+        raise HandModelError(
+            "the kinematic tree has a cycle: sensors "
+            f"{[sensors[i].name for i in stuck]!r} never reach the root "
+            f"{sensors[root].name!r}."
+        )
+    return tuple(order)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)  # a JSON string is a valid TOML basic string
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _to_toml(data: Mapping[str, Any]) -> str:
+    lines = []
+    tables = {k: v for k, v in data.items() if isinstance(v, list) and v and isinstance(v[0], dict)}
+    for k, v in data.items():
+        if k not in tables:
+            lines.append(f"{k} = {_toml_value(v)}")
+    for k, rows in tables.items():
+        for row in rows:
+            lines.append("")
+            lines.append(f"[[{k}]]")
+            lines.extend(f"{rk} = {_toml_value(rv)}" for rk, rv in row.items())
+    return "\n".join(lines) + "\n"
+
+
+def default_hand_model() -> HandModel:
+    """The study's glove: 12 IMUs and 15 joints.
+
+    Sensors (column order): forearm, hand, th_base, th_metacarpal,
+    th_proximal, th_distal, ff_proximal, ff_middle, ff_distal, mf_proximal,
+    mf_middle, mf_distal. Joints, in the study's order: ff (index) and mf
+    (middle finger) j1 DIP flexion, j2 PIP flexion, j3 MCP flexion, j4 MCP
+    abduction; th (thumb) j1 IP flexion, j2/j3 MCP flexion/abduction, j4/j5
+    CMC flexion/abduction; wr (wrist, forearm to hand) j1 flexion, j2
+    deviation.
+
+    Returns
+    -------
+    model : HandModel
+
+    Examples
+    --------
+    >>> " ".join(default_hand_model().joint_names)
+    'ff_j1 ff_j2 ff_j3 ff_j4 mf_j1 mf_j2 mf_j3 mf_j4 th_j1 th_j2 th_j3 th_j4 th_j5 wr_j1 wr_j2'
+    """
+    return _DEFAULT
+
+
+def _build_default() -> HandModel:
+    sensors = [
+        Sensor("forearm", None, "dorsal forearm, near the elbow"),
+        Sensor("hand", "forearm", "back of the hand, over the metacarpals"),
+        Sensor("th_base", "hand", "thenar eminence, over the trapezium"),
+        Sensor("th_metacarpal", "th_base", "thumb metacarpal (distal to the CMC)"),
+        Sensor("th_proximal", "th_metacarpal", "thumb proximal phalanx (distal to the MCP)"),
+        Sensor("th_distal", "th_proximal", "thumb distal phalanx"),
+        Sensor("ff_proximal", "hand", "index proximal phalanx"),
+        Sensor("ff_middle", "ff_proximal", "index middle phalanx"),
+        Sensor("ff_distal", "ff_middle", "index distal phalanx"),
+        Sensor("mf_proximal", "hand", "middle finger proximal phalanx"),
+        Sensor("mf_middle", "mf_proximal", "middle finger middle phalanx"),
+        Sensor("mf_distal", "mf_middle", "middle finger distal phalanx"),
+    ]
+    joints = []
+    for f, label in (("ff", "index"), ("mf", "middle finger")):
+        joints += [
+            Joint(f"{f}_j1", f"{f}_middle", f"{f}_distal", 0, "YZX", (-10.0, 80.0), f"{label} DIP flexion"),
+            Joint(f"{f}_j2", f"{f}_proximal", f"{f}_middle", 0, "YZX", (-5.0, 100.0), f"{label} PIP flexion"),
+            Joint(f"{f}_j3", "hand", f"{f}_proximal", 0, "YZX", (-20.0, 90.0), f"{label} MCP flexion"),
+            Joint(f"{f}_j4", "hand", f"{f}_proximal", 1, "YZX", (-25.0, 25.0), f"{label} MCP abduction"),
+        ]
+    joints += [
+        Joint("th_j1", "th_proximal", "th_distal", 0, "YZX", (-15.0, 80.0), "thumb IP flexion"),
+        Joint("th_j2", "th_metacarpal", "th_proximal", 0, "YZX", (-10.0, 60.0), "thumb MCP flexion"),
+        Joint("th_j3", "th_metacarpal", "th_proximal", 1, "YZX", (-15.0, 15.0), "thumb MCP abduction"),
+        Joint("th_j4", "th_base", "th_metacarpal", 0, "YZX", (-20.0, 50.0), "thumb CMC flexion"),
+        Joint("th_j5", "th_base", "th_metacarpal", 1, "YZX", (-10.0, 60.0), "thumb CMC abduction"),
+        Joint("wr_j1", "forearm", "hand", 0, "YZX", (-70.0, 70.0), "wrist flexion"),
+        Joint("wr_j2", "forearm", "hand", 1, "YZX", (-30.0, 30.0), "wrist deviation"),
+    ]
+    return HandModel(sensors=tuple(sensors), joints=tuple(joints), name="study-12imu")
+
+
+_DEFAULT = _build_default()

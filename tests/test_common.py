@@ -1,0 +1,82 @@
+"""sklearn's estimator checks over every public estimator and transformer.
+
+Estimators are found by discovery (every class named in a public
+``__all__`` of handtool that derives from ``BaseEstimator``), so a new class
+is checked the day it lands. Expected failures are data, each with a reason.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import pkgutil
+
+import pytest
+from sklearn.base import BaseEstimator
+from sklearn.utils.estimator_checks import parametrize_with_checks
+
+import handtool
+
+# Settings that keep the checks fast; they do not change what is checked.
+FAST_PARAMS: dict[str, dict] = {}
+
+# class name -> {check name: reason}. Every entry is a known, explained
+# limitation, not a bug left for later.
+EXPECTED_FAILURES: dict[str, dict[str, str]] = {}
+
+
+def discover_estimators() -> list[type[BaseEstimator]]:
+    """Every public BaseEstimator subclass exported by a handtool package."""
+    found: dict[str, type[BaseEstimator]] = {}
+    modules = [handtool]
+    for info in pkgutil.walk_packages(handtool.__path__, prefix="handtool."):
+        leaf = info.name.rsplit(".", 1)[-1]
+        if any(part.startswith("_") for part in info.name.split(".")[1:]) or leaf == "cli":
+            continue
+        modules.append(importlib.import_module(info.name))
+    for module in modules:
+        for name in getattr(module, "__all__", ()):
+            obj = getattr(module, name, None)
+            if (
+                inspect.isclass(obj)
+                and issubclass(obj, BaseEstimator)
+                and not inspect.isabstract(obj)
+                and obj.__module__.startswith("handtool")
+            ):
+                found[f"{obj.__module__}.{obj.__qualname__}"] = obj
+    return [found[k] for k in sorted(found)]
+
+
+ESTIMATOR_CLASSES = discover_estimators()
+
+
+def _instances():
+    for cls in ESTIMATOR_CLASSES:
+        yield cls(**FAST_PARAMS.get(cls.__name__, {}))
+
+
+def _expected_failed_checks(estimator):
+    return EXPECTED_FAILURES.get(type(estimator).__name__, {})
+
+
+def test_discovery_finds_the_transformers():
+    names = {cls.__name__ for cls in ESTIMATOR_CLASSES}
+    assert {"JointAngles", "QuaternionToEuler", "AngleEncoder", "JointImportanceSelector"} <= names
+
+
+def test_expected_failures_name_known_classes():
+    names = {cls.__name__ for cls in ESTIMATOR_CLASSES}
+    assert set(EXPECTED_FAILURES) <= names
+    for checks in EXPECTED_FAILURES.values():
+        assert all(reason.strip() for reason in checks.values())
+
+
+@parametrize_with_checks(list(_instances()), expected_failed_checks=_expected_failed_checks)
+def test_sklearn_compatible(estimator, check):
+    check(estimator)
+
+
+@pytest.mark.parametrize("cls", ESTIMATOR_CLASSES, ids=lambda c: c.__name__)
+def test_constructor_is_keyword_only(cls):
+    params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+    assert all(p.kind is inspect.Parameter.KEYWORD_ONLY for p in params), cls
