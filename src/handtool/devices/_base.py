@@ -31,6 +31,17 @@ class Frame:
     host_ns: int
     counter: int
 
+    def stream_records(self) -> dict[str, tuple[int, dict[str, Any]]]:
+        """The frame's samples, per stream, for recording.
+
+        Returns a mapping of stream name (``"imu"``, ``"hx711"``,
+        ``"polaris"``...) to ``(device_counter, {field: value})`` with the
+        field names of :mod:`handtool.timeseries`. A frame may carry samples
+        of several streams (the glove board's frame holds the IMU sample and,
+        when a new one arrived, the HX711 sample with its own counter).
+        """
+        raise NotImplementedError(f"{type(self).__name__} does not define stream_records()")
+
 
 @dataclass(frozen=True, slots=True)
 class CorruptRecord:
