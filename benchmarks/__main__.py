@@ -21,7 +21,9 @@ def _names() -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
-    parser.add_argument("names", nargs="*", help=f"which to run (default all): {_names()}")
+    parser.add_argument(
+        "names", nargs="*", help=f"which to run (default all): {_names()}"
+    )
     args = parser.parse_args(argv)
     names = args.names or _names()
     unknown = sorted(set(names) - set(_names()))

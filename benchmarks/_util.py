@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from collections.abc import Callable
@@ -11,10 +12,8 @@ import numpy as np
 
 def pin_one_core() -> None:
     """Run on one CPU core and one torch thread, as the targets are stated."""
-    try:
+    with contextlib.suppress(AttributeError, OSError):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    except (AttributeError, OSError):
-        pass
     try:
         import torch
 
@@ -23,7 +22,9 @@ def pin_one_core() -> None:
         pass
 
 
-def timings_us(fn: Callable[[], object], *, repeat: int, warmup: int = 50) -> np.ndarray:
+def timings_us(
+    fn: Callable[[], object], *, repeat: int, warmup: int = 50
+) -> np.ndarray:
     """Per-call wall times of ``fn`` in microseconds."""
     for _ in range(warmup):
         fn()
@@ -39,7 +40,9 @@ def timings_us(fn: Callable[[], object], *, repeat: int, warmup: int = 50) -> np
 def print_table(rows: list[dict[str, object]], columns: list[str]) -> None:
     """Print rows as an aligned plain-text table."""
     cells = [[str(r.get(c, "")) for c in columns] for r in rows]
-    widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(columns)]
+    widths = [
+        max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(columns)
+    ]
     print("  ".join(c.ljust(w) for c, w in zip(columns, widths, strict=True)))
     for row in cells:
         print("  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)))

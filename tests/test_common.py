@@ -20,9 +20,54 @@ import handtool
 # Settings that keep the checks fast; they do not change what is checked.
 FAST_PARAMS: dict[str, dict] = {}
 
+# sklearn's checks feed random data of 1-20 columns. The quaternion
+# transformers take blocks of 4 columns that are unit quaternions (JointAngles:
+# exactly 4 per sensor of its hand model, 48 by default), so every check whose
+# data has another width, or is not unit quaternions, gets the transformer's
+# ValueError. tests/test_preprocessing_contract.py runs the same invariants
+# (fit returns self, idempotence, pickling, dtypes, NaN errors, n_features_in_,
+# subset and sample-order invariance, ...) on valid quaternion data instead.
+_QUATERNION_INPUT = (
+    "sklearn's check data are not blocks of (w, x, y, z) unit quaternions of the "
+    "width this transformer takes; the same property is tested on valid "
+    "quaternion data in tests/test_preprocessing_contract.py"
+)
+_QUATERNION_DATA_CHECKS = (
+    "check_dict_unchanged",
+    "check_dont_overwrite_parameters",
+    "check_dtype_object",
+    "check_estimators_dtypes",
+    "check_estimators_fit_returns_self",
+    "check_estimators_nan_inf",
+    "check_estimators_overwrite_params",
+    "check_estimators_pickle",
+    "check_estimators_pickle(readonly_memmap=True)",
+    "check_f_contiguous_array_estimator",
+    "check_fit2d_1feature",
+    "check_fit2d_1sample",
+    "check_fit2d_predict1d",
+    "check_fit_check_is_fitted",
+    "check_fit_idempotent",
+    "check_fit_score_takes_y",
+    "check_methods_sample_order_invariance",
+    "check_methods_subset_invariance",
+    "check_n_features_in",
+    "check_n_features_in_after_fitting",
+    "check_pipeline_consistency",
+    "check_positive_only_tag_during_fit",
+    "check_readonly_memmap_input",
+    "check_transformer_data_not_an_array",
+    "check_transformer_general",
+    "check_transformer_general(readonly_memmap=True)",
+    "check_transformer_preserve_dtypes",
+)
+
 # class name -> {check name: reason}. Every entry is a known, explained
 # limitation, not a bug left for later.
-EXPECTED_FAILURES: dict[str, dict[str, str]] = {}
+EXPECTED_FAILURES: dict[str, dict[str, str]] = {
+    "JointAngles": dict.fromkeys(_QUATERNION_DATA_CHECKS, _QUATERNION_INPUT),
+    "QuaternionToEuler": dict.fromkeys(_QUATERNION_DATA_CHECKS, _QUATERNION_INPUT),
+}
 
 
 def discover_estimators() -> list[type[BaseEstimator]]:
@@ -31,7 +76,10 @@ def discover_estimators() -> list[type[BaseEstimator]]:
     modules = [handtool]
     for info in pkgutil.walk_packages(handtool.__path__, prefix="handtool."):
         leaf = info.name.rsplit(".", 1)[-1]
-        if any(part.startswith("_") for part in info.name.split(".")[1:]) or leaf == "cli":
+        if (
+            any(part.startswith("_") for part in info.name.split(".")[1:])
+            or leaf == "cli"
+        ):
             continue
         modules.append(importlib.import_module(info.name))
     for module in modules:
@@ -61,7 +109,12 @@ def _expected_failed_checks(estimator):
 
 def test_discovery_finds_the_transformers():
     names = {cls.__name__ for cls in ESTIMATOR_CLASSES}
-    assert {"JointAngles", "QuaternionToEuler", "AngleEncoder", "JointImportanceSelector"} <= names
+    assert {
+        "JointAngles",
+        "QuaternionToEuler",
+        "AngleEncoder",
+        "JointImportanceSelector",
+    } <= names
 
 
 def test_expected_failures_name_known_classes():
@@ -71,7 +124,9 @@ def test_expected_failures_name_known_classes():
         assert all(reason.strip() for reason in checks.values())
 
 
-@parametrize_with_checks(list(_instances()), expected_failed_checks=_expected_failed_checks)
+@parametrize_with_checks(
+    list(_instances()), expected_failed_checks=_expected_failed_checks
+)
 def test_sklearn_compatible(estimator, check):
     check(estimator)
 

@@ -144,6 +144,9 @@ class HandModel:
     _edges: tuple[tuple[int, int, str, tuple[int, ...]], ...] = field(
         init=False, repr=False, compare=False
     )
+    _edge_groups: list[tuple[str, Any, Any, list[tuple[int, ...]]]] = field(
+        init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sensors", tuple(self.sensors))
@@ -196,8 +199,10 @@ class HandModel:
                     f"joint {j.name!r} has component={j.component!r}; it must "
                     "be 0, 1 or 2 (the slot in the Euler sequence)."
                 )
-            if not _SEQ_RE.match(j.seq) or j.seq[0] == j.seq[1] or (
-                j.seq[1] == j.seq[2]
+            if (
+                not _SEQ_RE.match(j.seq)
+                or j.seq[0] == j.seq[1]
+                or (j.seq[1] == j.seq[2])
             ):
                 raise HandModelError(
                     f"joint {j.name!r} has seq={j.seq!r}; it must be three "
@@ -230,6 +235,7 @@ class HandModel:
                 cols[j.component] = out_col
             compiled.append((index[p], index[c], members[0][1].seq, tuple(cols)))
         object.__setattr__(self, "_edges", tuple(compiled))
+        object.__setattr__(self, "_edge_groups", self._group_edges())
         ref = self.reference_sensor
         if ref is not None and ref not in index:
             raise HandModelError(
@@ -310,14 +316,16 @@ class HandModel:
         ]
 
     # -------------------------------------------------------------- kinematics
-    def joint_angles(self, rotations: Sequence[Rotation]) -> NDArray[np.float64]:
+    def joint_angles(
+        self, orientations: Sequence[Rotation] | ArrayLike
+    ) -> NDArray[np.float64]:
         """Read the joint angles from segment orientations.
 
         Parameters
         ----------
-        rotations : sequence of Rotation
-            One stack of ``n`` rotations per sensor, in sensor order, each
-            mapping the segment frame to the world.
+        orientations : sequence of Rotation, or array-like of shape (n, n_sensors, 4)
+            Segment-to-world orientations: one stack of ``n`` rotations per
+            sensor in sensor order, or unit quaternions (w, x, y, z).
 
         Returns
         -------
@@ -329,19 +337,75 @@ class HandModel:
         >>> model = default_hand_model()
         >>> angles = np.zeros((1, 15))
         >>> angles[0, model.joint_names.index("wr_j1")] = 30.0
-        >>> rots = model.segment_rotations(angles)
-        >>> float(np.round(model.joint_angles(rots)[0, 13], 9))
+        >>> quats = model.segment_quaternions(angles)
+        >>> float(np.round(model.joint_angles(quats)[0, 13], 9))
         30.0
         """
-        n = len(rotations[0])
+        if len(orientations) and isinstance(orientations[0], Rotation):
+            n = len(orientations[0])
+            rots = Rotation.concatenate(list(orientations))  # sensor-major
+        else:
+            q = np.asarray(orientations, dtype=np.float64)
+            if q.ndim != 3 or q.shape[1:] != (self.n_sensors, 4):
+                raise ValueError(
+                    f"orientations must have shape (n_samples, {self.n_sensors}, 4), "
+                    f"got {q.shape!r}."
+                )
+            n = q.shape[0]
+            rots = Rotation.from_quat(
+                q.transpose(1, 0, 2).reshape(-1, 4), scalar_first=True
+            )
         out = np.empty((n, self.n_joints), dtype=np.float64)
-        for p, c, seq, cols in self._edges:
-            rel = rotations[p].inv() * rotations[c]
+        if n == 0:
+            return out
+        rows = np.arange(n)
+        for seq, parents, children, cols in self._edge_groups:
+            p_idx = (parents[:, None] * n + rows).ravel()
+            c_idx = (children[:, None] * n + rows).ravel()
+            rel = rots[p_idx].inv() * rots[c_idx]
             euler = rel.as_euler(seq, degrees=True, suppress_warnings=True)
-            for k, col in enumerate(cols):
-                if col >= 0:
-                    out[:, col] = euler[:, k]
+            euler = euler.reshape(len(parents), n, 3)
+            for e, edge_cols in enumerate(cols):
+                for k, col in enumerate(edge_cols):
+                    if col >= 0:
+                        out[:, col] = euler[e, :, k]
         return out
+
+    def _group_edges(self) -> list[tuple[str, NDArray, NDArray, list[tuple[int, ...]]]]:
+        groups: dict[str, list[tuple[int, int, tuple[int, ...]]]] = {}
+        for p, c, seq, cols in self._edges:
+            groups.setdefault(seq, []).append((p, c, cols))
+        return [
+            (
+                seq,
+                np.array([m[0] for m in members]),
+                np.array([m[1] for m in members]),
+                [m[2] for m in members],
+            )
+            for seq, members in groups.items()
+        ]
+
+    def segment_quaternions(
+        self, angles: ArrayLike, root: Rotation | None = None
+    ) -> NDArray[np.float64]:
+        """Forward kinematics as (w, x, y, z) quaternions.
+
+        Same as :meth:`segment_rotations`, stacked into an array.
+
+        Returns
+        -------
+        quaternions : ndarray of shape (n, n_sensors, 4)
+            Canonical (w >= 0) unit quaternions, scalar first.
+
+        Examples
+        --------
+        >>> default_hand_model().segment_quaternions(np.zeros((1, 15)))[0, 0]
+        array([1., 0., 0., 0.])
+        """
+        rots = self.segment_rotations(angles, root)
+        return np.stack(
+            [r.as_quat(canonical=True, scalar_first=True) for r in rots], axis=1
+        )
 
     def segment_rotations(
         self, angles: ArrayLike, root: Rotation | None = None
@@ -374,12 +438,11 @@ class HandModel:
         a = np.asarray(angles, dtype=np.float64)
         if a.ndim != 2 or a.shape[1] != self.n_joints:
             raise ValueError(
-                f"angles must have shape (n_samples, {self.n_joints}), "
-                f"got {a.shape!r}."
+                f"angles must have shape (n_samples, {self.n_joints}), got {a.shape!r}."
             )
         n = a.shape[0]
         rel: dict[int, Rotation] = {}
-        for p, c, seq, cols in self._edges:
+        for _p, c, seq, cols in self._edges:
             euler = np.zeros((n, 3))
             for k, col in enumerate(cols):
                 if col >= 0:
@@ -504,7 +567,9 @@ class HandModel:
             else:
                 data = json.loads(text)
         except (tomllib.TOMLDecodeError, json.JSONDecodeError) as err:
-            raise HandModelError(f"cannot parse hand model {str(path)!r}: {err}") from err
+            raise HandModelError(
+                f"cannot parse hand model {str(path)!r}: {err}"
+            ) from err
         return cls.from_dict(data)
 
 
@@ -518,7 +583,9 @@ def _reject_duplicates(names: Iterable[str], what: str) -> None:
         seen.add(n)
 
 
-def _topological_order(sensors: Sequence[Sensor], index: dict[str, int]) -> tuple[int, ...]:
+def _topological_order(
+    sensors: Sequence[Sensor], index: dict[str, int]
+) -> tuple[int, ...]:
     children: dict[int, list[int]] = {i: [] for i in range(len(sensors))}
     root = -1
     for i, s in enumerate(sensors):
@@ -553,7 +620,11 @@ def _toml_value(v: Any) -> str:
 
 def _to_toml(data: Mapping[str, Any]) -> str:
     lines = []
-    tables = {k: v for k, v in data.items() if isinstance(v, list) and v and isinstance(v[0], dict)}
+    tables = {
+        k: v
+        for k, v in data.items()
+        if isinstance(v, list) and v and isinstance(v[0], dict)
+    }
     for k, v in data.items():
         if k not in tables:
             lines.append(f"{k} = {_toml_value(v)}")
@@ -594,7 +665,9 @@ def _build_default() -> HandModel:
         Sensor("hand", "forearm", "back of the hand, over the metacarpals"),
         Sensor("th_base", "hand", "thenar eminence, over the trapezium"),
         Sensor("th_metacarpal", "th_base", "thumb metacarpal (distal to the CMC)"),
-        Sensor("th_proximal", "th_metacarpal", "thumb proximal phalanx (distal to the MCP)"),
+        Sensor(
+            "th_proximal", "th_metacarpal", "thumb proximal phalanx (distal to the MCP)"
+        ),
         Sensor("th_distal", "th_proximal", "thumb distal phalanx"),
         Sensor("ff_proximal", "hand", "index proximal phalanx"),
         Sensor("ff_middle", "ff_proximal", "index middle phalanx"),
@@ -606,17 +679,89 @@ def _build_default() -> HandModel:
     joints = []
     for f, label in (("ff", "index"), ("mf", "middle finger")):
         joints += [
-            Joint(f"{f}_j1", f"{f}_middle", f"{f}_distal", 0, "YZX", (-10.0, 80.0), f"{label} DIP flexion"),
-            Joint(f"{f}_j2", f"{f}_proximal", f"{f}_middle", 0, "YZX", (-5.0, 100.0), f"{label} PIP flexion"),
-            Joint(f"{f}_j3", "hand", f"{f}_proximal", 0, "YZX", (-20.0, 90.0), f"{label} MCP flexion"),
-            Joint(f"{f}_j4", "hand", f"{f}_proximal", 1, "YZX", (-25.0, 25.0), f"{label} MCP abduction"),
+            Joint(
+                f"{f}_j1",
+                f"{f}_middle",
+                f"{f}_distal",
+                0,
+                "YZX",
+                (-10.0, 80.0),
+                f"{label} DIP flexion",
+            ),
+            Joint(
+                f"{f}_j2",
+                f"{f}_proximal",
+                f"{f}_middle",
+                0,
+                "YZX",
+                (-5.0, 100.0),
+                f"{label} PIP flexion",
+            ),
+            Joint(
+                f"{f}_j3",
+                "hand",
+                f"{f}_proximal",
+                0,
+                "YZX",
+                (-20.0, 90.0),
+                f"{label} MCP flexion",
+            ),
+            Joint(
+                f"{f}_j4",
+                "hand",
+                f"{f}_proximal",
+                1,
+                "YZX",
+                (-25.0, 25.0),
+                f"{label} MCP abduction",
+            ),
         ]
     joints += [
-        Joint("th_j1", "th_proximal", "th_distal", 0, "YZX", (-15.0, 80.0), "thumb IP flexion"),
-        Joint("th_j2", "th_metacarpal", "th_proximal", 0, "YZX", (-10.0, 60.0), "thumb MCP flexion"),
-        Joint("th_j3", "th_metacarpal", "th_proximal", 1, "YZX", (-15.0, 15.0), "thumb MCP abduction"),
-        Joint("th_j4", "th_base", "th_metacarpal", 0, "YZX", (-20.0, 50.0), "thumb CMC flexion"),
-        Joint("th_j5", "th_base", "th_metacarpal", 1, "YZX", (-10.0, 60.0), "thumb CMC abduction"),
+        Joint(
+            "th_j1",
+            "th_proximal",
+            "th_distal",
+            0,
+            "YZX",
+            (-15.0, 80.0),
+            "thumb IP flexion",
+        ),
+        Joint(
+            "th_j2",
+            "th_metacarpal",
+            "th_proximal",
+            0,
+            "YZX",
+            (-10.0, 60.0),
+            "thumb MCP flexion",
+        ),
+        Joint(
+            "th_j3",
+            "th_metacarpal",
+            "th_proximal",
+            1,
+            "YZX",
+            (-15.0, 15.0),
+            "thumb MCP abduction",
+        ),
+        Joint(
+            "th_j4",
+            "th_base",
+            "th_metacarpal",
+            0,
+            "YZX",
+            (-20.0, 50.0),
+            "thumb CMC flexion",
+        ),
+        Joint(
+            "th_j5",
+            "th_base",
+            "th_metacarpal",
+            1,
+            "YZX",
+            (-10.0, 60.0),
+            "thumb CMC abduction",
+        ),
         Joint("wr_j1", "forearm", "hand", 0, "YZX", (-70.0, 70.0), "wrist flexion"),
         Joint("wr_j2", "forearm", "hand", 1, "YZX", (-30.0, 30.0), "wrist deviation"),
     ]

@@ -106,8 +106,7 @@ class Stream:
 
     def __repr__(self) -> str:
         return (
-            f"Stream(name={self.name!r}, n={len(self)}, "
-            f"fields={sorted(self.fields)!r})"
+            f"Stream(name={self.name!r}, n={len(self)}, fields={sorted(self.fields)!r})"
         )
 
     @property
@@ -151,7 +150,9 @@ class Stream:
             meta=first.meta,
         )
 
-    def with_fields(self, extra: Mapping[str, ArrayLike], units: Mapping[str, str] | None = None) -> Stream:
+    def with_fields(
+        self, extra: Mapping[str, ArrayLike], units: Mapping[str, str] | None = None
+    ) -> Stream:
         """A copy with fields added or replaced."""
         return Stream(
             name=self.name,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import abc
+import contextlib
 import time
 from collections import deque
 from collections.abc import Iterator
@@ -40,7 +41,9 @@ class Frame:
         of several streams (the glove board's frame holds the IMU sample and,
         when a new one arrived, the HX711 sample with its own counter).
         """
-        raise NotImplementedError(f"{type(self).__name__} does not define stream_records()")
+        raise NotImplementedError(
+            f"{type(self).__name__} does not define stream_records()"
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,10 +174,8 @@ class Device(abc.ABC):
 
     def reconnect(self) -> None:
         """Close and reopen the connection, keeping counters and logs."""
-        try:
+        with contextlib.suppress(OSError, DeviceError):
             self._disconnect()
-        except (OSError, DeviceError):
-            pass
         self._is_open = False
         self._connect()
         self._is_open = True
@@ -192,10 +193,8 @@ class Device(abc.ABC):
         self.close()
 
     def __del__(self) -> None:  # pragma: no cover - best effort at exit
-        try:
+        with contextlib.suppress(Exception):
             self.close()
-        except Exception:
-            pass
 
     # --------------------------------------------------------------- frames
     def read(self, timeout: float | None = 1.0) -> Frame | None:

@@ -96,7 +96,11 @@ def unregister(name: str) -> None:
 
 
 def _describe(target: str | type) -> str:
-    return target if isinstance(target, str) else f"{target.__module__}:{target.__qualname__}"
+    return (
+        target
+        if isinstance(target, str)
+        else f"{target.__module__}:{target.__qualname__}"
+    )
 
 
 def registry() -> Mapping[str, str]:
@@ -156,7 +160,9 @@ def resolve(name: str) -> type[Device]:
             ) from err
         cls = getattr(module, attr, None)
         if cls is None:
-            raise ImportError(f"module {module_name!r} has no {attr!r} for plugin {name!r}.")
+            raise ImportError(
+                f"module {module_name!r} has no {attr!r} for plugin {name!r}."
+            )
     else:
         cls = target
     if not (isinstance(cls, type) and issubclass(cls, Device)):
@@ -166,7 +172,7 @@ def resolve(name: str) -> type[Device]:
     return cls
 
 
-def open(url: str | DeviceURL, **options: Any) -> Device:  # noqa: A001 - mirrors builtins.open on purpose
+def open(url: str | DeviceURL, **options: Any) -> Device:
     """Create and open the device a URL names.
 
     Parameters

@@ -64,9 +64,12 @@ def open_transport(
     else:
         target = url.target
     try:
-        return serial.serial_for_url(target, baudrate=baudrate, timeout=timeout, **kwargs)
+        return serial.serial_for_url(
+            target, baudrate=baudrate, timeout=timeout, **kwargs
+        )
     except (serial.SerialException, OSError, ValueError) as err:
         where = "address" if url.transport == "tcp" else "port"
         raise DeviceError(
-            f"cannot open {url.plugin} {where} {url.target!r} ({err}).\n" + PORT_CHECKLIST
+            f"cannot open {url.plugin} {where} {url.target!r} ({err}).\n"
+            + PORT_CHECKLIST
         ) from err

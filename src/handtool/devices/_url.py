@@ -13,7 +13,9 @@ __all__ = ["TRANSPORTS", "DeviceURL", "parse_device_url"]
 #: (``loop://``, ``socket://host:port``, ``handtool-emulator://...``).
 TRANSPORTS = ("serial", "tcp", "pyserial")
 
-_URL_RE = re.compile(r"^(?P<scheme>[A-Za-z][A-Za-z0-9_.-]*(?:\+[A-Za-z]+)?)://(?P<rest>.*)$")
+_URL_RE = re.compile(
+    r"^(?P<scheme>[A-Za-z][A-Za-z0-9_.-]*(?:\+[A-Za-z]+)?)://(?P<rest>.*)$"
+)
 
 
 @dataclass(frozen=True)

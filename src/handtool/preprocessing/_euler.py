@@ -1,0 +1,167 @@
+"""QuaternionToEuler: blocks of (w, x, y, z) quaternions -> Euler angles."""
+
+from __future__ import annotations
+
+import re
+from numbers import Real
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from sklearn.base import BaseEstimator, TransformerMixin, _fit_context
+from sklearn.utils._param_validation import Interval
+from sklearn.utils.validation import (
+    _check_feature_names_in,
+    check_is_fitted,
+    validate_data,
+)
+
+from ._kernels import euler_from_quaternions, is_tait_bryan
+from ._validation import check_quaternion_blocks
+
+__all__ = ["QuaternionToEuler"]
+
+_SEQ_RE = re.compile(r"^(?:[XYZ]{3}|[xyz]{3})$")
+
+
+class QuaternionToEuler(TransformerMixin, BaseEstimator):
+    """Euler angles of every quaternion in a row, vectorised.
+
+    Columns come in blocks of four, (w, x, y, z), scalar first; each block
+    becomes three angles in the order of ``seq``. Use it for features that
+    are orientations (IMU segments, tracker poses). For joint angles between
+    segments use :class:`JointAngles` instead: Euler angles of each sensor in
+    the world frame are not anatomical.
+
+    Parameters
+    ----------
+    seq : str, default="xyz"
+        Euler sequence in scipy's notation: three axes from ``"xyz"``
+        (extrinsic) or ``"XYZ"`` (intrinsic), no two neighbours equal.
+    degrees : bool, default=True
+        Output degrees, else radians.
+    norm_tolerance : float, default=0.05
+        Largest accepted ``|norm - 1|`` of an input quaternion.
+
+    Attributes
+    ----------
+    n_features_in_ : int
+        ``4 * k``.
+    feature_names_in_ : ndarray of str
+        Input column names, when X had them.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> X = np.array([[1.0, 0.0, 0.0, 0.0, np.cos(np.pi / 8), 0.0, 0.0, np.sin(np.pi / 8)]])
+    >>> QuaternionToEuler().fit_transform(X).round(6) + 0.0
+    array([[ 0.,  0.,  0.,  0.,  0., 45.]])
+    """
+
+    _parameter_constraints: dict = {
+        "seq": [str],
+        "degrees": ["boolean"],
+        "norm_tolerance": [Interval(Real, 0, None, closed="left")],
+    }
+
+    def __init__(self, *, seq="xyz", degrees=True, norm_tolerance=0.05):
+        self.seq = seq
+        self.degrees = degrees
+        self.norm_tolerance = norm_tolerance
+
+    @_fit_context(prefer_skip_nested_validation=True)
+    def fit(self, X, y=None):
+        """Check that X holds blocks of quaternions.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, 4 * k)
+            Quaternions, scalar first.
+        y : None
+            Ignored.
+
+        Returns
+        -------
+        self : QuaternionToEuler
+        """
+        if (
+            not _SEQ_RE.match(self.seq)
+            or self.seq[0] == self.seq[1]
+            or self.seq[1] == self.seq[2]
+        ):
+            raise ValueError(
+                f"seq={self.seq!r} is not an Euler sequence; use three axes from "
+                "'xyz' (extrinsic) or 'XYZ' (intrinsic), no two neighbours equal."
+            )
+        X = validate_data(self, X, dtype=np.float64, reset=True)
+        check_quaternion_blocks(X, norm_tolerance=self.norm_tolerance)
+        return self
+
+    def transform(self, X):
+        """Euler angles of each quaternion.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, 4 * k)
+            Quaternions (w, x, y, z), scalar first.
+
+        Returns
+        -------
+        angles : ndarray of shape (n_samples, 3 * k)
+        """
+        check_is_fitted(self)
+        X = validate_data(self, X, dtype=np.float64, reset=False)
+        q = check_quaternion_blocks(X, norm_tolerance=self.norm_tolerance)
+        n, k, _ = q.shape
+        rot = Rotation.from_quat(q.reshape(-1, 4), scalar_first=True)
+        angles = rot.as_euler(self.seq, degrees=self.degrees, suppress_warnings=True)
+        return angles.reshape(n, 3 * k)
+
+    def get_feature_names_out(self, input_features=None):
+        """Names ``<sensor>_<axis>``, from ``<sensor>_qw`` style input names.
+
+        Parameters
+        ----------
+        input_features : array-like of str or None, default=None
+
+        Returns
+        -------
+        feature_names_out : ndarray of str objects
+        """
+        check_is_fitted(self)
+        names = _check_feature_names_in(self, input_features)
+        out = []
+        for b in range(len(names) // 4):
+            first = str(names[4 * b])
+            prefix = first[:-3] if first.endswith("_qw") else f"q{b}"
+            out += [f"{prefix}_{axis}" for axis in self.seq]
+        return np.asarray(out, dtype=object)
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.transformer_tags.preserves_dtype = ["float64"]
+        return tags
+
+    def _make_stepper(self):
+        """A one-row transform for the real-time loop (see handtool.streaming)."""
+        check_is_fitted(self)
+        return _EulerStepper(self)
+
+
+class _EulerStepper:
+    def __init__(self, fitted: QuaternionToEuler):
+        self.n_in = fitted.n_features_in_
+        self.n_out = 3 * (self.n_in // 4)
+        self._fitted = fitted
+        self._fast = is_tait_bryan(fitted.seq)
+
+    def reset(self) -> None:
+        """Stateless; nothing to reset."""
+
+    def step(self, row: np.ndarray) -> np.ndarray:
+        q = row.reshape(-1, 4)
+        q = q / np.sqrt(np.einsum("ki,ki->k", q, q))[:, None]
+        if not self._fast:
+            return self._fitted.transform(row[None])[0]
+        return euler_from_quaternions(
+            q, self._fitted.seq, degrees=self._fitted.degrees
+        ).ravel()

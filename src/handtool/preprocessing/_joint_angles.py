@@ -1,0 +1,267 @@
+"""JointAngles: 12 IMU quaternions -> 15 anatomical joint angles."""
+
+from __future__ import annotations
+
+from numbers import Real
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from sklearn.base import BaseEstimator, TransformerMixin, _fit_context
+from sklearn.utils._param_validation import Interval, StrOptions
+from sklearn.utils.validation import (
+    _check_feature_names_in,
+    check_is_fitted,
+    validate_data,
+)
+
+from ..hand import HandModel, default_hand_model
+from ..rotations import check_quaternions
+from ._kernels import euler_from_quaternions, is_tait_bryan, quaternion_multiply
+from ._validation import check_quaternion_blocks
+
+__all__ = ["JointAngles"]
+
+
+class JointAngles(TransformerMixin, BaseEstimator):
+    """Joint angles in degrees from the glove's IMU quaternions.
+
+    Each joint reads the rotation of a child segment in its parent's frame,
+    ``R_rel = inv(R_parent) * R_child``, decomposed by the hand model's Euler
+    sequence (flexion first). An optional static-pose calibration makes every
+    joint read zero in a reference pose (hand flat, fingers extended and
+    together, wrist neutral), absorbing how each IMU sits on its segment.
+
+    Parameters
+    ----------
+    hand_model : HandModel, str or path, default=None
+        The glove's model, or a TOML/JSON file describing it. ``None`` is
+        :func:`handtool.hand.default_hand_model` (12 IMUs, 15 joints).
+    static_pose : array-like of shape (4 * n_sensors,) or (n_frames, 4 * n_sensors), default=None
+        Quaternions (w, x, y, z per sensor, in the model's sensor order)
+        captured in the static pose; several frames are averaged per sensor
+        with :meth:`scipy.spatial.transform.Rotation.mean`. ``None`` assumes
+        every IMU is aligned with its segment.
+    offset : {"mounting", "heading"}, default="mounting"
+        What the static pose corrects. ``"mounting"``: each sensor sits
+        rotated on its segment (a fixed rotation on the right, ``R * S``);
+        right for NDOF fusion. ``"heading"``: each sensor has its own world
+        reference (a fixed rotation on the left, ``C * R``); right for
+        BNO055 IMU mode, whose yaw reference is arbitrary at power-up.
+    norm_tolerance : float, default=0.05
+        Largest accepted ``|norm - 1|`` of an input quaternion; raw sensor
+        quaternions are close to, not exactly, unit length.
+
+    Attributes
+    ----------
+    hand_model_ : HandModel
+        The model used.
+    corrections_ : ndarray of shape (n_sensors, 4)
+        Per-sensor calibration quaternions (identity without a static pose).
+    n_features_in_ : int
+        ``4 * n_sensors``.
+    feature_names_in_ : ndarray of str
+        Input column names, when X had them.
+
+    See Also
+    --------
+    QuaternionToEuler : Euler angles of each quaternion, no joints.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from handtool.hand import default_hand_model
+    >>> model = default_hand_model()
+    >>> angles = np.zeros((2, 15))
+    >>> angles[:, model.joint_names.index("ff_j2")] = [10.0, 45.0]
+    >>> X = model.segment_quaternions(angles).reshape(2, 48)
+    >>> ja = JointAngles().fit(X)
+    >>> ja.transform(X)[:, 1].round(6)
+    array([10., 45.])
+    >>> ja.get_feature_names_out()[:3]
+    array(['ff_j1', 'ff_j2', 'ff_j3'], dtype=object)
+    """
+
+    _parameter_constraints: dict = {
+        "hand_model": [HandModel, str, Path, None],
+        "static_pose": ["array-like", None],
+        "offset": [StrOptions({"mounting", "heading"})],
+        "norm_tolerance": [Interval(Real, 0, None, closed="left")],
+    }
+
+    def __init__(
+        self,
+        *,
+        hand_model=None,
+        static_pose=None,
+        offset="mounting",
+        norm_tolerance=0.05,
+    ):
+        self.hand_model = hand_model
+        self.static_pose = static_pose
+        self.offset = offset
+        self.norm_tolerance = norm_tolerance
+
+    def _resolve_model(self) -> HandModel:
+        if self.hand_model is None:
+            return default_hand_model()
+        if isinstance(self.hand_model, HandModel):
+            return self.hand_model
+        return HandModel.load(self.hand_model)
+
+    @_fit_context(prefer_skip_nested_validation=True)
+    def fit(self, X, y=None):
+        """Check X against the hand model and compute the calibration.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, 4 * n_sensors)
+            Quaternions (w, x, y, z) of every sensor, in sensor order.
+        y : None
+            Ignored.
+
+        Returns
+        -------
+        self : JointAngles
+        """
+        model = self._resolve_model()
+        X = validate_data(self, X, dtype=np.float64, reset=True)
+        width = 4 * model.n_sensors
+        if X.shape[1] != width:
+            raise ValueError(
+                f"X has {X.shape[1]} columns, but hand model {model.name!r} has "
+                f"{model.n_sensors} sensors and needs {width} (w, x, y, z per sensor)."
+            )
+        check_quaternion_blocks(
+            X, block_names=model.sensor_names, norm_tolerance=self.norm_tolerance
+        )
+        self.corrections_ = self._corrections(model)
+        self.hand_model_ = model
+        return self
+
+    def _corrections(self, model: HandModel) -> np.ndarray:
+        n = model.n_sensors
+        identity = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        if self.static_pose is None:
+            return identity
+        pose = np.asarray(self.static_pose, dtype=np.float64)
+        if pose.ndim == 1:
+            pose = pose[None, :]
+        if pose.ndim != 2 or pose.shape[1] != 4 * n or pose.shape[0] == 0:
+            raise ValueError(
+                f"static_pose must have shape ({4 * n},) or (n_frames, {4 * n}) for "
+                f"{n} sensors, got {np.shape(self.static_pose)!r}."
+            )
+        q = check_quaternions(
+            pose.reshape(-1, n, 4),
+            norm_tolerance=self.norm_tolerance,
+            name="static_pose",
+        )
+        ref = [Rotation.from_quat(q[:, i], scalar_first=True).mean() for i in range(n)]
+        axes = ref[model.sensor_index(model.axes_sensor)]
+        if self.offset == "mounting":
+            corr = [r.inv() * axes for r in ref]  # R_i * S_i == axes at rest
+        else:
+            corr = [axes * r.inv() for r in ref]  # C_i * R_i == axes at rest
+        return np.array([c.as_quat(canonical=True, scalar_first=True) for c in corr])
+
+    def _calibrated(self, q: np.ndarray) -> np.ndarray:
+        corr = self.corrections_[None, :, :]
+        if self.offset == "mounting":
+            return quaternion_multiply(q, corr)
+        return quaternion_multiply(corr, q)
+
+    def transform(self, X):
+        """Joint angles of each row.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, 4 * n_sensors)
+            Quaternions (w, x, y, z) of every sensor, in sensor order. ``q``
+            and ``-q`` give the same angles.
+
+        Returns
+        -------
+        angles : ndarray of shape (n_samples, n_joints)
+            Degrees, in the hand model's joint order.
+        """
+        check_is_fitted(self)
+        X = validate_data(self, X, dtype=np.float64, reset=False)
+        model = self.hand_model_
+        q = check_quaternion_blocks(
+            X, block_names=model.sensor_names, norm_tolerance=self.norm_tolerance
+        )
+        return model.joint_angles(self._calibrated(q))
+
+    def get_feature_names_out(self, input_features=None):
+        """Joint names, in output order.
+
+        Parameters
+        ----------
+        input_features : array-like of str or None, default=None
+            Ignored beyond a consistency check with ``feature_names_in_``.
+
+        Returns
+        -------
+        feature_names_out : ndarray of str objects
+        """
+        check_is_fitted(self)
+        _check_feature_names_in(self, input_features)
+        return np.asarray(self.hand_model_.joint_names, dtype=object)
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.transformer_tags.preserves_dtype = ["float64"]
+        return tags
+
+    def _make_stepper(self):
+        """A one-row transform for the real-time loop (see handtool.streaming)."""
+        check_is_fitted(self)
+        return _JointAnglesStepper(self)
+
+
+class _JointAnglesStepper:
+    """Allocation-light single-row JointAngles; same numbers as ``transform``."""
+
+    def __init__(self, fitted: JointAngles):
+        model = fitted.hand_model_
+        self.n_in = 4 * model.n_sensors
+        self.n_out = model.n_joints
+        self._model = model
+        self._mounting = fitted.offset == "mounting"
+        self._corr = fitted.corrections_.copy()
+        self._q = np.empty((model.n_sensors, 4))
+        self._out = np.empty(model.n_joints)
+        self._groups = []
+        for seq, parents, children, cols in model._edge_groups:
+            src, dst = [], []
+            for e, edge_cols in enumerate(cols):
+                for k, col in enumerate(edge_cols):
+                    if col >= 0:
+                        src.append(3 * e + k)
+                        dst.append(col)
+            self._groups.append((seq, parents, children, np.array(src), np.array(dst)))
+        self._fast = all(is_tait_bryan(g[0]) for g in self._groups)
+
+    def reset(self) -> None:
+        """Stateless; nothing to reset."""
+
+    def step(self, row: np.ndarray) -> np.ndarray:
+        q = self._q
+        q[:] = row.reshape(-1, 4)
+        q /= np.sqrt(np.einsum("ki,ki->k", q, q))[:, None]
+        if self._mounting:
+            q = quaternion_multiply(q, self._corr, out=q.copy())
+        else:
+            q = quaternion_multiply(self._corr, q, out=q.copy())
+        if not self._fast:
+            self._out[:] = self._model.joint_angles(q[None])[0]
+            return self._out
+        for seq, parents, children, src, dst in self._groups:
+            parent = q[parents] * _CONJ
+            rel = quaternion_multiply(parent, q[children])
+            self._out[dst] = euler_from_quaternions(rel, seq).ravel()[src]
+        return self._out
+
+
+_CONJ = np.array([1.0, -1.0, -1.0, -1.0])
