@@ -1,0 +1,45 @@
+"""Recording sessions to crash-safe MCAP files, and reading them back.
+
+A :class:`Recorder` runs one reader thread per device and writes every
+sample, stamped with the host ``time.monotonic_ns()`` at receipt next to the
+device's own counter, to an MCAP file (the ROS 2 bag format, readable by
+Foxglove and the ``mcap`` command-line tools). The file is flushed every
+half second, so a recording killed with SIGKILL loses at most about that
+much; :func:`read_session` reads finished and unfinished files alike and
+reports what it recovered::
+
+    from handtool.devices import open as open_device
+    from handtool.recording import Recorder, read_session
+
+    board = open_device("imu-board:///dev/ttyACM0")
+    polaris = open_device("polaris:///dev/ttyUSB0")
+    with Recorder([board, polaris], "s01.mcap", notes="suturing") as rec:
+        rec.record(60, on_status=lambda s: print(s, end="\\r"))
+    session = read_session("s01.mcap")
+    session.streams["imu"]["quaternion"].shape  # (n, 12, 4)
+
+Channels: ``/imu``, ``/hx711``, ``/polaris`` (JSON, one message per sample,
+field names of :mod:`handtool.timeseries`), the Foxglove views
+``/glove/tf`` (the hand skeleton), ``/polaris/<tool>/pose`` and
+``/polaris/tf``, and per device ``/<device>/corrupt`` (every rejected line,
+with its bytes) and ``/<device>/log`` (errors, reconnections). Metadata:
+``handtool.session`` (start time, notes, versions), ``handtool.device.<name>``
+(plugin, URL, firmware, configuration), ``handtool.calibration.<name>``,
+``handtool.user``, ``handtool.session_end`` (duration, counts, device stats);
+attachments ``hand_model.json`` and ``calibration/<name>.json``.
+"""
+
+from ._reader import Recording, RecoveryReport, read_session
+from ._recorder import Recorder, RecorderStatus, StreamStatus
+from ._writer import SessionWriter, write_session
+
+__all__ = [
+    "Recorder",
+    "RecorderStatus",
+    "Recording",
+    "RecoveryReport",
+    "SessionWriter",
+    "StreamStatus",
+    "read_session",
+    "write_session",
+]

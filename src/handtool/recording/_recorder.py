@@ -1,0 +1,630 @@
+"""The recorder: one reader thread per device, one writer thread, one file."""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import platform
+import queue
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+from .. import __version__
+from ..devices import Device
+from ..exceptions import DeviceError, RecordingError
+from ..hand import HandModel
+from ._schemas import FORMAT_VERSION
+from ._writer import DEFAULT_MIN_FREE_BYTES, SessionWriter, to_json_text
+
+__all__ = ["Recorder", "RecorderStatus", "StreamStatus", "session_metadata"]
+
+_STOP = object()
+
+
+def session_metadata(
+    *,
+    notes: str = "",
+    hand_model: HandModel | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """The metadata records every session file starts with.
+
+    Examples
+    --------
+    >>> meta = session_metadata(notes="suturing, surgeon A")
+    >>> meta["handtool.session"]["notes"], meta["handtool.session"]["format_version"]
+    ('suturing, surgeon A', '1')
+    """
+    now = time.time_ns()
+    session: dict[str, Any] = {
+        "format_version": FORMAT_VERSION,
+        "handtool_version": __version__,
+        "started_wall_time": _dt.datetime.fromtimestamp(now / 1e9, _dt.UTC).isoformat(),
+        "started_unix_ns": str(now),
+        "started_monotonic_ns": str(time.monotonic_ns()),
+        "clock": "log_time and publish_time are host time.monotonic_ns() at receipt",
+        "hostname": socket.gethostname(),
+        "platform": platform.platform(),
+        "python": sys.version.split()[0],
+        "notes": notes,
+    }
+    out: dict[str, dict[str, Any]] = {"handtool.session": session}
+    if hand_model is not None:
+        out["handtool.hand_model"] = {
+            "name": hand_model.name,
+            "sensors": " ".join(hand_model.sensor_names),
+            "joints": " ".join(hand_model.joint_names),
+        }
+    if extra:
+        out["handtool.user"] = {str(k): v for k, v in extra.items()}
+    return out
+
+
+@dataclass
+class StreamStatus:
+    """Samples recorded so far on one stream and their recent rate."""
+
+    count: int = 0
+    rate_hz: float = 0.0
+
+
+@dataclass
+class RecorderStatus:
+    """A snapshot of a recording, for a live status line.
+
+    ``str(status)`` is the one-line form the CLI prints.
+    """
+
+    elapsed_s: float = 0.0
+    running: bool = False
+    streams: dict[str, StreamStatus] = field(default_factory=dict)
+    devices: dict[str, dict[str, int]] = field(default_factory=dict)
+    backlog: int = 0
+    dropped: int = 0
+    messages: int = 0
+    bytes_written: int = 0
+    error: str | None = None
+
+    @property
+    def device_dropped(self) -> int:
+        """Frames the devices know they lost (counter gaps), all devices."""
+        return sum(d.get("dropped", 0) for d in self.devices.values())
+
+    @property
+    def corrupt(self) -> int:
+        """Rejected pieces of input, all devices."""
+        return sum(d.get("corrupt", 0) for d in self.devices.values())
+
+    def __str__(self) -> str:
+        h, rem = divmod(int(self.elapsed_s), 3600)
+        m, s = divmod(rem, 60)
+        parts = [("REC" if self.running else "STOPPED") + f" {h:02d}:{m:02d}:{s:02d}"]
+        for name, st in self.streams.items():
+            parts.append(f"{name} {st.count:,} @{st.rate_hz:.1f} Hz")
+        reconnects = sum(d.get("reconnects", 0) for d in self.devices.values())
+        parts.append(
+            f"drops {self.device_dropped + self.dropped:,}  corrupt {self.corrupt:,}"
+            + (f"  reconnects {reconnects}" if reconnects else "")
+        )
+        parts.append(f"{self.bytes_written / 1e6:.1f} MB")
+        if self.backlog > 1000:
+            parts.append(f"backlog {self.backlog:,}")
+        if self.error:
+            parts.append(f"ERROR {self.error}")
+        return " | ".join(parts)
+
+
+class Recorder:
+    """Record devices to a crash-safe MCAP session file.
+
+    Each device gets a reader thread that stamps every sample with the host
+    ``monotonic_ns`` at receipt (the driver's frame time) next to the
+    device's own counter; one writer thread encodes and writes them, and
+    flushes the file every ``flush_interval`` seconds, so a killed recording
+    loses at most about that much. Read the file back with
+    :func:`~handtool.recording.read_session`.
+
+    Parameters
+    ----------
+    devices : Device, sequence of Device, or mapping of str to Device
+        What to record; a mapping's keys name the devices in the file,
+        otherwise each is named by its plugin (``"imu-board"``,
+        ``"polaris"``). Devices that are not open are opened by
+        :meth:`start` and closed by :meth:`stop`.
+    path : str or Path
+        The ``.mcap`` file to create.
+    notes : str, default=""
+        Operator's notes, stored in the session metadata.
+    metadata : mapping, optional
+        Anything else to store (surgeon id, task...), as metadata
+        ``handtool.user``.
+    hand_model : HandModel, optional
+        The glove's model, stored as an attachment and used for the skeleton
+        view; the default model when omitted.
+    calibrations : mapping of str to object, optional
+        Calibrations (jaw, static pose...) to store, each as JSON: plain data,
+        or an object with ``to_dict()`` or ``to_json()``.
+    overwrite : bool, default=False
+    flush_interval : float, default=0.5
+        Seconds between flushes (see :class:`SessionWriter`).
+    fsync : bool, default=True
+    compression : {"zstd", "lz4", "none"}, default="zstd"
+    min_free_bytes : int, default=200 MiB
+        Refuse to start with less free disk space than this.
+    foxglove : bool, default=True
+        Also write the Foxglove views: the glove skeleton (``/glove/tf``),
+        each tool's pose (``/polaris/<tool>/pose``) and frames
+        (``/polaris/tf``).
+    skeleton_rate : float, default=30.0
+    segment_offsets_mm, mounts, glove_origin_mm, wrist_tool
+        Skeleton geometry, see :mod:`handtool.recording._foxglove`.
+    reconnect : bool, default=True
+        When a device fails mid-session, log it and keep trying to
+        reconnect (with back-off) until stopped.
+    max_backlog : int, default=1_000_000
+        Samples queued for the writer beyond which new ones are dropped and
+        counted (only if the disk stalls for minutes).
+
+    Examples
+    --------
+    A recording is started and stopped around a block::
+
+        with Recorder([board, polaris], "session.mcap", notes="suturing") as rec:
+            while surgeon_is_working():
+                print(rec.status(), end="\\r")
+                time.sleep(1)
+
+    >>> Recorder([], "x.mcap")
+    Traceback (most recent call last):
+    ...
+    ValueError: devices=[] is empty; give at least one Device to record.
+    """
+
+    def __init__(
+        self,
+        devices: Device | Sequence[Device] | Mapping[str, Device],
+        path: str | Path,
+        *,
+        notes: str = "",
+        metadata: Mapping[str, Any] | None = None,
+        hand_model: HandModel | None = None,
+        calibrations: Mapping[str, Any] | None = None,
+        overwrite: bool = False,
+        flush_interval: float = 0.5,
+        fsync: bool = True,
+        compression: str = "zstd",
+        min_free_bytes: int = DEFAULT_MIN_FREE_BYTES,
+        foxglove: bool = True,
+        skeleton_rate: float = 30.0,
+        segment_offsets_mm: Mapping[str, Sequence[float]] | None = None,
+        mounts: Any = None,
+        glove_origin_mm: Sequence[float] | None = None,
+        wrist_tool: str = "wrist",
+        reconnect: bool = True,
+        max_backlog: int = 1_000_000,
+    ) -> None:
+        self.devices = self._name_devices(devices)
+        self.path = Path(path)
+        self.notes = notes
+        self.metadata = dict(metadata or {})
+        self.calibrations = dict(calibrations or {})
+        self.reconnect = reconnect
+        self.max_backlog = int(max_backlog)
+        self._writer = SessionWriter(
+            self.path,
+            overwrite=overwrite,
+            flush_interval=flush_interval,
+            fsync=fsync,
+            compression=compression,
+            min_free_bytes=min_free_bytes,
+            foxglove=foxglove,
+            hand_model=hand_model,
+            skeleton_rate=skeleton_rate,
+            segment_offsets_mm=segment_offsets_mm,
+            mounts=mounts,
+            glove_origin_mm=glove_origin_mm,
+            wrist_tool=wrist_tool,
+        )
+        self.hand_model = self._writer.hand_model
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._readers: list[threading.Thread] = []
+        self._writer_thread: threading.Thread | None = None
+        self._opened: list[Device] = []
+        self._counts: dict[tuple[str, str], int] = {}
+        self._dropped = 0
+        self._error: BaseException | None = None
+        self._t0_ns = 0
+        self._t_stop_ns: int | None = None
+        self._last: tuple[float, dict[tuple[str, str], int]] | None = None
+        self._rates: dict[tuple[str, str], float] = {}
+        self._started = False
+        self._final: RecorderStatus | None = None
+
+    @staticmethod
+    def _name_devices(devices: Any) -> dict[str, Device]:
+        if isinstance(devices, Device):
+            devices = [devices]
+        if isinstance(devices, Mapping):
+            named = {str(k): v for k, v in devices.items()}
+        else:
+            named = {}
+            for d in devices:
+                base = getattr(d, "plugin", "") or type(d).__name__.lower()
+                name, n = base, 2
+                while name in named:
+                    name, n = f"{base}-{n}", n + 1
+                named[name] = d
+        if not named:
+            raise ValueError(
+                f"devices={devices!r} is empty; give at least one Device to record."
+            )
+        for name, d in named.items():
+            if not isinstance(d, Device):
+                raise TypeError(
+                    f"devices[{name!r}] is a {type(d).__name__}, not a "
+                    "handtool.devices.Device; open it with handtool.devices.open(url)."
+                )
+        return named
+
+    # ----------------------------------------------------------- lifecycle
+    @property
+    def is_recording(self) -> bool:
+        """Whether the recorder is running (started, not stopped or failed)."""
+        return self._started and not self._stop.is_set()
+
+    @property
+    def error(self) -> BaseException | None:
+        """The error that stopped the writer, if any."""
+        return self._error
+
+    def start(self) -> Self:
+        """Create the file, open the devices, write the metadata, start the threads.
+
+        Raises
+        ------
+        RecordingError
+            The file cannot be created or written, or the disk is (nearly)
+            full: at start, not after an hour.
+        DeviceError
+            A device cannot be opened (the file is closed, the other devices
+            the recorder opened are closed again).
+        """
+        if self._started:
+            raise RecordingError(
+                f"this recorder already ran ({str(self.path)!r}); make a new one."
+            )
+        self._writer.open()
+        try:
+            for dev in self.devices.values():
+                if not dev.is_open:
+                    dev.open()
+                    self._opened.append(dev)
+            self._write_start_metadata()
+            self._writer.flush()
+        except BaseException:
+            for dev in self._opened:
+                with contextlib.suppress(Exception):  # the first error matters
+                    dev.close()
+            self._writer.close()
+            raise
+        self._t0_ns = time.monotonic_ns()
+        self._started = True
+        self._writer_thread = threading.Thread(
+            target=self._writer_loop, name="handtool-recorder-writer", daemon=True
+        )
+        self._writer_thread.start()
+        for name, dev in self.devices.items():
+            t = threading.Thread(
+                target=self._reader_loop,
+                args=(name, dev),
+                name=f"handtool-recorder-{name}",
+                daemon=True,
+            )
+            self._readers.append(t)
+            t.start()
+        return self
+
+    def _write_start_metadata(self) -> None:
+        w = self._writer
+        meta = session_metadata(
+            notes=self.notes, hand_model=self.hand_model, extra=self.metadata
+        )
+        meta["handtool.session"]["devices"] = " ".join(self.devices)
+        meta["handtool.session"]["flush_interval_s"] = repr(w.flush_interval)
+        meta["handtool.session"]["calibrations"] = " ".join(self.calibrations)
+        for name, data in meta.items():
+            w.write_metadata(name, data)
+        w.write_attachment("hand_model.json", to_json_text(self.hand_model.to_dict()))
+        for name, dev in self.devices.items():
+            try:
+                info = dev.info()
+                entry = {
+                    "plugin": info.plugin,
+                    "url": info.url,
+                    "firmware": info.firmware,
+                    "config": info.config,
+                }
+            except Exception as err:
+                entry = {
+                    "plugin": dev.plugin,
+                    "url": str(dev.url.raw),
+                    "info_error": repr(err),
+                }
+            entry["class"] = f"{type(dev).__module__}.{type(dev).__qualname__}"
+            w.write_metadata(f"handtool.device.{name}", entry)
+        for name, cal in self.calibrations.items():
+            text = to_json_text(cal)
+            w.write_attachment(f"calibration/{name}.json", text)
+            w.write_metadata(f"handtool.calibration.{name}", {"json": text})
+
+    def stop(self) -> RecorderStatus:
+        """Stop the threads, write the end-of-session metadata, close the file.
+
+        Returns the final status. Safe to call twice.
+
+        Raises
+        ------
+        RecordingError
+            If the writer failed during the session (e.g. the disk filled);
+            the file holds everything up to the failure.
+        """
+        if not self._started:
+            raise RecordingError("the recorder was never started; call start() first.")
+        if self._final is not None:
+            return self._final
+        self._stop.set()
+        for t in self._readers:
+            t.join()
+        self._t_stop_ns = time.monotonic_ns()
+        self._queue.put(_STOP)
+        if self._writer_thread is not None:
+            self._writer_thread.join()
+        for name, dev in self.devices.items():
+            if dev not in self._opened:
+                continue
+            try:
+                dev.close()
+            except Exception as err:  # closing must not hide the recording
+                if self._error is None:
+                    try:
+                        self._writer.write_log(
+                            name, time.monotonic_ns(), f"close failed: {err!r}", level=4
+                        )
+                    except RecordingError as werr:
+                        self._error = werr
+        status = self.status()
+        if self._error is None:
+            try:
+                self._write_end_metadata(status)
+                self._writer.close()
+            except RecordingError as err:
+                self._error = err
+        else:
+            with contextlib.suppress(RecordingError):
+                self._writer.close()
+        status = self.status()
+        self._final = status
+        if self._error is not None:
+            raise RecordingError(
+                f"the recording {str(self.path)!r} failed: {self._error}; it holds "
+                "what was written before the failure (read_session recovers it)."
+            ) from self._error
+        return status
+
+    def _write_end_metadata(self, status: RecorderStatus) -> None:
+        now = time.time_ns()
+        self._writer.write_metadata(
+            "handtool.session_end",
+            {
+                "stopped_wall_time": _dt.datetime.fromtimestamp(
+                    now / 1e9, _dt.UTC
+                ).isoformat(),
+                "stopped_monotonic_ns": str(self._t_stop_ns),
+                "duration_s": repr(status.elapsed_s),
+                "samples": {k: v.count for k, v in status.streams.items()},
+                "mean_rate_hz": {
+                    k: v.count / status.elapsed_s if status.elapsed_s > 0 else 0.0
+                    for k, v in status.streams.items()
+                },
+                "device_stats": status.devices,
+                "recorder_dropped": str(status.dropped),
+            },
+        )
+
+    def __enter__(self) -> Self:
+        return self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if self._started and self._final is None:
+            try:
+                self.stop()
+            except RecordingError:
+                if exc_type is None:
+                    raise
+
+    def record(
+        self,
+        duration_s: float,
+        *,
+        on_status: Callable[[RecorderStatus], None] | None = None,
+        interval: float = 1.0,
+    ) -> RecorderStatus:
+        """Start, record for ``duration_s`` seconds (or until Ctrl-C), stop.
+
+        ``on_status`` is called with the status about every ``interval``
+        seconds, e.g. ``lambda s: print(s, end="\\r")``.
+        """
+        if not self._started:
+            self.start()
+        end = time.monotonic() + float(duration_s)
+        try:
+            while self.is_recording and time.monotonic() < end:
+                time.sleep(max(0.0, min(interval, end - time.monotonic())))
+                if on_status is not None:
+                    on_status(self.status())
+        except KeyboardInterrupt:
+            pass
+        return self.stop()
+
+    # --------------------------------------------------------------- status
+    def status(self) -> RecorderStatus:
+        """Frames per stream, recent rates, drops, corrupt input, bytes written."""
+        now = time.monotonic()
+        counts = dict(self._counts)
+        if self._last is None:
+            dt = (time.monotonic_ns() - self._t0_ns) / 1e9 if self._started else 0.0
+            if dt > 0:
+                self._rates = {k: c / dt for k, c in counts.items()}
+            self._last = (now, counts)
+        elif now - self._last[0] >= 0.5:
+            dt = now - self._last[0]
+            self._rates = {
+                k: (c - self._last[1].get(k, 0)) / dt for k, c in counts.items()
+            }
+            self._last = (now, counts)
+        streams_by_name: dict[str, int] = {}
+        for _, s in counts:
+            streams_by_name[s] = streams_by_name.get(s, 0) + 1
+        streams = {}
+        for (dev, s), c in counts.items():
+            key = s if streams_by_name[s] == 1 else f"{dev}/{s}"
+            streams[key] = StreamStatus(count=c, rate_hz=self._rates.get((dev, s), 0.0))
+        end_ns = self._t_stop_ns or time.monotonic_ns()
+        return RecorderStatus(
+            elapsed_s=(end_ns - self._t0_ns) / 1e9 if self._started else 0.0,
+            running=self.is_recording,
+            streams=streams,
+            devices={name: dev.stats.as_dict() for name, dev in self.devices.items()},
+            backlog=self._queue.qsize(),
+            dropped=self._dropped,
+            messages=self._writer.message_count,
+            bytes_written=self._writer.bytes_written,
+            error=None if self._error is None else str(self._error),
+        )
+
+    def status_line(self) -> str:
+        """``str(self.status())``: the line the CLI prints."""
+        return str(self.status())
+
+    # -------------------------------------------------------------- threads
+    def _put(self, item: tuple[Any, ...]) -> bool:
+        if self._queue.qsize() >= self.max_backlog:
+            self._dropped += 1
+            return False
+        self._queue.put(item)
+        return True
+
+    def _drain_corrupt(self, name: str, dev: Device, seen: int) -> int:
+        total = dev.stats.corrupt
+        new = total - seen
+        if new <= 0:
+            return total
+        log = dev.corrupt_log
+        have = min(new, len(log))
+        if have < new:
+            self._put(
+                (
+                    "l",
+                    name,
+                    time.monotonic_ns(),
+                    4,
+                    f"{new - have} corrupt records fell out of the in-memory log "
+                    "before they could be written",
+                )
+            )
+        for rec in list(log)[len(log) - have :]:
+            self._put(("c", name, rec))
+        return total
+
+    def _reader_loop(self, name: str, dev: Device) -> None:
+        seen_corrupt = dev.stats.corrupt
+        backoff = 0.25
+        counts = self._counts
+        while not self._stop.is_set():
+            try:
+                frame = dev.read(timeout=0.1)
+                backoff = 0.25
+            except (DeviceError, OSError) as err:
+                seen_corrupt = self._drain_corrupt(name, dev, seen_corrupt)
+                self._put(("l", name, time.monotonic_ns(), 4, f"device error: {err}"))
+                if not self.reconnect:
+                    break
+                if self._stop.wait(backoff):
+                    break
+                backoff = min(backoff * 2, 5.0)
+                try:
+                    dev.reconnect()
+                    self._put(("l", name, time.monotonic_ns(), 2, "reconnected"))
+                except (DeviceError, OSError) as err2:
+                    self._put(
+                        ("l", name, time.monotonic_ns(), 4, f"reconnect failed: {err2}")
+                    )
+                continue
+            except Exception as err:  # a driver bug must not kill the session
+                self._put(("l", name, time.monotonic_ns(), 5, f"driver raised {err!r}"))
+                if self._stop.wait(0.1):
+                    break
+                continue
+            if frame is not None:
+                try:
+                    records = frame.stream_records()
+                except Exception as err:
+                    self._put(
+                        (
+                            "l",
+                            name,
+                            frame.host_ns,
+                            4,
+                            f"frame {frame!r:.200} has no stream_records(): {err!r}",
+                        )
+                    )
+                    records = {}
+                host_ns = frame.host_ns
+                for stream, (counter, fields) in records.items():
+                    if self._put(("s", name, stream, host_ns, counter, fields)):
+                        key = (name, stream)
+                        counts[key] = counts.get(key, 0) + 1
+            if dev.stats.corrupt != seen_corrupt:
+                seen_corrupt = self._drain_corrupt(name, dev, seen_corrupt)
+        self._drain_corrupt(name, dev, seen_corrupt)
+
+    def _writer_loop(self) -> None:
+        w = self._writer
+        get = self._queue.get
+        try:
+            while True:
+                try:
+                    item = get(timeout=0.05)
+                except queue.Empty:
+                    w.maybe_flush()
+                    continue
+                if item is _STOP:
+                    break
+                kind = item[0]
+                if kind == "s":
+                    _, dev, stream, host_ns, counter, fields = item
+                    w.write_sample(stream, host_ns, counter, fields, device=dev)
+                elif kind == "c":
+                    _, dev, rec = item
+                    w.write_corrupt(dev, rec.host_ns, rec.raw, rec.reason)
+                elif kind == "l":
+                    _, dev, host_ns, level, text = item
+                    w.write_log(dev, host_ns, text, level=level)
+                w.maybe_flush()
+            w.flush()
+        except Exception as err:
+            self._error = err
+            self._stop.set()

@@ -1,0 +1,625 @@
+"""Writing session files: MCAP with JSON channels, flushed every second."""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import errno
+import json
+import os
+import shutil
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from ..exceptions import RecordingError
+from ..hand import HandModel
+from ..timeseries import Stream
+from ._codec import encode, encode_sample, foxglove_time
+from ._foxglove import GloveSkeleton, polaris_messages, polaris_tools
+from ._schemas import (
+    FOXGLOVE_SCHEMAS,
+    LIBRARY,
+    MESSAGE_ENCODING,
+    PROFILE,
+    SCHEMA_ENCODING,
+    describe_field,
+    schema_bytes,
+    stream_schema,
+    unit_of,
+)
+
+__all__ = ["SessionWriter", "write_session"]
+
+_COMPRESSION = {
+    "zstd": CompressionType.ZSTD,
+    "lz4": CompressionType.LZ4,
+    "none": CompressionType.NONE,
+}
+#: Free space below which :meth:`SessionWriter.open` refuses to start.
+DEFAULT_MIN_FREE_BYTES = 200 * 1024 * 1024
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, bytes):
+        return obj.decode("latin-1")
+    if isinstance(obj, Path):
+        return str(obj)
+    to_dict = getattr(obj, "to_dict", None)
+    if callable(to_dict):
+        return to_dict()
+    return repr(obj)
+
+
+def to_json_text(obj: Any) -> str:
+    """JSON text of plain data, numpy arrays, and objects with ``to_dict()``."""
+    to_json = getattr(obj, "to_json", None)
+    if callable(to_json):
+        text = to_json()
+        if isinstance(text, str):
+            return text
+    return json.dumps(obj, default=_json_default, sort_keys=True)
+
+
+class SessionWriter:
+    """Low-level writer of one session file.
+
+    Not thread-safe: :class:`~handtool.recording.Recorder` feeds it from a
+    single writer thread. Use it directly to convert streams you already have
+    (see :func:`write_session`).
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.mcap`` file to create.
+    overwrite : bool, default=False
+        Replace an existing file; otherwise an existing file is an error.
+    flush_interval : float, default=0.5
+        Seconds between flushes to the operating system (each flush closes an
+        MCAP chunk). After a crash at most this much, plus what was queued,
+        is lost.
+    fsync : bool, default=True
+        Also ``fsync`` at each flush, so a power cut loses no more than a
+        process kill.
+    compression : {"zstd", "lz4", "none"}, default="zstd"
+    chunk_size : int, default=262144
+        Bytes after which a chunk is closed even between flushes.
+    min_free_bytes : int, default=200 MiB
+        :meth:`open` fails with :class:`RecordingError` when the file system
+        has less free space than this.
+    foxglove : bool, default=True
+        Also write the Foxglove views (skeleton, tool poses).
+    hand_model : HandModel, optional
+        For the glove skeleton; the default model when omitted.
+    skeleton_rate : float, default=30.0
+        Most skeleton messages per second (the IMU stream is faster).
+    segment_offsets_mm, mounts : optional
+        See :class:`~handtool.recording._foxglove.GloveSkeleton`.
+    glove_origin_mm : sequence of 3 floats, optional
+        Where the glove's IMU world frame sits in the Polaris camera frame;
+        by default at the first position reported for ``wrist_tool``.
+    wrist_tool : str, default="wrist"
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     w = SessionWriter(pathlib.Path(d) / "s.mcap").open()
+    ...     w.write_sample("hx711", 1_000, 0, {"counts": 12})
+    ...     w.close()
+    ...     w.message_count
+    1
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        overwrite: bool = False,
+        flush_interval: float = 0.5,
+        fsync: bool = True,
+        compression: str = "zstd",
+        chunk_size: int = 256 * 1024,
+        min_free_bytes: int = DEFAULT_MIN_FREE_BYTES,
+        foxglove: bool = True,
+        hand_model: HandModel | None = None,
+        skeleton_rate: float = 30.0,
+        segment_offsets_mm: Mapping[str, Sequence[float]] | None = None,
+        mounts: Any = None,
+        glove_origin_mm: Sequence[float] | None = None,
+        wrist_tool: str = "wrist",
+    ) -> None:
+        if compression not in _COMPRESSION:
+            raise ValueError(
+                f"compression={compression!r} is not supported; use one of "
+                f"{sorted(_COMPRESSION)!r}."
+            )
+        if not flush_interval > 0:
+            raise ValueError(
+                f"flush_interval={flush_interval!r} must be a positive number "
+                "of seconds."
+            )
+        self.path = Path(path)
+        self.overwrite = overwrite
+        self.flush_interval = float(flush_interval)
+        self.fsync = fsync
+        self.compression = compression
+        self.chunk_size = int(chunk_size)
+        self.min_free_bytes = int(min_free_bytes)
+        self.foxglove = foxglove
+        if hand_model is None:
+            from ..hand import default_hand_model
+
+            hand_model = default_hand_model()
+        self.hand_model = hand_model
+        self.skeleton_period_ns = (
+            int(1e9 / skeleton_rate) if skeleton_rate > 0 else None
+        )
+        self._skeleton_args = {
+            "segment_offsets_mm": segment_offsets_mm,
+            "mounts": mounts,
+        }
+        self._origin_m = (
+            None if glove_origin_mm is None else [v / 1000.0 for v in glove_origin_mm]
+        )
+        self.wrist_tool = wrist_tool
+        self._file: IO[bytes] | None = None
+        self._writer: Writer | None = None
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], int] = {}
+        self._topics: set[str] = set()
+        self._stream_channel: dict[tuple[str | None, str], int] = {}
+        self._skeleton: GloveSkeleton | None = None
+        self._next_skeleton_ns: int = 0
+        self._tools: dict[tuple[str | None, str], list[str]] = {}
+        self._next_flush = 0.0
+        self.message_count = 0
+        self.bytes_written = 0
+
+    # ------------------------------------------------------------ lifecycle
+    @property
+    def is_open(self) -> bool:
+        """Whether :meth:`open` succeeded and :meth:`close` was not called."""
+        return self._writer is not None
+
+    def open(self) -> SessionWriter:
+        """Create the file and write its header; fail now, not in an hour.
+
+        Raises
+        ------
+        RecordingError
+            The folder does not exist, the path exists (and ``overwrite`` is
+            false) or is a folder, the file cannot be created or written
+            (permissions, read-only or full disk), or free space is below
+            ``min_free_bytes``.
+        """
+        path = self.path
+        parent = path.parent if str(path.parent) else Path(".")
+        if path.is_dir():
+            raise RecordingError(
+                f"path={str(path)!r} is a folder; give a file name such as "
+                "'session.mcap'."
+            )
+        if not parent.is_dir():
+            raise RecordingError(
+                f"cannot record to {str(path)!r}: the folder {str(parent)!r} does not "
+                "exist; create it first or choose another path."
+            )
+        is_device = path.exists() and not path.is_file()
+        if path.exists() and not self.overwrite and not is_device:
+            raise RecordingError(
+                f"{str(path)!r} already exists; choose a new file name or pass "
+                "overwrite=True to replace it."
+            )
+        if not is_device:
+            free = shutil.disk_usage(parent).free
+            if free < self.min_free_bytes:
+                raise RecordingError(
+                    f"only {free / 2**20:.1f} MiB free on the file system of "
+                    f"{str(parent)!r}, below min_free_bytes={self.min_free_bytes!r} "
+                    f"({self.min_free_bytes / 2**20:.0f} MiB); free some space or "
+                    "record to another disk."
+                )
+        try:
+            self._file = open(path, "wb")  # noqa: SIM115 - kept open for the session
+            self._writer = Writer(
+                self._file,
+                chunk_size=self.chunk_size,
+                compression=_COMPRESSION[self.compression],
+            )
+            self._writer.start(profile=PROFILE, library=LIBRARY)
+            self._file.flush()
+            if self.fsync and not is_device:
+                os.fsync(self._file.fileno())
+        except OSError as err:
+            self._abort()
+            raise RecordingError(self._os_message(err)) from err
+        self._next_flush = time.monotonic() + self.flush_interval
+        return self
+
+    def _os_message(self, err: OSError) -> str:
+        what = {
+            errno.ENOSPC: "the disk is full",
+            errno.EDQUOT: "the disk quota is exceeded",
+            errno.EACCES: "permission denied",
+            errno.EPERM: "permission denied",
+            errno.EROFS: "the file system is read-only",
+        }.get(err.errno or 0, err.strerror or str(err))
+        return (
+            f"cannot write the recording {str(self.path)!r}: {what} ({err}). "
+            "Check free space and write permission, or choose another path."
+        )
+
+    def _abort(self) -> None:
+        self._writer = None
+        if self._file is not None:
+            with contextlib.suppress(OSError):
+                self._file.close()
+            self._file = None
+
+    def close(self) -> None:
+        """Write the summary and footer and close the file. Safe to call twice."""
+        if self._writer is None:
+            return
+        try:
+            self._writer.finish()
+            self._file.flush()  # type: ignore[union-attr]
+            if self.fsync and self.path.is_file():
+                os.fsync(self._file.fileno())  # type: ignore[union-attr]
+            self.bytes_written = self._file.tell()  # type: ignore[union-attr]
+        except OSError as err:
+            self._abort()
+            raise RecordingError(self._os_message(err)) from err
+        self._abort()
+
+    def __enter__(self) -> SessionWriter:
+        return self if self.is_open else self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -------------------------------------------------------------- writing
+    def _require(self) -> Writer:
+        if self._writer is None:
+            raise RecordingError(
+                f"the recording {str(self.path)!r} is not open; call open() first."
+            )
+        return self._writer
+
+    def _schema(self, name: str, schema: dict[str, Any]) -> int:
+        if name not in self._schemas:
+            self._schemas[name] = self._require().register_schema(
+                name=name, encoding=SCHEMA_ENCODING, data=schema_bytes(schema)
+            )
+        return self._schemas[name]
+
+    def _channel(
+        self, topic: str, schema_name: str, schema: dict[str, Any], meta: dict[str, str]
+    ) -> int:
+        key = (topic, schema_name)
+        if key not in self._channels:
+            sid = self._schema(schema_name, schema)
+            self._channels[key] = self._require().register_channel(
+                topic=topic,
+                message_encoding=MESSAGE_ENCODING,
+                schema_id=sid,
+                metadata=meta,
+            )
+            self._topics.add(topic)
+        return self._channels[key]
+
+    def _write(
+        self, channel: int, log_time: int, data: bytes, sequence: int = 0
+    ) -> None:
+        try:
+            self._require().add_message(
+                channel_id=channel,
+                log_time=log_time,
+                publish_time=log_time,
+                data=data,
+                sequence=sequence & 0xFFFFFFFF,
+            )
+        except OSError as err:
+            self._abort()
+            raise RecordingError(self._os_message(err)) from err
+        self.message_count += 1
+
+    def _stream_topic(self, device: str | None, stream: str) -> str:
+        topic = f"/{stream}"
+        if topic in self._topics:
+            topic = f"/{device or 'device'}/{stream}"
+            n = 2
+            while topic in self._topics:
+                topic, n = f"/{device or 'device'}{n}/{stream}", n + 1
+        return topic
+
+    def write_sample(
+        self,
+        stream: str,
+        host_ns: int,
+        counter: int,
+        fields: Mapping[str, Any],
+        *,
+        device: str | None = None,
+        units: Mapping[str, str] | None = None,
+    ) -> None:
+        """Write one device sample (and its Foxglove views).
+
+        Parameters
+        ----------
+        stream : str
+            ``"imu"``, ``"hx711"``, ``"polaris"`` or any other stream name.
+        host_ns : int
+            Host ``time.monotonic_ns()`` at receipt; the message's log and
+            publish time.
+        counter : int
+            The device's own counter; kept in the message (and, modulo
+            2**32, as the MCAP sequence).
+        fields : mapping of str to array-like
+            The sample, as a frame's ``stream_records()`` gives it.
+        device : str, optional
+            Which device produced it (a channel per device and stream).
+        units : mapping, optional
+            Units of fields beyond :data:`~._schemas.DEFAULT_UNITS`.
+        """
+        key = (device, stream)
+        channel = self._stream_channel.get(key)
+        if channel is None:
+            topic = self._stream_topic(device, stream)
+            units = dict(units or {})
+            info = {}
+            for f, v in fields.items():
+                info[f] = {
+                    **describe_field(v),
+                    "unit": units.get(f) or unit_of(stream, f),
+                }
+            meta = {
+                "stream": stream,
+                "device": device or "",
+                "fields": encode(info).decode(),
+            }
+            channel = self._channel(
+                topic, f"handtool.{stream}", stream_schema(stream, dict(fields)), meta
+            )
+            self._stream_channel[key] = channel
+        self._write(
+            channel, int(host_ns), encode_sample(host_ns, counter, fields), int(counter)
+        )
+        if self.foxglove:
+            if stream == "imu" and "quaternion" in fields:
+                self._write_skeleton(key, int(host_ns), fields)
+            elif stream == "polaris":
+                self._write_polaris(key, int(host_ns), fields)
+
+    def _write_skeleton(
+        self, key: tuple[str | None, str], host_ns: int, fields: Mapping[str, Any]
+    ) -> None:
+        if self.skeleton_period_ns is None or host_ns < self._next_skeleton_ns:
+            return
+        q = np.asarray(fields["quaternion"], dtype=np.float64)
+        if q.shape != (self.hand_model.n_sensors, 4):
+            return
+        if self._skeleton is None:
+            self._skeleton = GloveSkeleton(self.hand_model, **self._skeleton_args)
+        valid = fields.get("valid", np.ones(len(q), dtype=bool))
+        msg = self._skeleton.message(
+            host_ns, q, valid, origin_m=self._origin_m or (0.0, 0.0, 0.0)
+        )
+        if msg is None:
+            return
+        self._next_skeleton_ns = host_ns + self.skeleton_period_ns
+        channel = self._channel(
+            "/glove/tf",
+            "foxglove.FrameTransforms",
+            FOXGLOVE_SCHEMAS["foxglove.FrameTransforms"],
+            {"stream": "", "view": "skeleton"},
+        )
+        self._write(channel, host_ns, encode(msg))
+
+    def _write_polaris(
+        self, key: tuple[str | None, str], host_ns: int, fields: Mapping[str, Any]
+    ) -> None:
+        tools = self._tools.get(key)
+        if tools is None:
+            tools = self._tools[key] = [
+                t for t in polaris_tools(fields) if f"{t}/translation" in fields
+            ]
+        poses, tf = polaris_messages(host_ns, fields, tools)
+        if self._origin_m is None and self.wrist_tool in poses:
+            p = poses[self.wrist_tool]["pose"]["position"]
+            self._origin_m = [p["x"], p["y"], p["z"]]
+        for tool, msg in poses.items():
+            channel = self._channel(
+                f"/polaris/{tool}/pose",
+                "foxglove.PoseInFrame",
+                FOXGLOVE_SCHEMAS["foxglove.PoseInFrame"],
+                {"stream": "", "view": "pose", "tool": tool},
+            )
+            self._write(channel, host_ns, encode(msg))
+        channel = self._channel(
+            "/polaris/tf",
+            "foxglove.FrameTransforms",
+            FOXGLOVE_SCHEMAS["foxglove.FrameTransforms"],
+            {"stream": "", "view": "tools"},
+        )
+        self._write(channel, host_ns, encode(tf))
+
+    def write_log(
+        self, device: str, host_ns: int, message: str, *, level: int = 2
+    ) -> None:
+        """Log an event of a device (errors, reconnections) as ``foxglove.Log``."""
+        channel = self._channel(
+            f"/{device}/log",
+            "foxglove.Log",
+            FOXGLOVE_SCHEMAS["foxglove.Log"],
+            {"device": device, "view": "log"},
+        )
+        msg = {
+            "timestamp": foxglove_time(host_ns),
+            "level": int(level),
+            "message": str(message),
+            "name": device,
+            "file": "",
+            "line": 0,
+            "host_ns": int(host_ns),
+        }
+        self._write(channel, int(host_ns), encode(msg))
+
+    def write_corrupt(self, device: str, host_ns: int, raw: bytes, reason: str) -> None:
+        """Log one piece of input a device rejected (``foxglove.Log``)."""
+        channel = self._channel(
+            f"/{device}/corrupt",
+            "foxglove.Log",
+            FOXGLOVE_SCHEMAS["foxglove.Log"],
+            {"device": device, "view": "corrupt"},
+        )
+        msg = {
+            "timestamp": foxglove_time(host_ns),
+            "level": 3,
+            "message": f"{reason}: {bytes(raw)[:200]!r}",
+            "name": device,
+            "file": "",
+            "line": 0,
+            "host_ns": int(host_ns),
+            "reason": str(reason),
+            "raw_b64": base64.b64encode(bytes(raw)).decode(),
+        }
+        self._write(channel, int(host_ns), encode(msg))
+
+    def write_metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """Write an MCAP metadata record; non-string values become JSON."""
+        flat = {
+            str(k): v if isinstance(v, str) else to_json_text(v)
+            for k, v in data.items()
+        }
+        try:
+            self._require().add_metadata(name, flat)
+        except OSError as err:
+            self._abort()
+            raise RecordingError(self._os_message(err)) from err
+
+    def write_attachment(
+        self, name: str, data: bytes | str, media_type: str = "application/json"
+    ) -> None:
+        """Write an MCAP attachment (a file inside the recording)."""
+        raw = data.encode() if isinstance(data, str) else bytes(data)
+        now = time.time_ns()
+        try:
+            self._require().add_attachment(
+                create_time=now,
+                log_time=time.monotonic_ns(),
+                name=name,
+                media_type=media_type,
+                data=raw,
+            )
+        except OSError as err:
+            self._abort()
+            raise RecordingError(self._os_message(err)) from err
+
+    # ------------------------------------------------------------- flushing
+    def flush(self) -> None:
+        """Close the open chunk and push everything to the operating system."""
+        writer = self._require()
+        try:
+            writer.flush()
+            if self.fsync and self.path.is_file():
+                os.fsync(self._file.fileno())  # type: ignore[union-attr]
+            self.bytes_written = self._file.tell()  # type: ignore[union-attr]
+        except OSError as err:
+            self._abort()
+            raise RecordingError(self._os_message(err)) from err
+        self._next_flush = time.monotonic() + self.flush_interval
+
+    def maybe_flush(self) -> bool:
+        """Flush if ``flush_interval`` has passed since the last flush."""
+        if time.monotonic() >= self._next_flush:
+            self.flush()
+            return True
+        return False
+
+
+def write_session(
+    path: str | Path,
+    streams: Mapping[str, Stream] | Sequence[Stream],
+    *,
+    metadata: Mapping[str, Mapping[str, Any]] | None = None,
+    hand_model: HandModel | None = None,
+    **options: Any,
+) -> Path:
+    """Write streams you already have to a session file, in time order.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.mcap`` file to create.
+    streams : mapping of str to Stream, or sequence of Stream
+        The streams; a mapping's keys are the device names.
+    metadata : mapping of str to mapping, optional
+        Extra MCAP metadata records, by name.
+    hand_model : HandModel, optional
+        Stored in the file and used for the skeleton view.
+    **options
+        Passed to :class:`SessionWriter` (``overwrite``, ``foxglove``...).
+
+    Returns
+    -------
+    path : Path
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> from handtool.recording import read_session
+    >>> s = Stream(name="hx711", host_ns=[0, 100], counter=[1, 2],
+    ...            fields={"counts": np.array([5, 6], np.int32)})
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     p = write_session(pathlib.Path(d) / "s.mcap", [s])
+    ...     rec = read_session(p)
+    ...     rec.streams["hx711"]["counts"].tolist(), rec.report.complete
+    ([5, 6], True)
+    """
+    items = (
+        list(streams.items())
+        if isinstance(streams, Mapping)
+        else [(None, s) for s in streams]
+    )
+    writer = SessionWriter(path, hand_model=hand_model, **options).open()
+    try:
+        from ._recorder import session_metadata
+
+        for name, data in session_metadata(hand_model=writer.hand_model).items():
+            writer.write_metadata(name, data)
+        writer.write_attachment(
+            "hand_model.json", to_json_text(writer.hand_model.to_dict())
+        )
+        for name, data in (metadata or {}).items():
+            writer.write_metadata(name, data)
+        order = []
+        for k, (_, s) in enumerate(items):
+            order.append(
+                np.stack([s.host_ns, np.full(len(s), k), np.arange(len(s))], axis=1)
+            )
+        if order:
+            allrows = np.concatenate(order)
+            allrows = allrows[np.lexsort((allrows[:, 2], allrows[:, 0]))]
+            for _, k, i in allrows:
+                device, s = items[int(k)]
+                fields = {f: v[i] for f, v in s.fields.items()}
+                writer.write_sample(
+                    s.name,
+                    int(s.host_ns[i]),
+                    int(s.counter[i]),
+                    fields,
+                    device=device,
+                    units=s.units,
+                )
+    finally:
+        writer.close()
+    return writer.path
