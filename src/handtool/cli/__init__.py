@@ -1,0 +1,75 @@
+"""The ``handtool`` command.
+
+Each sub-command lives in its own private module that exposes
+``register(subparsers)``; :func:`main` wires them up, turns handtool's errors
+into one readable paragraph (a traceback only with ``--debug``) and returns
+the exit status.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import textwrap
+from collections.abc import Sequence
+
+from .. import __version__
+from ..exceptions import HandtoolError
+
+__all__ = ["build_parser", "main"]
+
+_COMMAND_MODULES = ("_demo",)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every sub-command registered.
+
+    Examples
+    --------
+    >>> parser = build_parser()
+    >>> parser.parse_args(["demo", "--sessions", "4"]).sessions
+    4
+    """
+    parser = argparse.ArgumentParser(
+        prog="handtool",
+        description="Learn how a surgeon's hand moves a surgical instrument, and drive it from a glove.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="Run 'handtool <command> --help' for a command's options and an example.",
+    )
+    parser.add_argument(
+        "--version", action="version", version=f"handtool {__version__}"
+    )
+    parser.add_argument(
+        "--debug", action="store_true", help="show full tracebacks on errors"
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="<command>")
+    import importlib
+
+    for name in _COMMAND_MODULES:
+        importlib.import_module(f"{__name__}.{name}").register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``handtool`` command; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except (HandtoolError, OSError, ValueError) as err:
+        if args.debug:
+            raise
+        message = " ".join(str(err).split()) if "\n" not in str(err) else str(err)
+        print(
+            textwrap.fill(f"handtool {args.command}: {type(err).__name__}: ", width=100)
+            + message,
+            file=sys.stderr,
+        )
+        print("(run with --debug for the full traceback)", file=sys.stderr)
+        return 1
