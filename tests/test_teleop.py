@@ -1,0 +1,220 @@
+"""Teleoperation: safety rules, sinks, and the loop's behaviour on bad input."""
+
+from __future__ import annotations
+
+import io
+import json
+import socket
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from handtool.teleop import (
+    CommandSink,
+    MCAPSink,
+    SafetyLimits,
+    StreamSink,
+    Teleoperator,
+    ToolCommand,
+    UDPSink,
+)
+
+
+class Collect(CommandSink):
+    def __init__(self):
+        self.commands: list[ToolCommand] = []
+
+    def send(self, command):
+        self.commands.append(command)
+
+
+class Constant:
+    """A stepper that predicts a fixed command (the model is not under test here)."""
+
+    def __init__(self, value):
+        self.value = np.asarray(value, dtype=float)
+
+    def step(self, row):
+        assert row.shape == (48,)
+        return self.value
+
+
+def frame(counter, *, valid=True, age_s=0.0, t_ns=None):
+    v = np.ones(12, bool)
+    if not valid:
+        v[3] = False
+    host = (t_ns if t_ns is not None else time.monotonic_ns()) - int(age_s * 1e9)
+    return SimpleNamespace(
+        host_ns=host,
+        counter=counter,
+        quaternions=np.tile([1.0, 0, 0, 0], (12, 1)),
+        valid=v,
+    )
+
+
+def test_limits_clamp_and_rate_limit_the_short_way_round():
+    limits = SafetyLimits(max_rate=(100.0, 100.0, 100.0, 50.0))
+    out, flags = limits.apply(
+        np.array([-175.0, 0.0, 0.0, 10.0]), np.array([175.0, 0.0, 0.0, 10.0]), 0.02
+    )
+    # -175 is 10 deg from 175 across the wrap; 2 deg allowed in 20 ms
+    np.testing.assert_allclose(out, [177.0, 0.0, 0.0, 10.0])
+    assert flags == ("rate_limited",)
+    out, flags = limits.apply(np.array([0.0, 95.0, 0.0, -3.0]), None, 0.02)
+    np.testing.assert_allclose(out, [0.0, 90.0, 0.0, 0.0])
+    assert flags == ("clamped",)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"low": (0, 0, 0)}, "4 finite numbers"),
+        ({"low": (0, 0, 0, 40.0)}, "must not exceed"),
+        ({"max_rate": (1, 1, 1, 0)}, "positive"),
+        ({"stale_after_s": 0}, "stale_after_s"),
+    ],
+)
+def test_limits_reject_nonsense(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        SafetyLimits(**kwargs)
+
+
+def test_sensor_loss_and_stale_frames_hold_the_last_command():
+    sink = Collect()
+    op = Teleoperator(None, Constant([1.0, 2.0, 3.0, 4.0]), sink)
+    assert op.process(frame(0, valid=False)) is None  # nothing to hold yet
+    good = op.process(frame(1))
+    held = op.process(frame(2, valid=False))
+    stale = op.process(frame(3, age_s=1.0))
+    quiet = op.tick()
+    assert not good.held
+    for cmd, reason in ((held, "sensor_loss"), (stale, "stale"), (quiet, "stale")):
+        assert cmd.held
+        assert cmd.flags == (reason,)
+        assert (cmd.roll, cmd.pitch, cmd.yaw, cmd.jaw) == (1.0, 2.0, 3.0, 4.0)
+    assert op.stats.flags == {"sensor_loss": 2, "stale": 2}
+    assert op.stats.held == 3
+    assert op.stats.commands == 4
+
+
+def test_non_finite_prediction_is_never_sent():
+    sink = Collect()
+    op = Teleoperator(None, Constant([0.0, 0.0, 0.0, 5.0]), sink)
+    op.process(frame(0))
+    op.stepper = Constant([np.nan, 0.0, 0.0, 5.0])
+    cmd = op.process(frame(1))
+    assert cmd.held
+    assert cmd.flags == ("non_finite",)
+    assert np.isfinite([cmd.roll, cmd.jaw]).all()
+
+
+def test_engage_signal_gates_motion_and_rate_limit_smooths_the_start():
+    engaged = {"on": False}
+    sink = Collect()
+    limits = SafetyLimits(max_rate=(100.0, 100.0, 100.0, 100.0))
+    op = Teleoperator(
+        None,
+        Constant([50.0, 0.0, 0.0, 20.0]),
+        sink,
+        limits=limits,
+        engage=lambda: engaged["on"],
+    )
+    t0 = time.monotonic_ns()
+    assert op.process(frame(0, t_ns=t0)) is None
+    engaged["on"] = True
+    first = op.process(frame(1, t_ns=t0))
+    second = op.process(frame(2, t_ns=t0 + 20_000_000))
+    assert op.stats.disengaged == 1
+    assert (first.roll, first.jaw) == (
+        50.0,
+        20.0,
+    )  # no previous command to limit against
+    assert second.roll == 50.0
+    assert not second.flags
+
+
+def test_udp_sink_delivers_json_datagrams_and_counts_refusals():
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    sink = UDPSink(port=rx.getsockname()[1])
+    op = Teleoperator(None, Constant([1.0, -2.0, 3.0, 4.0]), sink)
+    op.process(frame(42))
+    msg = json.loads(rx.recv(4096))
+    assert msg["frame_counter"] == 42
+    assert msg["pitch"] == -2.0
+    assert msg["engaged"]
+    assert not msg["held"]
+    rx.close()
+    for _ in range(3):  # loopback reports the closed port on a later send
+        op.process(frame(43))
+    assert sink.refused >= 1
+    sink.close()
+
+
+def test_stream_and_mcap_sinks(tmp_path):
+    buf = io.StringIO()
+    cmd = ToolCommand(
+        seq=1,
+        frame_counter=2,
+        frame_host_ns=3,
+        sent_ns=4,
+        roll=1,
+        pitch=2,
+        yaw=3,
+        jaw=4,
+        flags=("clamped",),
+    )
+    StreamSink(buf).send(cmd)
+    assert json.loads(buf.getvalue())["flags"] == ["clamped"]
+    path = tmp_path / "teleop.mcap"
+    with MCAPSink(path) as sink:
+        sink.send(cmd)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        ((schema, channel, message),) = list(reader.iter_messages())
+    assert channel.topic == "/teleop/command"
+    assert schema.encoding == "jsonschema"
+    assert json.loads(message.data)["yaw"] == 3
+
+
+def test_unwritable_mcap_path_is_a_clear_error(tmp_path):
+    from handtool.exceptions import RecordingError
+
+    with pytest.raises(RecordingError, match="cannot write"):
+        MCAPSink(tmp_path / "missing-dir" / "x.mcap")
+
+
+def test_session_log_and_status_line(tmp_path):
+    class Frames:
+        """Yields a few frames, then nothing (the glove went quiet)."""
+
+        stats = SimpleNamespace(dropped=0)
+
+        def __init__(self):
+            self.n = 0
+
+        def read(self, timeout):
+            self.n += 1
+            if self.n <= 5:
+                return frame(self.n)
+            time.sleep(timeout)
+            return None
+
+    log = tmp_path / "session.json"
+    op = Teleoperator(
+        Frames(),
+        Constant([0.0, 0.0, 0.0, 1.0]),
+        Collect(),
+        log_path=log,
+        limits=SafetyLimits(stale_after_s=0.01),
+    )
+    stats = op.run(max_frames=5)
+    summary = json.loads(log.read_text())
+    assert summary["frames"] == 5
+    assert summary["commands"] == 5
+    assert summary["latency_p99_us"] >= summary["latency_p50_us"] > 0
+    assert "Hz" in stats.status_line()
