@@ -18,7 +18,19 @@ from sklearn.utils.estimator_checks import parametrize_with_checks
 import handtool
 
 # Settings that keep the checks fast; they do not change what is checked.
-FAST_PARAMS: dict[str, dict] = {}
+FAST_PARAMS: dict[str, dict] = {
+    # Few epochs at a higher learning rate: enough for check_regressors_train's
+    # r2 > 0.5 on its 200 rows; the checks fit these nets a hundred times.
+    "DFNNRegressor": {"max_epochs": 20, "lr": 1e-2, "n_units": 16},
+    # sklearn's check data have 1-20 rows: one sequence must fit in them.
+    "LSTMRegressor": {
+        "max_epochs": 10,
+        "lr": 1e-2,
+        "n_units": 8,
+        "sequence_length": 4,
+        "burn_in": 1,
+    },
+}
 
 # sklearn's checks feed random data of 1-20 columns. The quaternion
 # transformers take blocks of 4 columns that are unit quaternions (JointAngles:
@@ -67,6 +79,14 @@ _QUATERNION_DATA_CHECKS = (
 EXPECTED_FAILURES: dict[str, dict[str, str]] = {
     "JointAngles": dict.fromkeys(_QUATERNION_DATA_CHECKS, _QUATERNION_INPUT),
     "QuaternionToEuler": dict.fromkeys(_QUATERNION_DATA_CHECKS, _QUATERNION_INPUT),
+    # A causal, stateful sequence model: the prediction for a row depends on the
+    # rows before it in its session, so predicting rows in another order, or a
+    # subset of them, legitimately changes the predictions.
+    "LSTMRegressor": dict.fromkeys(
+        ("check_methods_sample_order_invariance", "check_methods_subset_invariance"),
+        "LSTMRegressor is causal and stateful: a row's prediction depends on the "
+        "rows before it in its session, so reordering or subsetting rows changes it",
+    ),
 }
 
 

@@ -1,0 +1,31 @@
+"""scikit-learn regressors for the hand-to-tool map: DFNN, LSTM and baselines.
+
+The torch networks are composition over skorch (DESIGN.md): plain
+hyperparameters, a skorch net built in ``fit``. Both share ``n_layers`` and
+``n_units``, so one grid ``{"n_layers": [...], "n_units": [...]}`` sweeps
+either, and both implement the stepper protocol of :mod:`handtool.streaming`.
+
+- :class:`DFNNRegressor`, :class:`LSTMRegressor`: the study's networks.
+- :func:`make_study_pipeline`: scaling, the regressor and target handling
+  (standardised, optionally sin/cos-encoded angles) as one estimator.
+- :func:`make_baseline`: the regressors a user compares against (tree, SVR,
+  linear, scikit-learn's MLP).
+- :func:`save_weights` / :func:`load_weights`: weights-only persistence
+  (``torch.load(weights_only=True)``), GPU-trained models load on a CPU.
+- :func:`export_onnx`: the DFNN, or one LSTM step, as an ONNX graph.
+"""
+
+from ._dfnn import DFNNRegressor
+from ._lstm import LSTMRegressor
+from ._persist import export_onnx, load_weights, save_weights
+from ._pipeline import make_baseline, make_study_pipeline
+
+__all__ = [
+    "DFNNRegressor",
+    "LSTMRegressor",
+    "export_onnx",
+    "load_weights",
+    "make_baseline",
+    "make_study_pipeline",
+    "save_weights",
+]

@@ -1,0 +1,227 @@
+"""DFNNRegressor: the study's deep feed-forward network as an sklearn regressor."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from sklearn.utils._param_validation import StrOptions
+from sklearn.utils.validation import check_is_fitted, validate_data
+
+from ._modules import ACTIVATIONS, MLP
+from ._steppers import MLPStepper
+from ._torch import TorchRegressorBase, one_torch_thread
+
+__all__ = ["DFNNRegressor"]
+
+
+class DFNNRegressor(TorchRegressorBase):
+    """Deep feed-forward network (``n_layers`` x ``n_units``) trained with Adam on MSE.
+
+    The study's DFNN as a scikit-learn regressor: plain hyperparameters here,
+    a :class:`skorch.NeuralNetRegressor` built in :meth:`fit` as ``net_``
+    (float32). Multi-output ``y``. :meth:`predict` runs a float64 CPU copy of
+    the trained module, so a row gives the same prediction alone or in a batch,
+    and equals the real-time stepper of :func:`handtool.streaming.make_stepper`. The study normalised inputs
+    and outputs: put a :class:`~sklearn.preprocessing.StandardScaler` in front
+    and wrap the Pipeline in a
+    :class:`~sklearn.compose.TransformedTargetRegressor`, or use
+    :func:`~handtool.estimators.make_study_pipeline`, which does both.
+
+    Parameters
+    ----------
+    n_layers : int, default=2
+        Number of hidden layers (the study's l).
+    n_units : int, default=20
+        Units per hidden layer (the study's n).
+    activation : {"relu", "tanh", "sigmoid", "identity"}, default="relu"
+        Hidden-layer activation.
+    dropout : float in [0, 1), default=0.0
+        Dropout after every hidden activation while training.
+    lr : float, default=1e-3
+        Adam learning rate (betas 0.9/0.999, the study's defaults).
+    max_epochs : int, default=200
+        Passes over the training data.
+    batch_size : int, default=32
+        Rows per mini-batch (shuffled every epoch).
+    validation : float in (0, 1) or None, default=None
+        Fraction of the rows (shuffled, seeded) held out to report a
+        validation loss each epoch; ``None`` trains on every row.
+    early_stopping : bool, default=False
+        Stop when the validation loss has not improved for ``patience``
+        epochs and restore the best weights. Needs ``validation``.
+    patience : int, default=10
+        Epochs without improvement before early stopping.
+    random_state : int, RandomState instance or None, default=None
+        Seeds weight init, batch order and the validation split; the same
+        value gives the same predictions.
+    device : str, default="cpu"
+        Torch device to train on (``"cuda"`` for a GPU). Prediction runs
+        where the model was loaded; a GPU-trained model loads on a CPU.
+    verbose : int, default=0
+        Print skorch's per-epoch table when > 0.
+
+    Attributes
+    ----------
+    net_ : skorch.NeuralNetRegressor
+        The fitted net; ``net_.module_`` is the torch module.
+    n_features_in_ : int
+        Number of input columns seen in :meth:`fit`.
+    feature_names_in_ : ndarray of str
+        Input column names, when X had them.
+    n_outputs_ : int
+        Number of targets.
+    loss_curve_ : list of float
+        Training loss per epoch.
+    validation_loss_curve_ : list of float or None
+        Validation loss per epoch (``None`` without ``validation``).
+    n_epochs_ : int
+        Epochs actually run (fewer than ``max_epochs`` after early stopping).
+
+    See Also
+    --------
+    LSTMRegressor : The recurrent peer, with the same ``n_layers``/``n_units``.
+    make_study_pipeline : Scaling, target handling and the model in one line.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from handtool.estimators import DFNNRegressor
+    >>> rng = np.random.default_rng(0)
+    >>> X = rng.normal(size=(200, 3))
+    >>> y = np.c_[X[:, 0] - X[:, 1], X[:, 2] ** 2]
+    >>> model = DFNNRegressor(n_layers=2, n_units=16, lr=1e-2, max_epochs=30,
+    ...                       random_state=0)
+    >>> model.fit(X, y).predict(X[:2]).shape
+    (2, 2)
+    >>> bool(model.score(X, y) > 0.8)
+    True
+    """
+
+    _parameter_constraints: dict = {
+        **TorchRegressorBase._parameter_constraints,
+        "activation": [StrOptions(set(ACTIVATIONS))],
+    }
+
+    def __init__(
+        self,
+        *,
+        n_layers=2,
+        n_units=20,
+        activation="relu",
+        dropout=0.0,
+        lr=1e-3,
+        max_epochs=200,
+        batch_size=32,
+        validation=None,
+        early_stopping=False,
+        patience=10,
+        random_state=None,
+        device="cpu",
+        verbose=0,
+    ):
+        self.n_layers = n_layers
+        self.n_units = n_units
+        self.activation = activation
+        self.dropout = dropout
+        self.lr = lr
+        self.max_epochs = max_epochs
+        self.batch_size = batch_size
+        self.validation = validation
+        self.early_stopping = early_stopping
+        self.patience = patience
+        self.random_state = random_state
+        self.device = device
+        self.verbose = verbose
+
+    def fit(self, X, y):
+        """Train the network.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Inputs, e.g. the 15 joint angles in degrees (scaled in a Pipeline).
+        y : array-like of shape (n_samples,) or (n_samples, n_outputs)
+            Targets, e.g. roll, pitch, yaw, jaw in degrees.
+
+        Returns
+        -------
+        self : DFNNRegressor
+            The fitted estimator.
+        """
+        self._clear_fitted()
+        try:
+            return self._fit(X, y)
+        except BaseException:
+            self._clear_fitted()
+            raise
+
+    def _fit(self, X, y):
+        self._check_params()
+        X, y = validate_data(
+            self, X, y, multi_output=True, y_numeric=True, dtype=np.float64
+        )
+        y_1d = y.ndim == 1
+        X32 = np.array(X, dtype=np.float32, order="C")
+        y32 = np.array(y.reshape(len(y), -1), dtype=np.float32, order="C")
+        device = self._torch_device()
+        seed = self._seed()
+        train, valid = self._split(len(X32), seed)
+        if valid is None:
+            fit_data, valid_data = (X32, y32), None
+        else:
+            fit_data, valid_data = (X32[train], y32[train]), (X32[valid], y32[valid])
+        module, module_kwargs, criterion = self._module_spec(X32.shape[1], y32.shape[1])
+        with self._seeded(seed, device):
+            net = self._make_net(
+                module,
+                module_kwargs,
+                criterion,
+                seed=seed,
+                device=device,
+                valid=valid_data,
+            )
+            net.fit(*fit_data)
+        self._finish_net(net)
+        self.n_outputs_ = y32.shape[1]
+        self._y_1d_ = y_1d
+        self.net_ = net
+        return self
+
+    def _module_spec(self, n_in, n_out):
+        kwargs = {
+            "n_in": n_in,
+            "n_out": n_out,
+            "n_layers": self.n_layers,
+            "n_units": self.n_units,
+            "activation": self.activation,
+            "dropout": self.dropout,
+        }
+        return MLP, kwargs, torch.nn.MSELoss
+
+    def predict(self, X):
+        """Predict the targets.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+
+        Returns
+        -------
+        y_pred : ndarray of float64, shape (n_samples,) or (n_samples, n_outputs)
+            1-D when the model was fitted on a 1-D ``y``.
+        """
+        check_is_fitted(self)
+        X = validate_data(self, X, reset=False, dtype=np.float64)
+        with one_torch_thread(), torch.no_grad():
+            out = self._predict_module_(torch.tensor(X)).numpy()
+        return out.ravel() if self._y_1d_ else out
+
+    def _make_stepper(self):
+        """A one-row numpy forward pass of the fitted net (see handtool.streaming)."""
+        check_is_fitted(self)
+        linears = self._predict_module_.linears()
+        return MLPStepper(
+            [lin.weight.numpy() for lin in linears],
+            [lin.bias.numpy() for lin in linears],
+            self.activation,
+        )

@@ -1,0 +1,298 @@
+"""LSTMRegressor: a causal, stateful LSTM over time-ordered rows."""
+
+from __future__ import annotations
+
+from numbers import Integral
+
+import numpy as np
+import torch
+from sklearn.utils._param_validation import Interval
+from sklearn.utils.validation import check_is_fitted, validate_data
+
+from ._modules import LSTMNet, MaskedMSELoss
+from ._sequences import session_indices, training_windows
+from ._steppers import LSTMStepper
+from ._torch import TorchRegressorBase, one_torch_thread
+
+__all__ = ["LSTMRegressor"]
+
+
+class LSTMRegressor(TorchRegressorBase):
+    """Causal, stateful LSTM regressor for time-ordered rows, one session at a time.
+
+    ``X`` is 2-D, rows in time order; ``groups`` (session ids) say where one
+    recording ends and the next begins, so no sequence crosses a session
+    boundary. The prediction for row t uses rows <= t of its session only,
+    with the state at zero at the session's first row. :meth:`predict` on a
+    session equals feeding that session one row at a time to the stepper of
+    :func:`handtool.streaming.make_stepper`, at a constant cost per step.
+
+    Training: each session is cut into windows of ``sequence_length`` rows.
+    The first window starts at the session's start from a zero state, as in
+    prediction, and scores every row; each later window starts ``burn_in``
+    rows before the first row it scores, so the state is warmed up on real
+    data before the loss counts (truncated back-propagation through time with
+    a burn-in). Every row is scored exactly once per epoch; windows are
+    shuffled. The model therefore learns to rely on about ``sequence_length``
+    rows of history, which is what it can use at prediction.
+
+    Parameters
+    ----------
+    n_layers : int, default=2
+        Stacked LSTM layers (the study's l).
+    n_units : int, default=20
+        Hidden units per layer (the study's n).
+    sequence_length : int, default=64
+        Rows per training window (the truncation length); every session
+        needs at least this many rows at fit.
+    burn_in : int, default=16
+        Leading rows of a window (other than a session's first) that only
+        warm the state up; must be less than ``sequence_length``.
+    dropout : float in [0, 1), default=0.0
+        Dropout between stacked layers while training.
+    lr : float, default=1e-3
+        Adam learning rate (betas 0.9/0.999).
+    max_epochs : int, default=200
+        Passes over the training windows.
+    batch_size : int, default=16
+        Windows per mini-batch.
+    validation : float in (0, 1) or None, default=None
+        Fraction of the windows (shuffled, seeded) held out to report a
+        validation loss each epoch.
+    early_stopping : bool, default=False
+        Stop when the validation loss has not improved for ``patience``
+        epochs and restore the best weights. Needs ``validation``.
+    patience : int, default=10
+        Epochs without improvement before early stopping.
+    random_state : int, RandomState instance or None, default=None
+        Seeds init, window order and the validation split.
+    device : str, default="cpu"
+        Torch device to train on (``"cuda"`` for a GPU).
+    verbose : int, default=0
+        Print skorch's per-epoch table when > 0.
+
+    Attributes
+    ----------
+    net_ : skorch.NeuralNetRegressor
+        The fitted net; ``net_.module_`` is the torch module.
+    n_features_in_ : int
+    feature_names_in_ : ndarray of str
+        Input column names, when X had them.
+    n_outputs_ : int
+    n_sessions_ : int
+        Sessions seen in :meth:`fit`.
+    loss_curve_ : list of float
+    validation_loss_curve_ : list of float or None
+    n_epochs_ : int
+
+    Notes
+    -----
+    With metadata routing enabled (``sklearn.set_config(enable_metadata_routing=True)``),
+    ``set_fit_request(groups=True)`` makes a Pipeline or ``GridSearchCV`` with
+    ``GroupKFold`` pass the session ids to :meth:`fit`, and
+    ``set_predict_request(groups=True)`` passes them to :meth:`predict`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from handtool.estimators import LSTMRegressor
+    >>> rng = np.random.default_rng(0)
+    >>> X = rng.normal(size=(300, 2))
+    >>> groups = np.repeat([0, 1, 2], 100)
+    >>> y = X[:, 0] + np.r_[0, X[:-1, 1]]  # depends on this row and the last
+    >>> model = LSTMRegressor(n_units=8, sequence_length=20, burn_in=5,
+    ...                       max_epochs=5, random_state=0)
+    >>> model.fit(X, y, groups=groups).predict(X, groups=groups).shape
+    (300,)
+    """
+
+    _parameter_constraints: dict = {
+        **TorchRegressorBase._parameter_constraints,
+        "sequence_length": [Interval(Integral, 1, None, closed="left")],
+        "burn_in": [Interval(Integral, 0, None, closed="left")],
+    }
+
+    def __init__(
+        self,
+        *,
+        n_layers=2,
+        n_units=20,
+        sequence_length=64,
+        burn_in=16,
+        dropout=0.0,
+        lr=1e-3,
+        max_epochs=200,
+        batch_size=16,
+        validation=None,
+        early_stopping=False,
+        patience=10,
+        random_state=None,
+        device="cpu",
+        verbose=0,
+    ):
+        self.n_layers = n_layers
+        self.n_units = n_units
+        self.sequence_length = sequence_length
+        self.burn_in = burn_in
+        self.dropout = dropout
+        self.lr = lr
+        self.max_epochs = max_epochs
+        self.batch_size = batch_size
+        self.validation = validation
+        self.early_stopping = early_stopping
+        self.patience = patience
+        self.random_state = random_state
+        self.device = device
+        self.verbose = verbose
+
+    def fit(self, X, y, groups=None):
+        """Train on time-ordered rows, one sequence per session.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Rows in time order within each session.
+        y : array-like of shape (n_samples,) or (n_samples, n_outputs)
+            Targets of each row.
+        groups : array-like of shape (n_samples,), default=None
+            Session id of each row; ``None`` treats X as one session.
+
+        Returns
+        -------
+        self : LSTMRegressor
+            The fitted estimator.
+        """
+        self._clear_fitted()
+        try:
+            return self._fit(X, y, groups)
+        except BaseException:
+            self._clear_fitted()
+            raise
+
+    def _fit(self, X, y, groups):
+        self._check_params()
+        name = type(self).__name__
+        if self.burn_in >= self.sequence_length:
+            raise ValueError(
+                f"burn_in={self.burn_in!r} must be less than "
+                f"sequence_length={self.sequence_length!r}, or no row of a window "
+                "is scored; lower burn_in."
+            )
+        X, y = validate_data(
+            self, X, y, multi_output=True, y_numeric=True, dtype=np.float64
+        )
+        sessions = session_indices(groups, len(X), owner=name)
+        for rows in sessions:
+            if len(rows) < self.sequence_length:
+                which = (
+                    "X"
+                    if groups is None
+                    else f"session {np.asarray(groups)[rows[0]]!r}"
+                )
+                raise ValueError(
+                    f"{name}: {which} has {len(rows)} sample(s), fewer than one "
+                    f"sequence (sequence_length={self.sequence_length!r}); lower "
+                    "sequence_length or drop sessions that short."
+                )
+        y_1d = y.ndim == 1
+        y2 = y.reshape(len(y), -1)
+        Xw, yw = training_windows(
+            X.astype(np.float32),
+            y2.astype(np.float32),
+            sessions,
+            self.sequence_length,
+            self.burn_in,
+        )
+        device = self._torch_device()
+        seed = self._seed()
+        train, valid = self._split(len(Xw), seed)
+        if valid is None:
+            fit_data, valid_data = (Xw, yw), None
+        else:
+            fit_data, valid_data = (Xw[train], yw[train]), (Xw[valid], yw[valid])
+        module, module_kwargs, criterion = self._module_spec(X.shape[1], y2.shape[1])
+        with self._seeded(seed, device):
+            net = self._make_net(
+                module,
+                module_kwargs,
+                criterion,
+                seed=seed,
+                device=device,
+                valid=valid_data,
+            )
+            net.fit(*fit_data)
+        self._finish_net(net)
+        self.n_outputs_ = y2.shape[1]
+        self.n_sessions_ = len(sessions)
+        self._y_1d_ = y_1d
+        self.net_ = net
+        return self
+
+    def _module_spec(self, n_in, n_out):
+        kwargs = {
+            "n_in": n_in,
+            "n_out": n_out,
+            "n_layers": self.n_layers,
+            "n_units": self.n_units,
+            "dropout": self.dropout,
+        }
+        return LSTMNet, kwargs, MaskedMSELoss
+
+    def predict(self, X, groups=None):
+        """Predict every row, statefully from the start of its session.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Rows in time order within each session.
+        groups : array-like of shape (n_samples,), default=None
+            Session id of each row (the state is reset at each session's
+            first row); ``None`` treats X as one session.
+
+        Returns
+        -------
+        y_pred : ndarray of float64, shape (n_samples,) or (n_samples, n_outputs)
+        """
+        check_is_fitted(self)
+        X = validate_data(self, X, reset=False, dtype=np.float64)
+        sessions = session_indices(groups, len(X), owner=type(self).__name__)
+        out = np.empty((len(X), self.n_outputs_))
+        module = self._predict_module_
+        with one_torch_thread(), torch.no_grad():
+            for rows in sessions:
+                seq = torch.tensor(X[rows])[None]
+                out[rows] = module(seq)[0].numpy()
+        return out.ravel() if self._y_1d_ else out
+
+    def score(self, X, y, sample_weight=None, groups=None):
+        """R² of :meth:`predict` (with ``groups``) against ``y``.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+        y : array-like of shape (n_samples,) or (n_samples, n_outputs)
+        sample_weight : array-like of shape (n_samples,), default=None
+        groups : array-like of shape (n_samples,), default=None
+            Session ids, as in :meth:`predict`.
+
+        Returns
+        -------
+        score : float
+        """
+        from sklearn.metrics import r2_score
+
+        return r2_score(y, self.predict(X, groups=groups), sample_weight=sample_weight)
+
+    def _make_stepper(self):
+        """A stateful one-row numpy LSTM step (see handtool.streaming)."""
+        check_is_fitted(self)
+        lstm = self._predict_module_.lstm
+        layers = [
+            tuple(
+                getattr(lstm, f"{name}_l{k}").numpy()
+                for name in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")
+            )
+            for k in range(lstm.num_layers)
+        ]
+        head = self._predict_module_.head
+        return LSTMStepper(layers, head.weight.numpy(), head.bias.numpy())

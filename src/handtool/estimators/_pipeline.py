@@ -1,0 +1,229 @@
+"""The study's model in one line, and the baselines a user compares against."""
+
+from __future__ import annotations
+
+from numbers import Integral
+
+import sklearn
+from sklearn.base import BaseEstimator, clone
+from sklearn.compose import TransformedTargetRegressor
+from sklearn.decomposition import PCA
+from sklearn.linear_model import LinearRegression
+from sklearn.multioutput import MultiOutputRegressor
+from sklearn.neural_network import MLPRegressor
+from sklearn.pipeline import Pipeline
+from sklearn.preprocessing import StandardScaler
+from sklearn.svm import SVR
+from sklearn.tree import DecisionTreeRegressor
+
+from ._dfnn import DFNNRegressor
+from ._lstm import LSTMRegressor
+
+__all__ = ["ESTIMATORS", "make_baseline", "make_study_pipeline"]
+
+#: Names :func:`make_study_pipeline` and :func:`make_baseline` accept.
+ESTIMATORS = ("dfnn", "linear", "lstm", "mlp", "svr", "tree")
+
+
+def make_baseline(name, *, random_state=None, **params):
+    """A bare regressor by name: the study's networks or a baseline.
+
+    Parameters
+    ----------
+    name : {"dfnn", "lstm", "tree", "svr", "linear", "mlp"}
+        - ``"dfnn"`` / ``"lstm"``: :class:`DFNNRegressor` / :class:`LSTMRegressor`;
+        - ``"tree"``: :class:`~sklearn.tree.DecisionTreeRegressor` (multi-output
+          natively; the study's importance model);
+        - ``"svr"``: :class:`~sklearn.svm.SVR` (RBF), one per output through
+          :class:`~sklearn.multioutput.MultiOutputRegressor`;
+        - ``"linear"``: :class:`~sklearn.linear_model.LinearRegression`;
+        - ``"mlp"``: scikit-learn's :class:`~sklearn.neural_network.MLPRegressor`
+          of the study's size (2 x 20, Adam, lr 1e-3, batch 32, 200 epochs),
+          the peer of ``"dfnn"``.
+    random_state : int, RandomState instance or None, default=None
+        Passed to estimators that take one.
+    **params
+        Constructor parameters of the chosen estimator (for ``"svr"``, of the
+        inner SVR).
+
+    Returns
+    -------
+    estimator : regressor
+        Unfitted.
+
+    Examples
+    --------
+    >>> from handtool.estimators import make_baseline
+    >>> make_baseline("svr", C=10.0)
+    MultiOutputRegressor(estimator=SVR(C=10.0))
+    >>> make_baseline("tree", max_depth=8, random_state=0)
+    DecisionTreeRegressor(max_depth=8, random_state=0)
+    """
+    if name == "dfnn":
+        return DFNNRegressor(random_state=random_state, **params)
+    if name == "lstm":
+        return LSTMRegressor(random_state=random_state, **params)
+    if name == "tree":
+        return DecisionTreeRegressor(random_state=random_state, **params)
+    if name == "svr":
+        return MultiOutputRegressor(SVR(**params))
+    if name == "linear":
+        return LinearRegression(**params)
+    if name == "mlp":
+        defaults = {
+            "hidden_layer_sizes": (20, 20),
+            "learning_rate_init": 1e-3,
+            "batch_size": 32,
+            "max_iter": 200,
+        }
+        return MLPRegressor(random_state=random_state, **{**defaults, **params})
+    raise ValueError(
+        f"name={name!r} is not a known estimator; use one of {list(ESTIMATORS)!r} "
+        "or pass an estimator instance to make_study_pipeline."
+    )
+
+
+def _routing_enabled() -> bool:
+    return bool(sklearn.get_config().get("enable_metadata_routing", False))
+
+
+def make_study_pipeline(
+    estimator="dfnn",
+    *,
+    joint_angles=False,
+    select=None,
+    pca=None,
+    scale=True,
+    scale_targets=True,
+    encode_angles=None,
+    random_state=None,
+    **params,
+):
+    """The study's model as one estimator: scaling, the regressor, target handling.
+
+    Builds ``TransformedTargetRegressor(Pipeline([...steps, ("model", est)]),
+    transformer=...)``: the inputs are optionally turned into joint angles,
+    standardised, reduced, and fed to the regressor, which learns
+    standardised (optionally sin/cos-encoded) targets; predictions come back
+    in the targets' own units (degrees). Grid keys for the regressor are
+    ``"regressor__model__<param>"``, e.g. ``"regressor__model__n_layers"``.
+
+    Parameters
+    ----------
+    estimator : str or regressor, default="dfnn"
+        A name for :func:`make_baseline` (``"dfnn"``, ``"lstm"``, ``"tree"``,
+        ``"svr"``, ``"linear"``, ``"mlp"``) or an unfitted regressor (cloned).
+    joint_angles : bool or JointAngles, default=False
+        Put :class:`handtool.preprocessing.JointAngles` first, so X is the
+        48 raw quaternion columns (w, x, y, z per IMU, scalar first).
+    select : int, selector or None, default=None
+        Keep the ``select`` most important features
+        (:class:`handtool.preprocessing.JointImportanceSelector`), or any
+        sklearn selector given as an instance.
+    pca : int or None, default=None
+        Reduce to this many principal components (:class:`~sklearn.decomposition.PCA`).
+    scale : bool, default=True
+        Standardise the inputs (:class:`~sklearn.preprocessing.StandardScaler`).
+    scale_targets : bool, default=True
+        Standardise the targets for the regressor (as the study did).
+    encode_angles : sequence of int or None, default=None
+        Target columns to learn as (sin, cos) with
+        :class:`handtool.preprocessing.AngleEncoder`, so a prediction can
+        cross the +-180 deg wrap; e.g. ``[2]`` for yaw of
+        (roll, pitch, yaw, jaw). Predictions are decoded to [-180, 180).
+    random_state : int, RandomState instance or None, default=None
+        Passed to the regressor (and the selector) when they take one.
+    **params
+        Constructor parameters of the regressor when ``estimator`` is a name.
+
+    Returns
+    -------
+    model : TransformedTargetRegressor
+        Unfitted.
+
+    Notes
+    -----
+    For ``"lstm"``, pass session ids at fit and predict. With metadata
+    routing enabled (``sklearn.set_config(enable_metadata_routing=True)``)
+    before this call, the LSTM requests ``groups`` for fit and predict, so
+    ``model.fit(X, y, groups=g)``, ``model.predict(X, groups=g)`` and
+    ``GridSearchCV(model, ..., cv=GroupKFold()).fit(X, y, groups=g)`` pass
+    them through. Without routing, use ``model.fit(X, y, model__groups=g)``
+    and ``model.predict(X, groups=g)``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from handtool.estimators import make_study_pipeline
+    >>> rng = np.random.default_rng(0)
+    >>> X = rng.normal(size=(300, 15))
+    >>> y = np.c_[20 * X[:, 0], 5 * X[:, 1], 90 * np.tanh(X[:, 2]), 15 + 5 * np.tanh(X[:, 3])]
+    >>> model = make_study_pipeline("dfnn", max_epochs=20, random_state=0)
+    >>> model.fit(X, y).predict(X[:1]).shape
+    (1, 4)
+    >>> [name for name, _ in model.regressor.steps]
+    ['scale', 'model']
+    """
+    if isinstance(estimator, str):
+        est = make_baseline(estimator, random_state=random_state, **params)
+    elif isinstance(estimator, BaseEstimator) and hasattr(estimator, "fit"):
+        if params:
+            raise TypeError(
+                f"parameters {sorted(params)!r} are for a named estimator; set them "
+                "on the estimator instance you passed instead."
+            )
+        est = clone(estimator)
+        if random_state is not None and "random_state" in est.get_params(deep=False):
+            est.set_params(random_state=random_state)
+    else:
+        raise TypeError(
+            f"estimator={estimator!r} is neither a name in {list(ESTIMATORS)!r} "
+            "nor an sklearn regressor."
+        )
+    if isinstance(est, LSTMRegressor) and _routing_enabled():
+        est.set_fit_request(groups=True).set_predict_request(groups=True)
+
+    steps = []
+    if joint_angles is not False and joint_angles is not None:
+        from ..preprocessing import JointAngles
+
+        steps.append(
+            (
+                "joint_angles",
+                JointAngles() if joint_angles is True else clone(joint_angles),
+            )
+        )
+    if scale:
+        steps.append(("scale", StandardScaler()))
+    if select is not None:
+        if isinstance(select, Integral) and not isinstance(select, bool):
+            from ..preprocessing import JointImportanceSelector
+
+            selector = JointImportanceSelector(k=int(select), random_state=random_state)
+        elif hasattr(select, "get_support"):
+            selector = clone(select)
+        else:
+            raise TypeError(
+                f"select={select!r} must be a number of features or an sklearn selector."
+            )
+        steps.append(("select", selector))
+    if pca is not None:
+        steps.append(("pca", PCA(n_components=pca, random_state=random_state)))
+    steps.append(("model", est))
+
+    target_steps = []
+    if encode_angles is not None:
+        from ..preprocessing import AngleEncoder
+
+        target_steps.append(("encode", AngleEncoder(angle_columns=list(encode_angles))))
+    if scale_targets:
+        target_steps.append(("scale", StandardScaler()))
+    if not target_steps:
+        transformer = None
+    elif len(target_steps) == 1:
+        transformer = target_steps[0][1]
+    else:
+        transformer = Pipeline(target_steps)
+    return TransformedTargetRegressor(
+        regressor=Pipeline(steps), transformer=transformer
+    )

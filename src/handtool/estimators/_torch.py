@@ -1,0 +1,325 @@
+"""What the torch estimators share: the skorch net, its data loader, seeding.
+
+The estimators are composition over skorch: plain hyperparameters on our
+class, a :class:`skorch.NeuralNetRegressor` built inside ``fit`` as ``net_``.
+This module holds the pieces that make that net fast and reproducible and
+avoid skorch's traps (DESIGN.md):
+
+- :class:`BatchIterator` replaces torch's ``DataLoader``: it holds the data
+  as two tensors, once, and slices mini-batches from a seeded permutation
+  (a ``DataLoader`` over skorch's ``Dataset`` indexes and collates row by
+  row, which costs more than the training step of a small net).
+- the validation split is ours, seeded and shuffled, passed with
+  ``predefined_split`` (skorch's default holds out the first 20 % of rows
+  unshuffled); ``validation=None`` trains on everything.
+- float32 copies of X and y are made here (skorch raises on float64); the
+  estimators return float64.
+- training and prediction run with one torch thread (two threads make
+  small nets slower) and restore the caller's setting afterwards.
+- the seed drives init (``torch.manual_seed`` inside ``fork_rng``, so the
+  caller's global torch generator is left as it was), the loader's
+  permutation, and the validation split.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+from numbers import Integral, Real
+from typing import Any
+
+import numpy as np
+import torch
+from sklearn.base import BaseEstimator, RegressorMixin
+from sklearn.utils import check_random_state
+from sklearn.utils._param_validation import Interval
+from skorch import NeuralNetRegressor
+from skorch.callbacks import Callback, EarlyStopping
+from skorch.dataset import Dataset
+from skorch.helper import predefined_split
+
+__all__ = ["BatchIterator", "TorchRegressorBase", "one_torch_thread", "predict_module"]
+
+_MAX_SEED = np.iinfo(np.int32).max
+_PREDICT_BATCH = 4096
+
+
+@contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Run the block with ``torch.set_num_threads(1)``, restoring the old value."""
+    old = torch.get_num_threads()
+    if old != 1:
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        if old != 1:
+            torch.set_num_threads(old)
+
+
+def predict_module(module: torch.nn.Module) -> torch.nn.Module:
+    """A float64 CPU copy of a trained module, in eval mode, without gradients.
+
+    Predictions run through it: float64 makes them independent of the batch
+    size (float32 GEMMs of different shapes round differently, so one row
+    alone and the same row in a batch would disagree in the 7th digit), and a
+    CPU copy pickles and loads on any machine, whatever trained the net.
+    """
+    out = copy.deepcopy(module).to(device="cpu", dtype=torch.float64).eval()
+    out.requires_grad_(False)
+    return out
+
+
+class BatchIterator:
+    """Mini-batches sliced from two tensors; skorch's ``iterator_train/valid``.
+
+    Parameters
+    ----------
+    dataset : skorch.dataset.Dataset
+        Holds ``X`` and ``y`` (``y`` may be None at prediction) as arrays or
+        tensors whose first axis runs over samples.
+    batch_size : int
+    shuffle : bool, default=False
+        Draw a fresh permutation every pass (every epoch).
+    seed : int or None, default=None
+        Seed of the permutation generator.
+    device : str, default="cpu"
+        Where the tensors live; they are moved there once, not per batch.
+    """
+
+    def __init__(
+        self,
+        dataset: Any,
+        *,
+        batch_size: int,
+        shuffle: bool = False,
+        seed: int | None = None,
+        device: str = "cpu",
+    ) -> None:
+        X, y = dataset.X, dataset.y
+        self.X = torch.as_tensor(X, device=device)
+        self.y = None if y is None else torch.as_tensor(y, device=device)
+        self.batch_size = int(batch_size)
+        self.shuffle = shuffle
+        self._generator = torch.Generator()
+        if seed is not None:
+            self._generator.manual_seed(int(seed))
+
+    def __len__(self) -> int:
+        return math.ceil(len(self.X) / self.batch_size)
+
+    def __iter__(self):
+        n, bs = len(self.X), self.batch_size
+        if self.shuffle:
+            order = torch.randperm(n, generator=self._generator).to(self.X.device)
+            for start in range(0, n, bs):
+                idx = order[start : start + bs]
+                yield self.X[idx], None if self.y is None else self.y[idx]
+        else:
+            for start in range(0, n, bs):
+                stop = start + bs
+                yield self.X[start:stop], None if self.y is None else self.y[start:stop]
+
+
+class _Net(NeuralNetRegressor):
+    """skorch's regressor, minus a per-batch ``module.train()`` walk when the mode is unchanged."""
+
+    def _set_training(self, training: bool = True) -> None:
+        if (
+            getattr(self, "module_", None) is not None
+            and self.module_.training is training
+        ):
+            return
+        super()._set_training(training)
+
+
+class _StopOnNonFinite(Callback):
+    """Raise as soon as an epoch's training loss is NaN or infinite."""
+
+    def __init__(self, owner: str, lr: float) -> None:
+        self.owner = owner
+        self.lr = lr
+
+    def on_epoch_end(self, net, **kwargs) -> None:
+        loss = net.history[-1, "train_loss"]
+        if not math.isfinite(loss):
+            raise FloatingPointError(
+                f"{self.owner} training diverged: the training loss is {loss!r} at "
+                f"epoch {len(net.history)}. Lower lr (now {self.lr!r}) or scale X "
+                "and y (StandardScaler in a Pipeline, TransformedTargetRegressor "
+                "for y)."
+            )
+
+
+def _adam_kwargs(device: torch.device) -> dict[str, Any]:
+    """The study's Adam (betas 0.9/0.999), fused where torch supports it."""
+    probe = torch.zeros(1, device=device, requires_grad=True)
+    try:
+        torch.optim.Adam([probe], fused=True)
+    except (RuntimeError, TypeError, ValueError):
+        return {}
+    return {"fused": True}
+
+
+class TorchRegressorBase(RegressorMixin, BaseEstimator):
+    """Shared machinery of DFNNRegressor and LSTMRegressor (not public)."""
+
+    _parameter_constraints: dict = {
+        "n_layers": [Interval(Integral, 1, None, closed="left")],
+        "n_units": [Interval(Integral, 1, None, closed="left")],
+        "dropout": [Interval(Real, 0, 1, closed="left")],
+        "lr": [Interval(Real, 0, None, closed="neither")],
+        "max_epochs": [Interval(Integral, 1, None, closed="left")],
+        "batch_size": [Interval(Integral, 1, None, closed="left")],
+        "validation": [Interval(Real, 0, 1, closed="neither"), None],
+        "early_stopping": ["boolean"],
+        "patience": [Interval(Integral, 1, None, closed="left")],
+        "random_state": ["random_state"],
+        "device": [str],
+        "verbose": ["verbose"],
+    }
+
+    # -- fitting helpers --------------------------------------------------------
+
+    def _clear_fitted(self) -> None:
+        """Drop every fitted attribute, so a failed fit leaves nothing half-fitted."""
+        for key in [
+            k for k in vars(self) if k.endswith("_") and not k.startswith("__")
+        ]:
+            delattr(self, key)
+
+    def _check_params(self) -> None:
+        self._validate_params()
+        if self.early_stopping and self.validation is None:
+            raise ValueError(
+                f"early_stopping=True needs a validation set to watch, but "
+                f"validation={self.validation!r}; pass e.g. validation=0.1."
+            )
+
+    def _torch_device(self) -> torch.device:
+        try:
+            device = torch.device(self.device)
+        except (RuntimeError, TypeError) as err:
+            raise ValueError(
+                f"device={self.device!r} is not a torch device; use 'cpu', 'cuda' "
+                "or 'cuda:<index>'."
+            ) from err
+        if device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(
+                f"device={self.device!r} but torch has no CUDA device here; use "
+                "device='cpu' (a model trained on a GPU still loads on a CPU)."
+            )
+        if device.type == "mps" and not torch.backends.mps.is_available():
+            raise ValueError(
+                f"device={self.device!r} but MPS is not available; use 'cpu'."
+            )
+        return device
+
+    def _seed(self) -> int:
+        return int(check_random_state(self.random_state).randint(_MAX_SEED))
+
+    @contextmanager
+    def _seeded(self, seed: int, device: torch.device) -> Iterator[None]:
+        """Seed torch inside ``fork_rng`` (the caller's generators are restored)."""
+        kwargs: dict[str, Any] = {"devices": []}
+        if device.type == "cuda":
+            index = (
+                device.index
+                if device.index is not None
+                else torch.cuda.current_device()
+            )
+            kwargs = {"devices": [index], "device_type": "cuda"}
+        with torch.random.fork_rng(**kwargs), one_torch_thread():
+            torch.manual_seed(seed)
+            yield
+
+    def _split(self, n: int, seed: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """Shuffled train / validation indices (``validation`` of them held out)."""
+        order = np.random.RandomState(seed).permutation(n)
+        if self.validation is None:
+            return np.sort(order), None
+        n_valid = round(self.validation * n)
+        if n_valid < 1 or n_valid >= n:
+            raise ValueError(
+                f"validation={self.validation!r} of {n} training samples leaves "
+                f"{n_valid} for validation and {n - n_valid} for training; each "
+                "needs at least one. Use more data or validation=None."
+            )
+        return np.sort(order[n_valid:]), np.sort(order[:n_valid])
+
+    def _make_net(
+        self,
+        module: type[torch.nn.Module],
+        module_kwargs: dict[str, Any],
+        criterion: type[torch.nn.Module],
+        *,
+        seed: int,
+        device: torch.device,
+        valid: tuple[np.ndarray, np.ndarray] | None = None,
+        max_epochs: int | None = None,
+    ) -> _Net:
+        callbacks: list[tuple[str, Callback]] = [
+            ("finite", _StopOnNonFinite(type(self).__name__, self.lr))
+        ]
+        if self.early_stopping:
+            callbacks.append(
+                (
+                    "early_stopping",
+                    EarlyStopping(
+                        monitor="valid_loss", patience=self.patience, load_best=True
+                    ),
+                )
+            )
+        dev = str(device)
+        params = {f"module__{k}": v for k, v in module_kwargs.items()}
+        params.update({f"optimizer__{k}": v for k, v in _adam_kwargs(device).items()})
+        return _Net(
+            module,
+            criterion=criterion,
+            optimizer=torch.optim.Adam,
+            lr=self.lr,
+            max_epochs=self.max_epochs if max_epochs is None else max_epochs,
+            batch_size=self.batch_size,
+            train_split=None if valid is None else predefined_split(Dataset(*valid)),
+            iterator_train=BatchIterator,
+            iterator_train__shuffle=True,
+            iterator_train__seed=seed + 1,
+            iterator_train__device=dev,
+            iterator_valid=BatchIterator,
+            iterator_valid__batch_size=_PREDICT_BATCH,
+            iterator_valid__device=dev,
+            callbacks=callbacks,
+            device=dev,
+            verbose=self.verbose,
+            **params,
+        )
+
+    def _finish_net(self, net: _Net) -> None:
+        """Record the learning curves and drop what a fitted model does not need."""
+        history = net.history
+        self.loss_curve_ = [float(v) for v in history[:, "train_loss"]]
+        if self.validation is not None:
+            self.validation_loss_curve_ = [float(v) for v in history[:, "valid_loss"]]
+        else:
+            self.validation_loss_curve_ = None
+        self.n_epochs_ = len(history)
+        for row in history:
+            row["batches"] = []  # per-batch records: megabytes in every pickle
+        net.train_split = None  # the validation arrays are not part of the model
+        net.module_.eval()
+        self._predict_module_ = predict_module(net.module_)
+
+    # -- shared API -------------------------------------------------------------
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.target_tags.multi_output = True
+        tags.target_tags.single_output = True
+        tags.input_tags.allow_nan = False
+        return tags
+
+    def _device_of_fitted(self) -> torch.device:
+        # net_.device may differ from self.device after unpickling on a CPU.
+        return torch.device(self.net_.device)
