@@ -387,6 +387,7 @@ class BoardParser:
             self._hx_time = hx_t
         else:
             counter = self._counter + 1
+            self._seq = self._hx_raw = None  # a later v1 frame re-bases on counter
             new = self._hx_counter < 0 or counts != self._hx_counts
             if new:
                 self._hx_counter += 1

@@ -1,0 +1,187 @@
+"""Line codecs of the glove board: both dialects, round trips, rejections."""
+
+from __future__ import annotations
+
+import json
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from handtool.devices.imu_board import (
+    LEGACY_MISSING,
+    BoardParser,
+    decode_line,
+    encode_legacy_calibration,
+    encode_legacy_frame,
+    encode_v1_frame,
+    encode_v1_info,
+    line_crc,
+)
+from handtool.exceptions import ProtocolError
+
+N = 12
+int16 = st.integers(-32768, 32767)
+u32 = st.integers(0, 2**32 - 1)
+u64 = st.integers(0, 2**64 - 1)
+hx_counts = st.integers(-(2**23), 2**23 - 1)
+
+
+@st.composite
+def v1_frames(draw, n=N):
+    return {
+        "seq": draw(u32),
+        "time_us": draw(u64),
+        "q": draw(st.lists(int16, min_size=4 * n, max_size=4 * n)),
+        "cal": draw(st.lists(st.integers(0, 255), min_size=n, max_size=n)),
+        "hx": draw(st.none() | st.tuples(u32, hx_counts, u64)),
+    }
+
+
+def reseal(body: bytes) -> bytes:
+    return body + b"*" + line_crc(body).encode() + b"\r\n"
+
+
+def test_crc_is_crc32_iso_hdlc():
+    # The standard check value, so firmware authors can test their CRC.
+    assert line_crc(b"123456789") == "CBF43926"
+    assert int(line_crc(b'{"v":1}'), 16) == zlib.crc32(b'{"v":1}')
+
+
+@given(v1_frames())
+def test_v1_round_trip(f):
+    line = encode_v1_frame(**f)
+    assert line.endswith(b"\r\n") and len(line) <= 1024
+    d = decode_line(line)
+    assert (d.kind, d.dialect, d.seq, d.time_us, d.q, d.cal) == (
+        "frame",
+        "v1",
+        f["seq"],
+        f["time_us"],
+        f["q"],
+        f["cal"],
+    )
+    assert d.hx == f["hx"]
+    # The canonical line is plain JSON once the checksum is cut off.
+    body = line.rstrip()[:-9]
+    assert json.loads(body)["seq"] == f["seq"]
+
+
+@given(v1_frames())
+def test_parser_fast_path_agrees_with_decode_line(f):
+    """The regex fast path and the JSON decoder read canonical lines alike."""
+    line = encode_v1_frame(**f)
+    # Same content, not canonical (spaces, keys reordered but "v" first):
+    # only the JSON path reads it.
+    obj = json.loads(line.rstrip()[:-9])
+    v = obj.pop("v")
+    loose = reseal(json.dumps({"v": v, **dict(reversed(list(obj.items())))}).encode())
+    fast, slow = BoardParser().feed(line), BoardParser().feed(loose)
+    assert len(fast) == len(slow) == 1
+    a, b = fast[0], slow[0]
+    np.testing.assert_array_equal(a.quaternions, b.quaternions)
+    np.testing.assert_array_equal(a.valid, b.valid)
+    np.testing.assert_array_equal(a.calibration, b.calibration)
+    assert (a.counter, a.device_time_us, a.hx711_counts, a.hx711_new) == (
+        b.counter,
+        b.device_time_us,
+        b.hx711_counts,
+        b.hx711_new,
+    )
+
+
+@given(
+    st.lists(st.tuples(int16, int16, int16, int16), min_size=N, max_size=N),
+    hx_counts,
+)
+def test_legacy_round_trip_turns_scalar_first(q_xyzw, counts):
+    line = encode_legacy_frame(counts, q_xyzw)
+    d = decode_line(line)
+    assert d.dialect == "legacy" and d.hx == (-1, counts, -1)
+    for i, (x, y, z, w) in enumerate(q_xyzw):
+        if (x, y, z, w) == LEGACY_MISSING:
+            assert i in d.missing and d.q[4 * i : 4 * i + 4] == [0, 0, 0, 0]
+        else:
+            assert d.q[4 * i : 4 * i + 4] == [w, x, y, z]
+    # Fast path and JSON path give the same frame.
+    spaced = line.replace(b",", b", ")
+    a, b = BoardParser().feed(line)[0], BoardParser().feed(spaced)[0]
+    np.testing.assert_array_equal(a.quaternions, b.quaternions)
+    np.testing.assert_array_equal(a.valid, b.valid)
+
+
+def test_legacy_missing_sensor_is_flagged_never_identity():
+    q = [(0, 0, 0, 10000)] * N
+    q[3] = (0, 0, 7071, 7071)
+    frame = BoardParser().feed(encode_legacy_frame(5, q))[0]
+    assert frame.valid.tolist() == [i == 3 for i in range(N)]
+    assert np.isnan(frame.quaternions[0]).all()
+    np.testing.assert_allclose(frame.quaternions[3], [0.70710678, 0, 0, 0.70710678])
+
+
+def test_v1_zero_quaternion_is_invalid_and_norm_tolerance_applies():
+    q = [16384, 0, 0, 0] * N
+    q[4:8] = [0, 0, 0, 0]  # sensor 1 not read
+    q[8:12] = [8000, 0, 0, 0]  # sensor 2 far from unit norm
+    frame = BoardParser().feed(
+        encode_v1_frame(seq=0, time_us=0, q=q, cal=[0] * N, hx=None)
+    )[0]
+    assert frame.valid[:3].tolist() == [True, False, False]
+    assert np.isnan(frame.quaternions[1:3]).all()
+    assert not frame.hx711_new and "hx711" not in frame.stream_records()
+
+
+def test_calibration_byte_decodes_to_sys_gyro_accel_mag():
+    cal = [0b11_10_01_00] + [0] * (N - 1)
+    line = encode_v1_frame(seq=0, time_us=0, q=[16384, 0, 0, 0] * N, cal=cal, hx=None)
+    frame = BoardParser().feed(line)[0]
+    assert frame.calibration[0].tolist() == [3, 2, 1, 0]
+    assert frame.calibration.dtype == np.uint8
+
+
+def test_legacy_calibration_lines():
+    d = decode_line(encode_legacy_calibration(8, (3, 2, 1, 0)))
+    assert (d.kind, d.calibration) == ("calibration", {8: (3, 2, 1, 0)})
+    with pytest.raises(ProtocolError, match="board has 12"):
+        decode_line(b'{"C12":[3,3,3,3]}')
+
+
+def test_info_line_allows_floats():
+    d = decode_line(encode_v1_info({"fw": "x 1.0", "rate_hz": 99.5}))
+    assert d.kind == "info" and d.info["rate_hz"] == 99.5
+
+
+GOOD = encode_v1_frame(
+    seq=1, time_us=2, q=[16384, 0, 0, 0] * N, cal=[255] * N, hx=(1, 2, 3)
+)
+
+
+@pytest.mark.parametrize(
+    ("line", "match"),
+    [
+        (GOOD[:200], "checksum"),
+        (GOOD.replace(b'"seq":1', b'"seq":2'), "checksum mismatch"),
+        (reseal(b'{"v":2,"seq":1}'), "version 2 is not supported"),
+        (reseal(b'{"v":1,"seq":1}'), "lacks key 't'"),
+        (reseal(GOOD.rstrip()[:-9].replace(b'"seq":1', b'"seq":1.5')), "non-integer"),
+        (reseal(GOOD.rstrip()[:-9].replace(b'"seq":1', b'"seq":-1')), "'seq'"),
+        (
+            reseal(GOOD.rstrip()[:-9].replace(b"16384,", b'"16384",', 1)),
+            "integers only",
+        ),
+        (reseal(GOOD.rstrip()[:-9].replace(b"16384,", b"true,", 1)), "integers only"),
+        (reseal(GOOD.rstrip()[:-9].replace(b"16384,", b"40000,", 1)), "outside"),
+        (reseal(GOOD.rstrip()[:-9].replace(b"[1,2,3]", b"[1,9000000,3]")), "24 bits"),
+        (b'{"SC":[1],"S0":[0,0,0,10000]}', "lacks sensor 'S1'"),
+        (b'{"SC":[1,2]' + GOOD[100:], "not a JSON"),
+        (b'{"XX":[1]}', "unknown keys"),
+        (b"\xff\xfe", "does not start"),
+        (b'{"SC":[NaN]}', "not a JSON"),
+    ],
+)
+def test_bad_lines_raise_protocol_error_with_their_bytes(line, match):
+    with pytest.raises(ProtocolError, match=match) as info:
+        decode_line(line)
+    assert info.value.raw == line.strip()
