@@ -21,6 +21,14 @@ __all__ = ["available", "open", "register", "registry", "resolve", "unregister"]
 
 ENTRY_POINT_GROUP = "handtool.devices"
 
+#: handtool's own plugins, as pyproject.toml declares them. Entry points win;
+#: these only fill in when the installed metadata predates them (e.g. an
+#: editable install made before the entry points were added).
+_BUILTIN = {
+    "imu-board": "handtool.devices.imu_board:IMUBoard",
+    "polaris": "handtool.devices.polaris:Polaris",
+}
+
 _lock = threading.Lock()
 _targets: dict[str, str | type[Device]] = {}
 _loaded: dict[str, type[Device]] = {}
@@ -34,6 +42,8 @@ def _read_entry_points() -> None:
             return
         for ep in entry_points(group=ENTRY_POINT_GROUP):
             _targets.setdefault(ep.name, ep.value)
+        for name, target in _BUILTIN.items():
+            _targets.setdefault(name, target)
         _entry_points_read = True
 
 

@@ -1,0 +1,173 @@
+"""Cutting the byte stream from an NDI device into replies, CRC checked."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from ._crc import crc16
+
+__all__ = ["MAX_ASCII_REPLY", "MAX_BX_BODY", "Reply", "ReplyReader"]
+
+#: Longest BX body accepted (24 handles and 240 strays fit well inside).
+MAX_BX_BODY = 8192
+#: Longest ASCII reply searched for after garbage.
+MAX_ASCII_REPLY = 4096
+_NOT_TEXT = re.compile(rb"[^\t\n\x20-\x7e]")
+_HEX4 = re.compile(rb"[0-9A-Fa-f]{4}")
+
+
+@dataclass(frozen=True, slots=True)
+class Reply:
+    """One reply with a good CRC.
+
+    Attributes
+    ----------
+    binary : bool
+        A BX frame (``payload`` is its body) or ASCII (``payload`` is the
+        text before the CRC).
+    payload : bytes
+    """
+
+    binary: bool
+    payload: bytes
+
+
+class ReplyReader:
+    """Cut a byte stream into replies, checking every CRC.
+
+    Feed it bytes in any chunks; it returns every complete reply whose CRC
+    checks. Anything else (bad CRC, truncation, garbage) is handed to
+    ``on_corrupt`` with its bytes and never hides a good reply that follows:
+    after bad bytes the reader looks for the earliest position where a good
+    reply starts.
+
+    Parameters
+    ----------
+    on_corrupt : callable, optional
+        ``on_corrupt(raw: bytes, reason: str)`` for every run of bad bytes.
+
+    Examples
+    --------
+    >>> r = ReplyReader()
+    >>> r.feed(b"xxOKAYA8")
+    []
+    >>> [x.payload for x in r.feed(b"96\\rOKAY0000\\rERROR1EDCC3\\r")]
+    [b'OKAY', b'ERROR1E']
+    >>> r.corrupt
+    2
+    """
+
+    def __init__(self, on_corrupt: Callable[[bytes, str], None] | None = None) -> None:
+        self._buf = bytearray()
+        self._on_corrupt = on_corrupt
+        self.corrupt = 0
+
+    @property
+    def pending(self) -> int:
+        """Bytes held while waiting for the rest of a reply."""
+        return len(self._buf)
+
+    def feed(self, data: bytes) -> list[Reply]:
+        """Add bytes; return the replies they complete."""
+        self._buf += data
+        return self._scan(final=False)
+
+    def finish(self) -> list[Reply]:
+        """Give up waiting: settle the held bytes into replies and corrupt runs."""
+        return self._scan(final=True)
+
+    def _bad(self, raw: bytes | bytearray) -> None:
+        self.corrupt += 1
+        if self._on_corrupt is not None:
+            self._on_corrupt(
+                bytes(raw), "not a valid NDI reply (bad CRC, truncated or garbage)"
+            )
+
+    def _scan(self, *, final: bool) -> list[Reply]:
+        buf = self._buf
+        n = len(buf)
+        out: list[Reply] = []
+        pos = 0
+        junk = -1
+        while pos < n:
+            if buf[pos] == 0xC4:
+                end = _binary_end(buf, pos, n)
+                if end > 0:
+                    if junk >= 0:
+                        self._bad(buf[junk:pos])
+                        junk = -1
+                    out.append(Reply(True, bytes(buf[pos + 6 : end - 2])))
+                    pos = end
+                    continue
+                if end == 0 and not final:
+                    break
+            else:
+                cr = buf.find(b"\r", pos)
+                k = buf.find(b"\xc4", pos, cr if cr >= 0 else n)
+                if k >= 0:  # a binary candidate comes first; judge it first
+                    junk = pos if junk < 0 else junk
+                    pos = k
+                    continue
+                if cr < 0:
+                    if not final:
+                        break
+                    junk = pos if junk < 0 else junk
+                    pos = n
+                    break
+                start = _ascii_start(buf, pos, cr)
+                if start >= 0:
+                    if start > pos and junk < 0:
+                        junk = pos
+                    if junk >= 0:
+                        self._bad(buf[junk:start])
+                        junk = -1
+                    out.append(Reply(False, bytes(buf[start : cr - 4])))
+                    pos = cr + 1
+                    continue
+                junk = pos if junk < 0 else junk
+                pos = cr + 1
+                continue
+            junk = pos if junk < 0 else junk
+            pos += 1
+        if junk >= 0:
+            self._bad(buf[junk:pos])
+        del buf[:pos]
+        return out
+
+
+def _binary_end(buf: bytearray, pos: int, n: int) -> int:
+    """End of a good BX frame at ``pos``; 0 if incomplete, -1 if not one."""
+    if n - pos < 2:
+        return 0
+    if buf[pos + 1] != 0xA5:
+        return -1
+    if n - pos < 6:
+        return 0
+    if crc16(buf[pos : pos + 4]) != buf[pos + 4] | buf[pos + 5] << 8:
+        return -1
+    size = buf[pos + 2] | buf[pos + 3] << 8
+    if size < 3 or size > MAX_BX_BODY:
+        return -1
+    end = pos + 8 + size
+    if n < end:
+        return 0
+    if crc16(buf[pos + 6 : end - 2]) != buf[end - 2] | buf[end - 1] << 8:
+        return -1
+    return end
+
+
+def _ascii_start(buf: bytearray, pos: int, cr: int) -> int:
+    """Earliest start >= pos of a good ASCII reply ending at ``cr``, or -1."""
+    body_end = cr - 4
+    if body_end - pos < 1 or not _HEX4.fullmatch(buf, body_end, cr):
+        return -1
+    want = int(buf[body_end:cr], 16)
+    first = max(pos, body_end - MAX_ASCII_REPLY)
+    for m in _NOT_TEXT.finditer(buf, first, body_end):
+        first = m.end()
+    for start in range(first, body_end):
+        if crc16(buf[start:body_end]) == want:
+            return start
+    return -1
