@@ -114,7 +114,7 @@ def test_clock_splits_at_a_device_restart_and_at_a_lasting_jump():
     one.host_ns[1500] += 900_000_000
     m1 = fit_clock(one)
     assert m1.n_resets == 0 and m1.n_outliers >= 1
-    t1, ok1 = m1.times(one)
+    _, ok1 = m1.times(one)
     assert not ok1[1500] and ok1.sum() >= len(one) - 40
 
 
@@ -328,8 +328,8 @@ def test_lag_without_motion_is_not_confident():
         tracker_period_ns=1e7,
     )
     assert not rep.confident and rep.reasons
+    nan = np.full_like(other, np.nan)
     with pytest.raises(AlignmentError, match="share only"):
-        nan = np.full_like(other, np.nan)
         estimate_lag(
             (t * 1e9).astype(np.int64),
             still,
