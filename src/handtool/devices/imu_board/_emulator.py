@@ -259,14 +259,18 @@ class BoardEmulator(Emulator):
             return 1e6 / float(np.median(np.diff(self._t_us)))
         return 100.0
 
-    def set_streams(self, *, imu: Stream | None = None, hx711: Stream | None = None) -> None:
+    def set_streams(
+        self, *, imu: Stream | None = None, hx711: Stream | None = None
+    ) -> None:
         """Play other streams from the next frame on (``None`` keeps the current one).
 
         The board's frame count carries on; an HX711 stream whose counter
         goes backwards looks to the driver like a reset HX711 counter.
         """
         with self.lock:
-            self._set_streams(self.imu if imu is None else imu, self.hx711 if hx711 is None else hx711)
+            self._set_streams(
+                self.imu if imu is None else imu, self.hx711 if hx711 is None else hx711
+            )
 
     # ------------------------------------------------------------ faults
     def inject_garbage(self, data: bytes | None = None, *, n_bytes: int = 32) -> None:

@@ -26,6 +26,7 @@ _HALF = 1 << 31
 _HX_MIN, _HX_MAX = -(1 << 23), (1 << 23) - 1
 _MARK = b'{"'
 _SCALE = {"v1": Q14_SCALE, "legacy": LEGACY_SCALE}
+_TO_WXYZ = [3, 0, 1, 2]
 # JSON integers (no leading zeros) for the canonical-line fast path.
 _I = rb"-?(?:0|[1-9][0-9]{0,4})"
 _U = rb"(?:0|[1-9][0-9]{0,19})"
@@ -396,20 +397,29 @@ class BoardParser:
         return (counter, t, counts, self._hx_counter, new, self._hx_time, dialect)
 
     def _build(self, rows: list[_Row], host_ns: int) -> list[BoardFrame]:
-        """Rows -> frames: numbers, range checks and normalisation in one go."""
+        """Rows -> frames: numbers, range checks and normalisation in one go.
+
+        Written for few numpy calls: a driver keeping up in real time builds
+        one frame per read, and each call costs microseconds cold.
+        """
         k, n = len(rows), self.n_sensors
         q = _int_block([r[1] for r in rows], (k, n, 4))
         swap = [
             i for i, r in enumerate(rows) if r[0] == "legacy" and type(r[1]) is bytes
         ]
-        if swap:  # canonical legacy rows are still x, y, z, w
-            sub = q[swap][:, :, [3, 0, 1, 2]]
+        if swap:  # canonical legacy rows are still x, y, z, w on the wire
+            sub = (q if len(swap) == k else q[swap])[:, :, _TO_WXYZ]
             # The legacy firmware's "missing sensor" is identity: never pass it on.
-            sub[(sub[..., 0] == 10000) & ~sub[..., 1:].any(axis=-1)] = 0
-            q[swap] = sub
+            missing = (sub[..., 0] == 10000) & ~sub[..., 1:].any(axis=-1)
+            if missing.any():
+                sub[missing] = 0
+            if len(swap) == k:
+                q = sub
+            else:
+                q[swap] = sub
         cal = _int_block([r[2] for r in rows], (k, n))
         bad: set[int] = set()
-        if q.min() < -32768 or q.max() > 32767 or cal.max() > 255:
+        if q.max() > 32767 or q.min() < -32768 or cal.max() > 255:
             out = (q.min(axis=(1, 2)) < -32768) | (q.max(axis=(1, 2)) > 32767)
             bad.update(np.flatnonzero(out | (cal.max(axis=1) > 255)).tolist())
         keep, meta = [], []
@@ -427,15 +437,22 @@ class BoardParser:
             return []
         if len(keep) < k:
             q, cal = q[keep], cal[keep]
-        scale = np.array([_SCALE[m[6]] for m in meta])
+        dialects = {m[6] for m in meta}
+        if len(dialects) == 1:
+            scale = _SCALE[dialects.pop()]
+        else:
+            scale = np.array([_SCALE[m[6]] for m in meta])[:, None]
         qf = q.astype(np.float64)
         norm = np.sqrt(np.einsum("kij,kij->ki", qf, qf))
-        valid = np.abs(norm / scale[:, None] - 1.0) <= self.norm_tolerance
-        np.divide(qf, norm[..., None], out=qf, where=valid[..., None])
-        qf[~valid] = np.nan
+        tol = self.norm_tolerance
+        valid = (norm >= (1.0 - tol) * scale) & (norm <= (1.0 + tol) * scale)
+        if valid.all():
+            qf /= norm[..., None]
+        else:
+            np.divide(qf, norm[..., None], out=qf, where=valid[..., None])
+            qf[~valid] = np.nan
         levels = _CAL_TABLE[cal]
-        for arr in (qf, valid, levels):
-            arr.flags.writeable = False
+        qf.flags.writeable = valid.flags.writeable = levels.flags.writeable = False
         self.frames += len(keep)
         return [
             BoardFrame(host_ns, m[0], qf[j], valid[j], levels[j], *m[1:])
@@ -445,8 +462,11 @@ class BoardParser:
 
 def _int_block(parts: list, shape: tuple[int, ...]) -> np.ndarray:
     """Integers from comma-separated texts (regex-checked) and/or lists."""
-    if all(type(p) is bytes for p in parts):
+    kinds = {type(p) for p in parts}
+    if kinds == {bytes}:
         return np.fromstring(b",".join(parts), dtype=np.int64, sep=",").reshape(shape)
+    if kinds == {list}:
+        return np.array(parts, dtype=np.int64).reshape(shape)
     out = np.empty(shape, dtype=np.int64)
     for i, p in enumerate(parts):
         if type(p) is bytes:
