@@ -108,6 +108,7 @@ __all__ = [
     "EmulatorServer",
     "Faults",
     "SerialSettings",
+    "emulator_class",
     "live_emulators",
     "serve_forever",
 ]
@@ -387,6 +388,41 @@ def live_emulators() -> dict[str, str]:
     return _live_emulators()
 
 
+def emulator_class(plugin: str) -> type[Emulator]:
+    """The emulator class of a device plugin (its ``Device.emulator``).
+
+    Parameters
+    ----------
+    plugin : str
+        Registry name, e.g. ``"polaris"``.
+
+    Raises
+    ------
+    ValueError
+        If the plugin is unknown or ships no emulator.
+
+    Examples
+    --------
+    >>> emulator_class("polaris").__name__
+    'PolarisEmulator'
+    """
+    import importlib
+
+    from ._registry import resolve
+
+    target = getattr(resolve(plugin), "emulator", None)
+    if not target:
+        raise ValueError(f"device plugin {plugin!r} ships no emulator.")
+    if isinstance(target, str):
+        module, _, name = target.partition(":")
+        target = getattr(importlib.import_module(module), name)
+    if not (isinstance(target, type) and issubclass(target, Emulator)):
+        raise TypeError(
+            f"{plugin!r} names {target!r} as its emulator, which is not an Emulator."
+        )
+    return target
+
+
 def serve_forever(
     emulator: Emulator,
     transport: str = "pty",
@@ -419,11 +455,13 @@ def serve_forever(
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        with emulator.serve(transport, **options) as address:
+        with (
+            contextlib.suppress(KeyboardInterrupt),
+            emulator.serve(transport, **options) as address,
+        ):
             print(address, file=file, flush=True)
-            with contextlib.suppress(KeyboardInterrupt):
-                while not stop.wait(0.2):
-                    pass
+            while not stop.wait(0.2):
+                pass
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)

@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import array
+import contextlib
+import fcntl
+import socket
+import termios
 from typing import Any
 
 import serial
+from serial.urlhandler.protocol_socket import Serial as _SocketSerial
 
 from ..exceptions import DeviceError
 from ._url import DeviceURL
@@ -18,6 +24,34 @@ PORT_CHECKLIST = (
     "  - you may open it (on Linux, add yourself to the 'dialout' group, then log in again);\n"
     "  - no other program (a serial monitor, another handtool) holds it open."
 )
+
+
+class _TCPSerial(_SocketSerial):
+    """pyserial's ``socket://`` port, with two fixes for device drivers.
+
+    ``in_waiting`` counts the bytes queued (pyserial reports 0 or 1, so a
+    driver reading ``in_waiting`` bytes gets one byte per call), and
+    ``close()`` returns at once (pyserial sleeps 0.3 s there).
+    """
+
+    @property
+    def in_waiting(self) -> int:
+        count = super().in_waiting
+        if count and self._socket is not None:
+            buf = array.array("i", [0])
+            with contextlib.suppress(OSError):
+                fcntl.ioctl(self._socket.fileno(), termios.FIONREAD, buf)
+                return max(buf[0], 1)
+        return count
+
+    def close(self) -> None:
+        if self.is_open:
+            sock, self._socket = self._socket, None
+            if sock is not None:
+                with contextlib.suppress(OSError):
+                    sock.shutdown(socket.SHUT_RDWR)
+                sock.close()
+            self.is_open = False
 
 
 def open_transport(
@@ -64,6 +98,11 @@ def open_transport(
     else:
         target = url.target
     try:
+        if url.transport == "tcp":
+            tcp = _TCPSerial(None, baudrate=baudrate, timeout=timeout, **kwargs)
+            tcp.port = target
+            tcp.open()
+            return tcp
         return serial.serial_for_url(
             target, baudrate=baudrate, timeout=timeout, **kwargs
         )

@@ -10,7 +10,7 @@ from urllib.parse import parse_qsl
 __all__ = ["TRANSPORTS", "DeviceURL", "parse_device_url"]
 
 #: serial: a local port path; tcp: host:port; pyserial: any pyserial URL
-#: (``loop://``, ``socket://host:port``, ``handtool-emulator://...``).
+#: (``loop://``, ``socket://host:port``, ``handtool://<emulator>``).
 TRANSPORTS = ("serial", "tcp", "pyserial")
 
 _URL_RE = re.compile(

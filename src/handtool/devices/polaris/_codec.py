@@ -152,7 +152,9 @@ def check_options(options: int, *, binary: bool) -> int:
         or options > 0xFFFF
     ):
         raise ValueError(
-            f"reply options {options!r} are not supported for {'BX' if binary else 'TX'}; "
+            f"reply_options={options!r}"
+            f"{f' ({options:#06x})' if isinstance(options, int) else ''} is not supported "
+            f"for {'BX' if binary else 'TX'}; "
             f"use a combination of {allowed:#06x} (0x0001 transforms, 0x0800 out-of-volume"
             f"{', 0x1000 passive strays' if binary else ''}), e.g. 0x0801."
         )

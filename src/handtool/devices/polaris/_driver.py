@@ -46,6 +46,8 @@ TX_FIRMWARE = frozenset(
         "aurora rev 008",
     }
 )
+#: A reply that pauses this long (s) mid-way is taken as ended.
+_IDLE_GAP = 0.05
 _DEFAULTS: dict[str, Any] = {
     "tools": None,
     "baud": 115200,
@@ -182,9 +184,11 @@ class Polaris(Device):
             raise ValueError(
                 f"poll must be 'auto', 'bx' or 'tx', got {opts['poll']!r}."
             )
-        self.reply_options = check_options(
-            opts["reply_options"], binary=self.poll != "tx"
-        )
+        options = opts["reply_options"]
+        if isinstance(options, str):  # from a URL: "0x0801"
+            with contextlib.suppress(ValueError):
+                options = int(options, 0)
+        self.reply_options = check_options(options, binary=self.poll != "tx")
         self.reset = opts["reset"]
         if self.reset not in ("auto", True, False):
             raise ValueError(
@@ -242,6 +246,7 @@ class Polaris(Device):
         self._next_poll = 0.0
         self._last_frame: int | None = None
         self._timeouts = 0
+        self._rx_at = 0.0
 
     # ---------------------------------------------------------------- info
     def info(self) -> DeviceInfo:
@@ -481,7 +486,16 @@ class Polaris(Device):
             if deadline is not None:
                 left = min(left, deadline - time.monotonic())
             corrupt_before = self._reader.corrupt
-            replies = self._reader.feed(self._read_some(max(left, 0.0)))
+            data = self._read_some(max(min(left, _IDLE_GAP), 0.0))
+            if data:
+                self._rx_at = time.monotonic()
+            replies = self._reader.feed(data)
+            if (
+                not replies
+                and self._reader.pending
+                and time.monotonic() - self._rx_at > _IDLE_GAP
+            ):
+                replies = self._reader.finish()  # the rest of it is not coming
             if not replies:
                 if self._reader.corrupt > corrupt_before and not self._reader.pending:
                     self._sent_at = None  # answered with bad bytes: ask again now

@@ -178,7 +178,7 @@ class PolarisEmulator(Emulator):
         self.occluded: set[str] = set()
         self.commands: deque[str] = deque(maxlen=1000)
         self.counters |= {"baud_mismatch": 0, "bad_command_crc": 0, "resets": 0}
-        self._errors: list[tuple[str | None, str]] = []
+        self._injected: list[tuple[str | None, str]] = []
         self._bad_crc = 0
         self._commands: dict[str, Callable[[str], None]] = {
             name[5:].upper(): getattr(self, name)
@@ -229,7 +229,14 @@ class PolarisEmulator(Emulator):
         code = str(code).upper()
         if len(code) != 2 or any(c not in "0123456789ABCDEF" for c in code):
             raise ValueError(f"code must be two hex digits such as '0C', got {code!r}.")
-        self._errors.extend([(command, code)] * n)
+        self.inject_reply(f"ERROR{code}", command=command, n=n)
+
+    def inject_reply(
+        self, payload: str, *, command: str | None = None, n: int = 1
+    ) -> None:
+        """Answer the next ``n`` commands (named ``command``, or any) with
+        ``payload`` (CRC added), e.g. ``"WARNING02"``, instead of running them."""
+        self._injected.extend([(command, payload)] * n)
 
     def bad_crc_next(self, n: int = 1) -> None:
         """Send the next ``n`` replies with a wrong CRC."""
@@ -313,8 +320,8 @@ class PolarisEmulator(Emulator):
         else:
             params = text[len(head) + 1 :]
         name = head
-        if self._errors and self._errors[0][0] in (None, name):
-            self._error(self._errors.pop(0)[1])
+        if self._injected and self._injected[0][0] in (None, name):
+            self._reply(self._injected.pop(0)[1])
             return
         handler = self._commands.get(name)
         if handler is None or not name:

@@ -61,6 +61,7 @@ class ReplyReader:
 
     def __init__(self, on_corrupt: Callable[[bytes, str], None] | None = None) -> None:
         self._buf = bytearray()
+        self._skip = 0
         self._on_corrupt = on_corrupt
         self.corrupt = 0
 
@@ -89,8 +90,8 @@ class ReplyReader:
         buf = self._buf
         n = len(buf)
         out: list[Reply] = []
-        pos = 0
-        junk = -1
+        pos = self._skip  # bytes before it are junk already judged
+        junk = 0 if pos else -1
         while pos < n:
             if buf[pos] == 0xC4:
                 end = _binary_end(buf, pos, n)
@@ -112,6 +113,10 @@ class ReplyReader:
                     continue
                 if cr < 0:
                     if not final:
+                        # Only a run of text can still become an ASCII reply.
+                        for m in _NOT_TEXT.finditer(buf, pos, n):
+                            junk = pos if junk < 0 else junk
+                            pos = m.end()
                         break
                     junk = pos if junk < 0 else junk
                     pos = n
@@ -131,9 +136,16 @@ class ReplyReader:
                 continue
             junk = pos if junk < 0 else junk
             pos += 1
+        if junk >= 0 and pos < n:
+            # Bytes still pending: hold the junk before them, so that one bad
+            # reply is reported as one run.
+            del buf[:junk]
+            self._skip = pos - junk
+            return out
         if junk >= 0:
             self._bad(buf[junk:pos])
         del buf[:pos]
+        self._skip = 0
         return out
 
 

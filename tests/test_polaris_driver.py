@@ -1,0 +1,416 @@
+"""The Polaris driver against the emulator, over pty, TCP and pyserial URLs."""
+
+from __future__ import annotations
+
+import itertools
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+import handtool.devices
+from handtool.devices.polaris import (
+    Polaris,
+    PolarisEmulator,
+    PolarisWarning,
+    synthetic_rom,
+)
+from handtool.exceptions import DeviceError, ProtocolError
+from handtool.timeseries import Stream
+
+FAST = {"init_delay": 0, "comm_delay": 0.005}
+WRIST = ([1.0, 0.0, 0.0, 0.0], [10.0, -20.0, -1000.0])
+TOOL = ([0.5, 0.5, -0.5, 0.5], [40.0, 5.5, -950.25])
+
+
+def static_poses(**bodies):
+    fields = {}
+    for name, pose in bodies.items():
+        q, p = pose if pose is not None else ([np.nan] * 4, [np.nan] * 3)
+        fields[f"{name}/quaternion"] = [q]
+        fields[f"{name}/translation"] = [p]
+        fields[f"{name}/error"] = [0.2]
+    return Stream(name="polaris", host_ns=[0], counter=[0], fields=fields)
+
+
+def make_emulator(**kw):
+    kw.setdefault("poses", static_poses(wrist=WRIST, tool=TOOL))
+    kw.setdefault("reset_delay", 0.0)
+    return PolarisEmulator(**kw)
+
+
+@pytest.fixture
+def tools(tmp_path):
+    paths = {}
+    for name in ("wrist", "tool"):
+        path = tmp_path / f"{name}.rom"
+        path.write_bytes(synthetic_rom(name))
+        paths[name] = str(path)
+    return paths
+
+
+@pytest.mark.parametrize("transport", ["pty", "tcp", "pyserial"])
+def test_full_session_over_each_transport(transport, tools):
+    emu = make_emulator()
+    with emu.serve(transport):
+        url = emu.server.device_url("polaris")
+        with handtool.devices.open(url, tools=tools, **FAST) as dev:
+            frames = [dev.read() for _ in range(4)]
+            info = dev.info()
+            baud = emu.baud
+        assert not dev.is_open
+    counters = [f.counter for f in frames]
+    assert counters == sorted(set(counters))
+    for f in frames:
+        assert list(f.tools) == ["wrist", "tool"]
+        np.testing.assert_allclose(f["wrist"].quaternion, WRIST[0])
+        np.testing.assert_allclose(f["tool"].translation, TOOL[1], rtol=1e-6)
+        assert f["tool"].visible and f["tool"].status == 0x31
+    serial_line = transport != "tcp"
+    assert info.firmware == "Polaris Spectra Rev 010"
+    assert info.config["poll"] == "bx"
+    assert info.config["baud"] == (115200 if serial_line else None)
+    assert baud == (115200 if serial_line else 9600)
+    names = [c.split(":")[0] for c in emu.commands]
+    want = ["INIT", "VER", *(["COMM"] if serial_line else []), "PHSR", "PHRQ"]
+    assert names[: len(want)] == want
+    assert (
+        names.count("PVWR") == 4
+        and names.count("PINIT") == 2
+        and names.count("PENA") == 2
+    )
+    assert names.index("TSTART") < names.index("BX") and names[-1] == "TSTOP"
+    assert dev.stats.received == 4 and dev.stats.corrupt == 0
+
+
+def test_rom_images_arrive_intact(tools):
+    emu = make_emulator()
+    with (
+        emu.serve_pyserial() as address,
+        Polaris(f"polaris+pyserial://{address}", tools=tools, **FAST) as dev,
+    ):
+        for name, handle in dev.handles.items():
+            rom = synthetic_rom(name)
+            assert bytes(emu.handles[handle].rom[: len(rom)]) == rom
+            assert emu.handles[handle].body == name
+
+
+@pytest.mark.parametrize(
+    ("firmware", "poll", "mode"),
+    [
+        ("Polaris Spectra Rev 007", "auto", "tx"),
+        ("Polaris Vega 008", "auto", "tx"),
+        ("Polaris Spectra Rev 010", "auto", "bx"),
+        ("Polaris Spectra Rev 010", "tx", "tx"),
+        ("Polaris Spectra Rev 007", "bx", "bx"),
+    ],
+)
+def test_tx_fallback(firmware, poll, mode, tools):
+    emu = make_emulator(firmware=firmware)
+    with emu.serve_pyserial() as address:
+        with Polaris(
+            f"polaris+pyserial://{address}", tools=tools, poll=poll, **FAST
+        ) as dev:
+            frame = dev.read()
+            assert dev.mode == mode
+        np.testing.assert_allclose(frame["tool"].quaternion, TOOL[0], atol=1e-4)
+    assert any(c.startswith(mode.upper() + ":0801") for c in emu.commands)
+
+
+def test_commands_without_crc(tools):
+    emu = make_emulator()
+    with (
+        emu.serve_pyserial() as address,
+        Polaris(f"polaris+pyserial://{address}", tools=tools, crc=False, **FAST) as dev,
+    ):
+        assert dev.read() is not None
+    assert "INIT" in emu.commands and "BX 0801" in emu.commands
+
+
+def test_missing_tool_is_nan_with_its_status(tools):
+    emu = make_emulator()
+    emu.occluded.add("tool")
+    with (
+        emu.serve_pyserial() as address,
+        Polaris(f"polaris+pyserial://{address}", tools=tools, **FAST) as dev,
+    ):
+        frame = dev.read()
+    tool = frame["tool"]
+    assert tool.state == "missing" and not tool.visible and tool.status == 0x31
+    assert (
+        np.isnan(tool.quaternion).all()
+        and np.isnan(tool.translation).all()
+        and np.isnan(tool.error)
+    )
+    name, (counter, fields) = next(iter(frame.stream_records().items()))
+    assert name == "polaris" and counter == frame.counter
+    assert set(fields) == {
+        f"{t}/{k}"
+        for t in ("wrist", "tool")
+        for k in ("quaternion", "translation", "error", "status")
+    }
+    assert np.isnan(fields["tool/quaternion"]).all()
+    assert fields["wrist/status"].dtype == np.uint32 and fields[
+        "wrist/quaternion"
+    ].shape == (4,)
+    with pytest.raises(KeyError, match="tools"):
+        frame["nope"]
+
+
+def test_polling_faster_than_the_camera_gives_each_frame_once(tools):
+    emu = make_emulator()
+    with (
+        emu.serve_pyserial() as address,
+        Polaris(
+            f"polaris+pyserial://{address}", tools=tools, frame_rate=600, **FAST
+        ) as dev,
+    ):
+        frames = [dev.read() for _ in range(6)]
+        assert dev.stats.duplicates > 0  # polled at 600 Hz, the camera runs at 60
+    counters = [f.counter for f in frames]
+    assert all(b > a for a, b in itertools.pairwise(counters))
+
+
+def test_read_nowait_never_waits_for_a_reply(tools):
+    emu = make_emulator()
+    with (
+        emu.serve_pyserial() as address,
+        Polaris(f"polaris+pyserial://{address}", tools=tools, **FAST) as dev,
+    ):
+        got = []
+        deadline = time.monotonic() + 2
+        while time.monotonic() < deadline:
+            frame = dev.read_nowait()
+            if frame is not None:
+                got.append(frame)
+                if len(got) == 3:
+                    break
+        assert len(got) == 3
+
+
+def test_error_reply_raises_with_code_then_polling_goes_on(tools):
+    emu = make_emulator()
+    with (
+        emu.serve_pyserial() as address,
+        Polaris(f"polaris+pyserial://{address}", tools=tools, **FAST) as dev,
+    ):
+        emu.inject_error("F1", command="BX")
+        with pytest.raises(ProtocolError, match="infrared") as info:
+            dev.read()
+        assert info.value.code == "F1"
+        assert dev.read() is not None
+
+
+def test_error_during_open_names_the_command(tools):
+    emu = make_emulator()
+    emu.inject_error("2D", command="PHRQ")
+    with emu.serve_pyserial() as address:
+        dev = Polaris(f"polaris+pyserial://{address}", tools=tools, **FAST)
+        with pytest.raises(ProtocolError, match="PHRQ") as info:
+            dev.open()
+        assert info.value.code == "2D" and not dev.is_open
+        assert not emu.server.connected  # the port was released
+
+
+def test_warning_reply(tools):
+    emu = make_emulator()
+    emu.inject_reply("WARNING02", command="PENA")
+    with emu.serve_pyserial() as address:
+        dev = Polaris(f"polaris+pyserial://{address}", tools=tools, **FAST)
+        with pytest.warns(PolarisWarning, match="geometry"):
+            dev.open()
+        assert dev.read() is not None
+        assert "geometry" in dev.info().config["warnings"][0]
+        dev.close()
+
+
+def test_bad_crc_is_counted_and_polling_goes_on(tools):
+    emu = make_emulator()
+    with (
+        emu.serve_pyserial() as address,
+        Polaris(f"polaris+pyserial://{address}", tools=tools, **FAST) as dev,
+    ):
+        emu.bad_crc_next(2)
+        assert dev.read() is not None
+        assert dev.stats.corrupt == 2
+        assert all("CRC" in r.reason for r in dev.corrupt_log)
+
+
+def test_dropped_and_split_replies(tools):
+    emu = make_emulator(seed=1)
+    with (
+        emu.serve_pyserial() as address,
+        Polaris(
+            f"polaris+pyserial://{address}", tools=tools, reply_timeout=0.1, **FAST
+        ) as dev,
+    ):
+        emu.faults.drop_next()
+        assert dev.read() is not None
+        assert "no reply" in dev.corrupt_log[-1].reason
+        emu.faults.split_next(3, parts=4, gap=0.003)
+        frames = [dev.read() for _ in range(3)]
+        assert None not in frames and dev.stats.corrupt == 1
+        emu.faults.corrupt_next()
+        assert dev.read() is not None
+        assert dev.stats.corrupt >= 2
+
+
+def test_a_silent_device_counts_as_lost(tools):
+    emu = make_emulator()
+    with emu.serve_pyserial() as address:
+        dev = Polaris(
+            f"polaris+pyserial://{address}", tools=tools, reply_timeout=0.05, **FAST
+        )
+        dev.open()
+        emu.faults.drop_rate = 1.0
+        with pytest.raises(DeviceError, match="without a reply"):
+            dev.read(timeout=2)
+        emu.faults.clear()
+        dev.close()
+
+
+@pytest.mark.parametrize("transport", ["pty", "tcp", "pyserial"])
+def test_unplug_mid_stream_then_reconnect(transport, tools, tmp_path):
+    emu = make_emulator()
+    options = {"link": str(tmp_path / "ttyPOL")} if transport == "pty" else {}
+    with emu.serve(transport, **options):
+        dev = handtool.devices.open(
+            emu.server.device_url("polaris"), tools=tools, reply_timeout=0.2, **FAST
+        )
+        kept = [dev.read() for _ in range(3)]
+        emu.disconnect(hold=True)
+
+        def read_until_lost():
+            for _ in range(10):
+                kept.append(dev.read())
+
+        with pytest.raises(DeviceError, match="reconnect"):
+            read_until_lost()
+        with pytest.raises(DeviceError, match="lost"):
+            dev.read()  # stays lost until asked
+        assert len(kept) >= 3 and dev.stats.received == len(kept)
+        emu.reconnect()
+        dev.reconnect()
+        assert dev.stats.reconnects == 1
+        assert dev.read() is not None
+        assert dev.stats.received == len(kept) + 1
+        dev.close()
+
+
+def test_stale_handles_are_freed(tools):
+    emu = make_emulator(reset_on_disconnect=False)
+    with emu.serve_tcp():
+        url = emu.server.device_url("polaris")
+        handtool.devices.open(url, tools=tools, **FAST).close()
+        emu.commands.clear()
+        with handtool.devices.open(url, tools=tools, **FAST) as dev:
+            assert dev.read() is not None
+    assert "PHF:0A" in " ".join(emu.commands) and "PHF:0B" in " ".join(emu.commands)
+    assert sorted(emu.handles) == [0x0A, 0x0B]
+
+
+def test_break_reset_when_asked(tools):
+    emu = make_emulator()
+    with (
+        emu.serve_pyserial() as address,
+        Polaris(
+            f"polaris+pyserial://{address}",
+            tools=tools,
+            reset=True,
+            break_duration=0.01,
+            **FAST,
+        ) as dev,
+    ):
+        assert dev.read() is not None
+    assert emu.counters["breaks"] == 1 and emu.counters["resets"] == 1
+
+
+def test_auto_reset_recovers_a_device_left_at_another_baud(tools):
+    emu = make_emulator(reset_on_disconnect=False)
+    opts = {"tools": tools, "init_timeout": 0.1, "break_duration": 0.01, **FAST}
+    with emu.serve_pyserial() as address:
+        Polaris(f"polaris+pyserial://{address}", **opts).open().close()
+        assert emu.baud == 115200  # left there; the next host starts at 9600
+        with Polaris(f"polaris+pyserial://{address}", **opts) as dev:
+            assert dev.read() is not None
+    assert emu.counters["baud_mismatch"] > 0 and emu.counters["breaks"] == 1
+
+
+def test_a_pty_cannot_carry_the_break(tools):
+    emu = make_emulator(reset_on_disconnect=False)
+    opts = {
+        "tools": tools,
+        "init_timeout": 0.1,
+        "reset_timeout": 0.2,
+        "break_duration": 0.01,
+        **FAST,
+    }
+    with emu.serve_pty() as path:
+        Polaris(f"polaris://{path}", **opts).open().close()
+        dev = Polaris(f"polaris://{path}", **opts)
+        with pytest.raises(DeviceError, match="cannot carry a break"):
+            dev.open()
+
+
+def test_nonexistent_port_gives_the_checklist(tools):
+    with pytest.raises(DeviceError, match="dialout") as info:
+        handtool.devices.open("polaris:///dev/ttyNO_SUCH_PORT", tools=tools)
+    assert isinstance(info.value, OSError)
+    with pytest.raises(DeviceError, match="address"):
+        handtool.devices.open("polaris+tcp://127.0.0.1:1", tools=tools)
+
+
+def test_bx_with_passive_strays(tools):
+    emu = make_emulator()
+    with (
+        emu.serve_pyserial() as address,
+        Polaris(
+            f"polaris+pyserial://{address}", tools=tools, reply_options=0x1801, **FAST
+        ) as dev,
+    ):
+        assert dev.read()["wrist"].visible
+    assert any(c.startswith("BX:1801") for c in emu.commands)
+
+
+def test_tools_from_a_url(tools):
+    emu = make_emulator()
+    spec = ",".join(f"{k}={v}" for k, v in tools.items())
+    with (
+        emu.serve_pyserial() as address,
+        handtool.devices.open(
+            f"polaris+pyserial://{address}", tools=spec, **FAST
+        ) as dev,
+    ):
+        assert list(dev.read().tools) == ["wrist", "tool"]
+    dev = Polaris(f"polaris:///dev/ttyUSB0?tools={spec}&poll=tx&baud=57600")
+    assert (dev.poll, dev.baud, list(dev.tools)) == ("tx", 57600, ["wrist", "tool"])
+
+
+def test_constructor_checks(tools, tmp_path):
+    url = "polaris:///dev/ttyUSB0"
+    with pytest.raises(ValueError, match="needs tools"):
+        Polaris(url)
+    with pytest.raises(ValueError, match=r"unknown Polaris option\(s\) \['colour'\]"):
+        Polaris(url + "?colour=red", tools=tools)
+    with pytest.raises(ValueError, match="baud must be one of"):
+        Polaris(url, tools=tools, baud=12345)
+    with pytest.raises(ValueError, match="'/'"):
+        Polaris(url, tools={"a/b": b"x"})
+    with pytest.raises(ValueError, match="poll"):
+        Polaris(url, tools=tools, poll="gx")
+    with pytest.raises(ValueError, match="tracking|priority"):
+        Polaris(url, tools=tools, priority="Q")
+    with pytest.raises(FileNotFoundError, match="'wrist'"):
+        Polaris(url, tools={"wrist": tmp_path / "missing.rom"})
+    with pytest.raises(ValueError, match="1 to 1024"):
+        Polaris(url, tools={"wrist": bytes(2000)})
+    with pytest.raises(ValueError, match="0x1801"):
+        Polaris(url, tools=tools, poll="tx", reply_options=0x1801)
+    dev = Polaris(url, tools=tools)
+    assert not dev.is_open and dev.info().firmware == ""
+    with pytest.raises(DeviceError, match="not open"):
+        dev.read()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        dev.close()
