@@ -1,0 +1,198 @@
+"""Grip geometry: where the tool sits in the hand, from the finger joints.
+
+The needle holder is held in the three-finger (pencil) grip: the index and
+thumb pads pinch its handles, the middle finger's distal phalanx supports it
+from below, and its back end rests in the first web space. Everything here
+is in the hand frame (origin at the wrist joint centre, x distal along the
+metacarpals, y radial towards the thumb, z dorsal) and in millimetres.
+
+- The tool shaft runs from the web-space rest point through the centroid of
+  the three finger contacts.
+- The tool's roll follows the rotation of the thumb-index line about the
+  shaft, scaled by ``Surgeon.roll_gain`` (the handles turn with the pads
+  through a compliant grip) and saturating smoothly beyond about 45 degrees
+  of line rotation.
+- The jaw angle follows the thumb-index aperture (the handle spread),
+  mapped onto 0-30 degrees with flat stops at both ends.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..hand import HandModel
+from . import _quat as quat
+from ._signals import smoothstep
+from ._surgeon import Surgeon
+
+REQUIRED_SENSORS = (
+    "forearm",
+    "hand",
+    "th_metacarpal",
+    "th_proximal",
+    "th_distal",
+    "ff_proximal",
+    "ff_middle",
+    "ff_distal",
+    "mf_proximal",
+    "mf_middle",
+    "mf_distal",
+)
+JAW_MAX_DEG = 30.0
+
+# Nominal geometry of a 185 mm hand (hand frame, mm).
+_FF_MCP = np.array([95.0, 20.0, 0.0])
+_MF_MCP = np.array([93.0, 0.0, 0.0])
+_TH_CMC = np.array([35.0, 25.0, -20.0])
+_LENGTHS = np.array([44.0, 25.0, 20.0, 48.0, 29.0, 21.0, 44.0, 31.0, 25.0])
+_PAD_MM = 6.0
+_WEB = np.array([70.0, 32.0, 8.0])
+_CONTACT_WEIGHTS = (0.4, 0.4, 0.2)  # index, thumb, middle
+_ROLL_LIMIT = np.radians(45.0)
+
+
+@dataclass(frozen=True)
+class Grip:
+    """A surgeon's grip: geometry plus the calibration of roll and jaw."""
+
+    ff_mcp: NDArray[np.float64]
+    mf_mcp: NDArray[np.float64]
+    th_cmc: NDArray[np.float64]
+    lengths: NDArray[np.float64]
+    pad_mm: float
+    web: NDArray[np.float64]
+    roll_gain: float
+    phi_rest: float = 0.0
+    aperture_closed: float = 10.0
+    aperture_open: float = 30.0
+
+    @classmethod
+    def of(cls, surgeon: Surgeon) -> Grip:
+        s = surgeon.hand_length_mm / 185.0
+        return cls(
+            ff_mcp=_FF_MCP * s,
+            mf_mcp=_MF_MCP * s,
+            th_cmc=_TH_CMC * s,
+            lengths=_LENGTHS * s * surgeon.proportions,
+            pad_mm=_PAD_MM * s,
+            web=_WEB * s,
+            roll_gain=float(surgeon.roll_gain),
+        )
+
+
+def _index(model: HandModel) -> dict[str, int]:
+    return {name: model.sensor_index(name) for name in REQUIRED_SENSORS}
+
+
+def check_model(model: HandModel) -> None:
+    """The grip needs the default glove's segments (any joint definitions)."""
+    missing = [n for n in REQUIRED_SENSORS if n not in model.sensor_names]
+    if missing:
+        raise ValueError(
+            f"hand_model {model.name!r} lacks the sensors {missing!r} the grip "
+            "simulation needs; give a model with the default glove's 12 sensor "
+            "names (its joint definitions may differ)."
+        )
+
+
+def contacts(
+    model: HandModel, grip: Grip, seg: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Index pad, thumb pad and middle-finger support points (n, 3), hand frame.
+
+    ``seg`` are segment orientations (n, n_sensors, 4) relative to the hand.
+    """
+    ix = _index(model)
+    L = grip.lengths
+    ex = np.array([1.0, 0.0, 0.0])
+
+    def chain(
+        base: NDArray, names: tuple[str, str, str], lens: NDArray, tip: NDArray
+    ) -> NDArray:
+        p = base + quat.qrotate(seg[:, ix[names[0]]], ex * lens[0])
+        p = p + quat.qrotate(seg[:, ix[names[1]]], ex * lens[1])
+        return p + quat.qrotate(seg[:, ix[names[2]]], tip)
+
+    pad = grip.pad_mm
+    ff = chain(
+        grip.ff_mcp,
+        ("ff_proximal", "ff_middle", "ff_distal"),
+        L[0:3],
+        np.array([0.7 * L[2], 0.0, -pad]),
+    )
+    th = chain(
+        grip.th_cmc,
+        ("th_metacarpal", "th_proximal", "th_distal"),
+        L[6:9],
+        np.array([0.7 * L[8], 0.0, -pad]),
+    )
+    # The shaft lies on the radial side of the middle finger's distal phalanx.
+    mf = chain(
+        grip.mf_mcp,
+        ("mf_proximal", "mf_middle", "mf_distal"),
+        L[3:6],
+        np.array([0.5 * L[5], pad, -0.5 * pad]),
+    )
+    return ff, th, mf
+
+
+def grip_state(
+    model: HandModel, grip: Grip, seg: NDArray[np.float64]
+) -> tuple[
+    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]
+]:
+    """Tool frame in the hand frame, from finger segment orientations.
+
+    Returns
+    -------
+    q_tool : (n, 4) tool-to-hand rotation, before slip
+    origin : (n, 3) the contacts' centroid, mm, hand frame
+    phi : (n,) angle (rad) of the thumb-index line about the shaft
+    aperture : (n,) thumb-index pad distance, mm
+    """
+    ff, th, mf = contacts(model, grip, seg)
+    w_ff, w_th, w_mf = _CONTACT_WEIGHTS
+    origin = w_ff * ff + w_th * th + w_mf * mf
+    shaft = origin - grip.web
+    # The shaft never points radially in this grip, so the hand's radial
+    # axis is a safe reference for the tool's y axis (z = x cross y).
+    q0 = quat.qfrom_frame(shaft, np.cross(shaft, [0.0, 1.0, 0.0]))
+    line = ff - th
+    # Components of the thumb->index line on the shaft frame's y and z axes.
+    local = quat.qrotate(quat.qconj(q0), line)
+    phi = np.arctan2(-local[:, 1], local[:, 2])
+    aperture = np.linalg.norm(line, axis=1)
+    return q0, origin, phi, aperture
+
+
+def tool_in_hand(
+    model: HandModel,
+    grip: Grip,
+    seg: NDArray[np.float64],
+    slip_rad: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Tool rotation (n, 4) and origin (n, 3) in the hand frame."""
+    q0, origin, phi, _ = grip_state(model, grip, seg)
+    dphi = np.angle(np.exp(1j * (phi - grip.phi_rest)))
+    # The handles cannot turn indefinitely in the grip: the roll saturates
+    # smoothly (about +-45 degrees of line rotation) before a regrasp.
+    roll = grip.roll_gain * _ROLL_LIMIT * np.tanh(dphi / _ROLL_LIMIT) + slip_rad
+    q = quat.qmul(q0, quat.qaxis("x", roll))
+    return q, origin
+
+
+def jaw_from_aperture(grip: Grip, aperture: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Jaw angle (deg, within [0, 30]) of the handles' spread."""
+    u = (aperture - grip.aperture_closed) / (grip.aperture_open - grip.aperture_closed)
+    return JAW_MAX_DEG * smoothstep(u)
+
+
+def relative_to_hand(
+    seg_world: NDArray[np.float64], hand_index: int
+) -> NDArray[np.float64]:
+    """Segment orientations expressed in the hand frame."""
+    hand = seg_world[:, hand_index : hand_index + 1]
+    return quat.qmul(quat.qconj(hand), seg_world)
