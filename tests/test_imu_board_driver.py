@@ -11,6 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import handtool.devices
 from handtool.devices import parse_device_url
 from handtool.devices.imu_board import (
     BoardEmulator,
@@ -123,6 +124,21 @@ def test_registered_entry_point_names_this_class():
     module, _, name = eps["handtool.devices"]["imu-board"].partition(":")
     assert getattr(__import__(module, fromlist=[name]), name) is IMUBoard
     assert IMUBoard.plugin == "imu-board"
+    assert handtool.devices.resolve("imu-board") is IMUBoard
+
+
+def test_open_by_url_and_iterate():
+    emu = BoardEmulator(rate_hz=1000.0)
+    with emu.serve_pyserial() as address:
+        board = handtool.devices.open(f"imu-board+pyserial://{address}")
+        with board:
+            counters = []
+            for frame in board:
+                counters.append(frame.counter)
+                if len(counters) == 5:
+                    break
+        assert not board.is_open
+    assert counters == list(range(counters[0], counters[0] + 5))
 
 
 # ------------------------------------------------------------ emulator
