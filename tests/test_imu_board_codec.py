@@ -163,6 +163,7 @@ GOOD = encode_v1_frame(
     [
         (GOOD[:200], "checksum"),
         (GOOD.replace(b'"seq":1', b'"seq":2'), "checksum mismatch"),
+        (GOOD.rstrip()[:-8] + b"0x" + GOOD.rstrip()[-6:], "not 8 hex digits"),
         (reseal(b'{"v":2,"seq":1}'), "version 2 is not supported"),
         (reseal(b'{"v":1,"seq":1}'), "lacks key 't'"),
         (reseal(GOOD.rstrip()[:-9].replace(b'"seq":1', b'"seq":1.5')), "non-integer"),

@@ -28,6 +28,7 @@ anything else; it never guesses.
 from __future__ import annotations
 
 import json
+import re
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -65,6 +66,7 @@ _U32 = 0xFFFFFFFF
 _U64 = 0xFFFFFFFFFFFFFFFF
 _HX_MIN, _HX_MAX = -(1 << 23), (1 << 23) - 1
 _INT = {int}
+_HEX8 = re.compile(rb"[0-9A-Fa-f]{8}")
 _LEGACY_KEYS = {"SC", *(f"S{i}" for i in range(64)), *(f"C{i}" for i in range(64))}
 
 
@@ -308,13 +310,9 @@ def _decode_v1(line: bytes, n_sensors: int | None) -> DecodedLine:
             "v1 line lacks its '*XXXXXXXX' checksum (truncated?)", raw=line
         )
     body, crc = line[:star], line[star + 1 :]
-    try:
-        want = int(crc, 16)
-    except ValueError:
-        raise ProtocolError(
-            f"v1 checksum {crc!r} is not hexadecimal", raw=line
-        ) from None
-    if zlib.crc32(body) != want:
+    if _HEX8.fullmatch(crc) is None:
+        raise ProtocolError(f"v1 checksum {crc!r} is not 8 hex digits", raw=line)
+    if zlib.crc32(body) != int(crc, 16):
         raise ProtocolError("v1 checksum mismatch", raw=line)
     # Info lines may carry any JSON (rates as floats); frames integers only.
     obj = _loads(body, line, strict=not body.startswith(b'{"v":1,"info":'))

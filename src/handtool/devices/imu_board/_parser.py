@@ -25,6 +25,7 @@ _U64 = 0xFFFFFFFFFFFFFFFF
 _HALF = 1 << 31
 _HX_MIN, _HX_MAX = -(1 << 23), (1 << 23) - 1
 _MARK = b'{"'
+_HEX8 = re.compile(rb"[0-9A-Fa-f]{8}")
 _SCALE = {"v1": Q14_SCALE, "legacy": LEGACY_SCALE}
 _TO_WXYZ = [3, 0, 1, 2]
 # JSON integers (no leading zeros) for the canonical-line fast path.
@@ -278,11 +279,8 @@ class BoardParser:
         if line.startswith(b'{"v":1,') and self.dialect != "legacy":
             if len(line) < 10 or line[-9] != 0x2A:  # '*'
                 return None
-            body = line[:-9]
-            try:
-                if zlib.crc32(body) != int(line[-8:], 16):
-                    return None
-            except ValueError:
+            body, crc = line[:-9], line[-8:]
+            if _HEX8.fullmatch(crc) is None or zlib.crc32(body) != int(crc, 16):
                 return None
             m = self._v1_re.fullmatch(body)
             if m is None:
