@@ -15,7 +15,7 @@ from sklearn.utils.validation import (
     validate_data,
 )
 
-from ._kernels import euler_from_quaternions, is_tait_bryan
+from ._kernels import euler_from_matrices, is_tait_bryan, rotation_matrices
 from ._validation import check_quaternion_blocks
 
 __all__ = ["QuaternionToEuler"]
@@ -158,10 +158,11 @@ class _EulerStepper:
         """Stateless; nothing to reset."""
 
     def step(self, row: np.ndarray) -> np.ndarray:
-        q = row.reshape(-1, 4)
-        q = q / np.sqrt(np.einsum("ki,ki->k", q, q))[:, None]
         if not self._fast:
             return self._fitted.transform(row[None])[0]
-        return euler_from_quaternions(
-            q, self._fitted.seq, degrees=self._fitted.degrees
+        q = row.reshape(-1, 4)
+        # rotation_matrices is homogeneous of degree 2: divide by |q|^2 to normalise
+        m = rotation_matrices(q) / np.einsum("ki,ki->k", q, q)[:, None, None]
+        return euler_from_matrices(
+            m, self._fitted.seq, degrees=self._fitted.degrees
         ).ravel()

@@ -17,7 +17,13 @@ from sklearn.utils.validation import (
 
 from ..hand import HandModel, default_hand_model
 from ..rotations import check_quaternions
-from ._kernels import euler_from_quaternions, is_tait_bryan, quaternion_multiply
+from ._kernels import (
+    PRODUCT_TENSOR,
+    euler_from_matrices,
+    is_tait_bryan,
+    quaternion_multiply,
+    rotation_matrices,
+)
 from ._validation import check_quaternion_blocks
 
 __all__ = ["JointAngles"]
@@ -221,16 +227,21 @@ class JointAngles(TransformerMixin, BaseEstimator):
 
 
 class _JointAnglesStepper:
-    """Allocation-light single-row JointAngles; same numbers as ``transform``."""
+    """Single-row JointAngles with a handful of numpy calls; same numbers as ``transform``."""
 
     def __init__(self, fitted: JointAngles):
         model = fitted.hand_model_
         self.n_in = 4 * model.n_sensors
         self.n_out = model.n_joints
         self._model = model
-        self._mounting = fitted.offset == "mounting"
-        self._corr = fitted.corrections_.copy()
-        self._q = np.empty((model.n_sensors, 4))
+        # The calibration is a fixed product on one side: a constant 4x4 matrix per sensor.
+        corr = fitted.corrections_
+        if fitted.offset == "mounting":  # q * c
+            self._corr = np.einsum("kij,nj->nik", PRODUCT_TENSOR, corr)
+        else:  # c * q
+            self._corr = np.einsum("nk,kij->nij", corr, PRODUCT_TENSOR)
+        # conj(p) * c as a bilinear form in (p, c)
+        self._rel = PRODUCT_TENSOR * np.array([1.0, -1.0, -1.0, -1.0])[:, None, None]
         self._out = np.empty(model.n_joints)
         self._groups = []
         for seq, parents, children, cols in model._edge_groups:
@@ -247,21 +258,15 @@ class _JointAnglesStepper:
         """Stateless; nothing to reset."""
 
     def step(self, row: np.ndarray) -> np.ndarray:
-        q = self._q
-        q[:] = row.reshape(-1, 4)
-        q /= np.sqrt(np.einsum("ki,ki->k", q, q))[:, None]
-        if self._mounting:
-            q = quaternion_multiply(q, self._corr, out=q.copy())
-        else:
-            q = quaternion_multiply(self._corr, q, out=q.copy())
+        q = row.reshape(-1, 4)
+        q = np.einsum(
+            "kij,kj->ki", self._corr, q / np.sqrt(np.einsum("ki,ki->k", q, q))[:, None]
+        )
         if not self._fast:
             self._out[:] = self._model.joint_angles(q[None])[0]
             return self._out
         for seq, parents, children, src, dst in self._groups:
-            parent = q[parents] * _CONJ
-            rel = quaternion_multiply(parent, q[children])
-            self._out[dst] = euler_from_quaternions(rel, seq).ravel()[src]
+            rel = np.einsum("nk,kij,nj->ni", q[parents], self._rel, q[children])
+            angles = euler_from_matrices(rotation_matrices(rel), seq)
+            self._out[dst] = angles.ravel()[src]
         return self._out
-
-
-_CONJ = np.array([1.0, -1.0, -1.0, -1.0])
