@@ -174,6 +174,20 @@ def capture_static_pose(
     Returns
     -------
     StaticPose
+
+    Examples
+    --------
+    With the emulated board, its glove held still:
+
+    >>> from handtool.devices.imu_board import BoardEmulator, IMUBoard, demo_streams
+    >>> imu, hx711 = demo_streams(amplitude_deg=0.0)
+    >>> emu = BoardEmulator(imu=imu, hx711=hx711, rate_hz=500.0)
+    >>> with emu.serve_pyserial() as address:
+    ...     with IMUBoard(f"imu-board+pyserial://{address}") as board:
+    ...         pose = capture_static_pose(board, 50)
+    ...         counts = capture_hx711(board, 10)
+    >>> pose.reference.shape, pose.n_frames[0], counts.shape
+    ((48,), 50, (10,))
     """
     model = hand_model or default_hand_model()
     frames = capture_frames(board, n_frames, timeout=timeout)

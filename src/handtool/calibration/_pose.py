@@ -169,6 +169,23 @@ def fit_static_pose(
     CalibrationError
         Wrong shape, a sensor with too few valid frames (not connected?), or
         one that moved more than ``max_spread_deg`` during the capture.
+
+    Examples
+    --------
+    Two sensors, 30 frames of a 1-degree tremor about a fixed pose; the
+    sensors send ``q`` or ``-q`` at random, which a rotation mean ignores:
+
+    >>> import numpy as np
+    >>> from scipy.spatial.transform import Rotation
+    >>> rng = np.random.default_rng(0)
+    >>> true = Rotation.from_euler("xyz", [[10, 0, 0], [0, 45, 0]], degrees=True)
+    >>> tremor = Rotation.from_rotvec(rng.normal(0, 0.01, (60, 3)))
+    >>> q = (Rotation.concatenate([true] * 30) * tremor).as_quat(scalar_first=True)
+    >>> q *= rng.choice([-1.0, 1.0], (60, 1))
+    >>> pose = fit_static_pose(q.reshape(30, 2, 4), sensor_names=["a", "b"])
+    >>> err = Rotation.from_quat(pose.quaternions, scalar_first=True).inv() * true
+    >>> bool(np.degrees(err.magnitude()).max() < 0.5), pose.n_frames
+    (True, (30, 30))
     """
     names = tuple(sensor_names or default_hand_model().sensor_names)
     q = np.asarray(quaternions, dtype=np.float64)

@@ -30,6 +30,7 @@ def demo_streams(
     rate_hz: float = 100.0,
     hx711_rate_hz: float = 80.0,
     n_sensors: int = 12,
+    amplitude_deg: float = 25.0,
     seed: int = 0,
 ) -> tuple[Stream, Stream]:
     """Small smooth motion for the emulator when no session is given.
@@ -46,6 +47,8 @@ def demo_streams(
     hx711_rate_hz : float, default=80.0
         HX711 sample rate (10 or 80 on the real chip).
     n_sensors : int, default=12
+    amplitude_deg : float, default=25.0
+        How far each sensor turns to either side; 0 holds the glove still.
     seed : int, default=0
 
     Returns
@@ -67,7 +70,7 @@ def demo_streams(
     axes = rng.normal(size=(n_sensors, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
     base = Rotation.random(n_sensors, random_state=seed)
-    angle = np.radians(25.0) * np.sin(
+    angle = np.radians(amplitude_deg) * np.sin(
         2 * np.pi * 0.3 * t[:, None] + rng.uniform(0, 6, n_sensors)
     )
     rot = Rotation.from_rotvec((angle[..., None] * axes).reshape(-1, 3))
