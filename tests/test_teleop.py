@@ -218,3 +218,68 @@ def test_session_log_and_status_line(tmp_path):
     assert summary["commands"] == 5
     assert summary["latency_p99_us"] >= summary["latency_p50_us"] > 0
     assert "Hz" in stats.status_line()
+
+
+def test_glove_drives_the_instrument_through_the_real_driver_and_emulator():
+    """Board emulator -> IMUBoard driver -> stepper -> limits -> UDP, end to end."""
+    from handtool.devices.imu_board import BoardEmulator, IMUBoard, demo_streams
+    from handtool.estimators import make_study_pipeline
+    from handtool.streaming import make_stepper
+
+    imu, hx = demo_streams()
+    X = imu["quaternion"].reshape(len(imu), -1)
+    rng = np.random.default_rng(0)
+    y = np.c_[
+        X[:, :3] * 30 + rng.normal(size=(len(X), 3)), np.clip(X[:, 5] * 20 + 10, 0, 30)
+    ]
+    model = make_study_pipeline("linear", joint_angles=True).fit(X, y)
+
+    class Recording:
+        def __init__(self, stepper):
+            self.stepper, self.rows = stepper, []
+
+        def step(self, row):
+            self.rows.append(row.copy())
+            return self.stepper.step(row)
+
+    stepper = Recording(make_stepper(model))
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    emu = BoardEmulator(imu=imu, hx711=hx, rate_hz=200.0, seed=1)
+    with (
+        emu.serve_pyserial() as address,
+        IMUBoard(f"imu-board+pyserial://{address}") as board,
+        UDPSink(port=rx.getsockname()[1]) as sink,
+    ):
+        op = Teleoperator(
+            board, stepper, sink, limits=SafetyLimits(max_rate=(1e6,) * 4)
+        )
+        stats = op.run(max_frames=40)
+        emu.set_missing([4])
+        held_before = stats.held
+        stats = op.run(max_frames=60)
+    datagrams = []
+    rx.settimeout(0.3)
+    try:
+        while True:
+            datagrams.append(json.loads(rx.recv(4096)))
+    except TimeoutError:
+        pass
+    rx.close()
+    moving = [d for d in datagrams if not d["held"]]
+    assert len(moving) == len(stepper.rows) >= 30
+    expected = model.predict(np.array(stepper.rows))
+    got = np.array([[d["roll"], d["pitch"], d["yaw"], d["jaw"]] for d in moving])
+    clipped = np.clip(expected, SafetyLimits().low, SafetyLimits().high)
+    # Frames read in one burst share a receipt time, so the rate limit lets the
+    # later ones move (almost) nothing; every other command is the prediction.
+    free = np.array(["rate_limited" not in d["flags"] for d in moving])
+    assert free.sum() >= 20
+    np.testing.assert_allclose(got[free], clipped[free], atol=1e-5)
+    # the missing sensor is sensor loss: the last command is held, never extrapolated
+    assert stats.held > held_before
+    assert stats.flags["sensor_loss"] >= 1
+    held = [d for d in datagrams if d["held"]]
+    assert all(d["flags"] == ["sensor_loss"] for d in held)
+    assert stats.latency_us(99) > 0
