@@ -211,12 +211,21 @@ def test_emulator_faults_are_counted_never_hidden(streams):
     assert not valid[:, 2].any() and valid[:, [0, 1, 3]].all()
 
 
-def test_legacy_300_byte_buffer_loses_every_full_line():
+def test_legacy_300_byte_buffer_cuts_every_full_line():
     emu = BoardEmulator(dialect="legacy", rate_hz=500.0, legacy_buffer=300)
     with emu.serve_pyserial(), IMUBoard(emu.server.device_url("imu-board")) as board:
         assert board.read(timeout=0.3) is None
         assert board.stats.corrupt > 10
         assert all("300-byte buffer" in r.reason for r in list(board.corrupt_log)[1:])
+    # Salvaging keeps the sensors that arrived before the cut, still counted.
+    with emu.serve_pyserial() as address:
+        url = f"imu-board+pyserial://{address}"
+        with IMUBoard(url, salvage_truncated=True) as board:
+            frames = read_n(board, 20)
+    valid = np.stack([f.valid for f in frames])
+    assert len(frames) == 20 and valid[:, :5].all() and not valid[:, -1].any()
+    assert board.stats.corrupt >= 20
+    assert all("salvaged" in r.reason for r in list(board.corrupt_log)[1:])
 
 
 @pytest.mark.parametrize("transport", ["pyserial", "pty"])

@@ -216,3 +216,20 @@ def test_no_valid_frame_after_a_corrupt_one_is_lost(plan, chunk, dialect):
     # Nothing silently dropped: every non-blank junk left a corrupt record.
     assert p.corrupt >= 1 if any(c for c, _ in plan) else p.corrupt == 0
     assert np.isfinite(np.stack([f.quaternions for f in frames])).all()
+
+
+def test_salvage_keeps_the_complete_sensors_of_a_cut_legacy_line():
+    q = [(-1000, -1000, -7000, -7000)] * N
+    q[1] = (0, 0, 0, 10000)  # missing, stays missing
+    cut = encode_legacy_frame(42, q)[:299] + b"\n"
+    assert BoardParser().feed(cut) == []  # default: counted, no frame
+    p = BoardParser(salvage_truncated=True)
+    frame, after = p.feed(cut + legacy(43))
+    (kept,) = [r.reason for r in p.corrupt_log]
+    whole = cut.count(b"]") - 1  # sensors that arrived complete
+    assert f"salvaged {whole - 1} of 12 sensors" in kept
+    assert frame.valid.tolist() == [i < whole and i != 1 for i in range(N)]
+    assert (frame.hx711_counts, after.hx711_counts) == (42, 43)
+    assert (frame.counter, after.counter, p.corrupt) == (0, 1, 1)
+    # v1 lines are never salvaged: without the checksum nothing is trusted.
+    assert BoardParser(salvage_truncated=True).feed(v1(0)[:200] + b"\n") == []

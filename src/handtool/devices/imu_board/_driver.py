@@ -31,6 +31,7 @@ _DEFAULTS: dict[str, Any] = {
     "max_line": 2048,
     "norm_tolerance": 0.1,
     "request_info": True,
+    "salvage_truncated": False,
     "read_timeout": 0.05,
 }
 
@@ -70,6 +71,9 @@ class IMUBoard(Device):
     request_info : bool, default=True
         Send ``i`` on connect so a v1 board answers with its info line
         (legacy firmware ignores it).
+    salvage_truncated : bool, default=False
+        Deliver the complete sensors of legacy lines cut by the original
+        firmware's 300-byte buffer (see :class:`BoardParser`).
     read_timeout : float, default=0.05
         Polling period in seconds of transports without a file descriptor
         (in-process pyserial URLs).
@@ -108,10 +112,11 @@ class IMUBoard(Device):
             raise ValueError(
                 f"imu-board option dialect={opts['dialect']!r} is not one of {list(DIALECTS)!r}."
             )
-        if not isinstance(opts["request_info"], bool):
-            raise ValueError(
-                f"imu-board option request_info={opts['request_info']!r} must be true or false."
-            )
+        for key in ("request_info", "salvage_truncated"):
+            if not isinstance(opts[key], bool):
+                raise ValueError(
+                    f"imu-board option {key}={opts[key]!r} must be true or false."
+                )
         for key in ("norm_tolerance", "read_timeout"):
             if not isinstance(opts[key], int | float) or not opts[key] > 0:
                 raise ValueError(
@@ -129,6 +134,7 @@ class IMUBoard(Device):
             dialect=self.dialect,
             max_line=self.max_line,
             norm_tolerance=self.norm_tolerance,
+            salvage_truncated=opts["salvage_truncated"],
             on_corrupt=self._record_corrupt,
         )
         self._port: serial.SerialBase | None = None

@@ -26,6 +26,10 @@ _HALF = 1 << 31
 _HX_MIN, _HX_MAX = -(1 << 23), (1 << 23) - 1
 _MARK = b'{"'
 _HEX8 = re.compile(rb"[0-9A-Fa-f]{8}")
+_SALVAGE_HEAD = re.compile(rb'\{"SC":\[(-?[0-9]{1,8})\]')
+_SALVAGE_SENSOR = re.compile(
+    rb',"S([0-9]{1,2})":\[(-?[0-9]{1,5}),(-?[0-9]{1,5}),(-?[0-9]{1,5}),(-?[0-9]{1,5})\]'
+)
 _SCALE = {"v1": Q14_SCALE, "legacy": LEGACY_SCALE}
 _TO_WXYZ = [3, 0, 1, 2]
 # JSON integers (no leading zeros) for the canonical-line fast path.
@@ -76,6 +80,11 @@ class BoardParser:
     norm_tolerance : float, default=0.1
         A raw quaternion whose norm (after the dialect's scale) is further
         than this from 1 is not valid.
+    salvage_truncated : bool, default=False
+        A legacy frame line cut short (the original firmware's 300-byte
+        buffer cuts every full 12-sensor line) still yields a frame with the
+        sensors that arrived complete; the others are not valid. The line is
+        reported as corrupt all the same, with how many sensors were kept.
     on_corrupt : callable (raw: bytes, reason: str) -> None, optional
         Called for every bad piece of input. By default the parser keeps
         them in :attr:`corrupt_log`.
@@ -116,6 +125,7 @@ class BoardParser:
         dialect: str = "auto",
         max_line: int = 2048,
         norm_tolerance: float = 0.1,
+        salvage_truncated: bool = False,
         on_corrupt: Callable[[bytes, str], None] | None = None,
     ) -> None:
         if dialect not in DIALECTS:
@@ -133,6 +143,7 @@ class BoardParser:
         self.dialect = dialect
         self.max_line = max_line
         self.norm_tolerance = float(norm_tolerance)
+        self.salvage_truncated = bool(salvage_truncated)
         self.corrupt_log: deque[CorruptRecord] = deque(maxlen=10_000)
         self._on_corrupt = on_corrupt
         self.dialect_seen: str | None = None
@@ -328,8 +339,40 @@ class BoardParser:
             reason = f"truncated line of {len(line)} bytes ({err})"
             if len(line) in (299, 300):
                 reason += "; the legacy firmware's 300-byte buffer cuts long lines"
+            if self.salvage_truncated and self.dialect != "v1":
+                d = self._salvage(line)
+                if d is not None:
+                    kept = self.n_sensors - len(d.missing)
+                    reason += f"; salvaged {kept} of {self.n_sensors} sensors"
+                    self._report(line, reason + suffix)
+                    return d
         self._report(line, reason + suffix)
         return None
+
+    def _salvage(self, line: bytes) -> DecodedLine | None:
+        """The complete sensors at the front of a cut legacy frame line."""
+        m = _SALVAGE_HEAD.match(line)
+        if m is None:
+            return None
+        counts = int(m.group(1))
+        if not _HX_MIN <= counts <= _HX_MAX:
+            return None
+        q = [0] * (4 * self.n_sensors)
+        pos, i = m.end(), 0
+        while i < self.n_sensors:
+            s = _SALVAGE_SENSOR.match(line, pos)
+            if s is None or int(s.group(1)) != i:
+                break
+            x, y, z, w = (int(v) for v in s.groups()[1:])
+            if max(abs(x), abs(y), abs(z), abs(w)) > 32767:
+                return None
+            if (x, y, z, w) != (0, 0, 0, 10000):
+                q[4 * i : 4 * i + 4] = (w, x, y, z)
+            pos, i = s.end(), i + 1
+        if i == 0:
+            return None
+        missing = [j for j in range(self.n_sensors) if not any(q[4 * j : 4 * j + 4])]
+        return DecodedLine("frame", "legacy", q=q, hx=(-1, counts, -1), missing=missing)
 
     def _order(self, row: _Row) -> tuple | None:
         """Sequence and HX711 bookkeeping of one frame, in arrival order.
