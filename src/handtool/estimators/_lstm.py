@@ -89,8 +89,12 @@ class LSTMRegressor(TorchRegressorBase):
     -----
     With metadata routing enabled (``sklearn.set_config(enable_metadata_routing=True)``),
     ``set_fit_request(groups=True)`` makes a Pipeline or ``GridSearchCV`` with
-    ``GroupKFold`` pass the session ids to :meth:`fit`, and
-    ``set_predict_request(groups=True)`` passes them to :meth:`predict`.
+    ``GroupKFold`` pass the session ids to :meth:`fit`,
+    ``set_predict_request(groups=True)`` passes them to :meth:`predict`, and
+    ``set_score_request(groups=True)`` to :meth:`score` (which a search with
+    the default scoring calls; sklearn insists that it be set either way).
+    :class:`handtool.model_selection.SessionScorer` does the same for any
+    scoring name.
 
     Examples
     --------
@@ -184,11 +188,10 @@ class LSTMRegressor(TorchRegressorBase):
         sessions = session_indices(groups, len(X), owner=name)
         for rows in sessions:
             if len(rows) < self.sequence_length:
-                which = (
-                    "X"
-                    if groups is None
-                    else f"session {np.asarray(groups)[rows[0]]!r}"
-                )
+                if groups is None:
+                    which = "X"
+                else:
+                    which = f"session {np.asarray(groups)[rows[0]].item()!r}"
                 raise ValueError(
                     f"{name}: {which} has {len(rows)} sample(s), fewer than one "
                     f"sequence (sequence_length={self.sequence_length!r}); lower "

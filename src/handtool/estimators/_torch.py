@@ -143,7 +143,7 @@ class _StopOnNonFinite(Callback):
         self.lr = lr
 
     def on_epoch_end(self, net, **kwargs) -> None:
-        loss = net.history[-1, "train_loss"]
+        loss = float(net.history[-1, "train_loss"])
         if not math.isfinite(loss):
             raise FloatingPointError(
                 f"{self.owner} training diverged: the training loss is {loss!r} at "

@@ -1,0 +1,429 @@
+"""DFNNRegressor, LSTMRegressor and the study pipeline: behaviour and bad input."""
+
+from __future__ import annotations
+
+import pickle
+
+import joblib
+import numpy as np
+import pytest
+import torch
+from sklearn.exceptions import NotFittedError
+from sklearn.utils.validation import check_is_fitted
+
+from handtool.estimators import (
+    DFNNRegressor,
+    LSTMRegressor,
+    make_baseline,
+    make_study_pipeline,
+)
+
+torch.set_num_threads(1)
+
+FAST_DFNN = {"n_units": 8, "max_epochs": 5, "lr": 1e-2, "random_state": 0}
+FAST_LSTM = {
+    "n_units": 8,
+    "sequence_length": 10,
+    "burn_in": 3,
+    "max_epochs": 5,
+    "lr": 1e-2,
+    "random_state": 0,
+}
+
+
+@pytest.fixture(scope="module")
+def data():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(240, 4))
+    y = np.c_[X[:, 0] - X[:, 1], np.tanh(X[:, 2]), X[:, 3] ** 2]
+    groups = np.repeat([10, 11, 12], 80)
+    return X, y, groups
+
+
+@pytest.fixture(scope="module", params=["dfnn", "lstm"])
+def fitted(request, data):
+    X, y, groups = data
+    if request.param == "dfnn":
+        return DFNNRegressor(**FAST_DFNN).fit(X, y)
+    return LSTMRegressor(**FAST_LSTM).fit(X, y, groups=groups)
+
+
+def _new(kind, **kw):
+    return (
+        DFNNRegressor(**{**FAST_DFNN, **kw})
+        if kind == "dfnn"
+        else LSTMRegressor(**{**FAST_LSTM, **kw})
+    )
+
+
+def _fit(model, X, y, groups):
+    return (
+        model.fit(X, y, groups=groups)
+        if isinstance(model, LSTMRegressor)
+        else model.fit(X, y)
+    )
+
+
+# -- determinism, dtypes, shapes ---------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["dfnn", "lstm"])
+def test_same_random_state_same_predictions(kind, data):
+    X, y, groups = data
+    a = _fit(_new(kind), X, y, groups).predict(X)
+    b = _fit(_new(kind), X, y, groups).predict(X)
+    c = _fit(_new(kind, random_state=1), X, y, groups).predict(X)
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - c).max() > 1e-4
+
+
+@pytest.mark.parametrize("kind", ["dfnn", "lstm"])
+def test_fit_leaves_global_torch_state_alone(kind, data):
+    X, y, groups = data
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    torch.set_num_threads(2)
+    try:
+        _fit(_new(kind, max_epochs=1), X, y, groups)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(1)
+    torch.testing.assert_close(torch.rand(3), expected)
+
+
+def test_predictions_are_float64_and_follow_y_shape(fitted, data):
+    X, y, _ = data
+    pred = fitted.predict(X)
+    assert pred.dtype == np.float64
+    assert pred.shape == y.shape
+    assert fitted.n_outputs_ == 3 and fitted.n_features_in_ == 4
+    model = DFNNRegressor(**FAST_DFNN).fit(X, y[:, 0])
+    assert model.predict(X).shape == (len(X),)
+
+
+def test_learning_curves_are_recorded(fitted):
+    assert fitted.n_epochs_ == 5
+    assert len(fitted.loss_curve_) == 5
+    assert fitted.loss_curve_[-1] < fitted.loss_curve_[0]
+    assert fitted.validation_loss_curve_ is None
+
+
+def test_the_dfnn_learns(data):
+    X, y, _ = data
+    model = DFNNRegressor(n_units=16, max_epochs=40, lr=1e-2, random_state=0).fit(X, y)
+    assert model.score(X, y) > 0.9
+
+
+@pytest.mark.parametrize("kind", ["dfnn", "lstm"])
+def test_early_stopping_stops_and_restores_the_best(kind, data):
+    X, y, groups = data
+    model = _new(
+        kind, max_epochs=300, lr=5e-2, validation=0.25, early_stopping=True, patience=3
+    )
+    _fit(model, X, y, groups)
+    assert model.n_epochs_ < 300
+    assert len(model.validation_loss_curve_) == model.n_epochs_
+    assert min(model.validation_loss_curve_) < model.validation_loss_curve_[-1] or (
+        model.validation_loss_curve_[-1] == min(model.validation_loss_curve_)
+    )
+
+
+# -- the LSTM: causality, sessions, routing ------------------------------------------
+
+
+def test_lstm_is_causal(data):
+    X, y, groups = data
+    model = LSTMRegressor(**FAST_LSTM).fit(X, y, groups=groups)
+    before = model.predict(X)
+    changed = X.copy()
+    changed[150:] += 5.0
+    after = model.predict(changed)
+    np.testing.assert_array_equal(before[:150], after[:150])
+    assert np.abs(before[150:] - after[150:]).max() > 1e-3
+
+
+def test_lstm_sessions_restart_the_state(data):
+    X, y, groups = data
+    model = LSTMRegressor(**FAST_LSTM).fit(X, y, groups=groups)
+    together = model.predict(X, groups=groups)
+    for g in np.unique(groups):
+        alone = model.predict(X[groups == g])
+        np.testing.assert_allclose(together[groups == g], alone, rtol=0, atol=1e-12)
+    # Without groups the state runs on across the session boundary.
+    assert np.abs(model.predict(X)[80:90] - together[80:90]).max() > 1e-6
+    assert model.n_sessions_ == 3
+
+
+def test_lstm_interleaved_session_ids_are_gathered_in_order(data):
+    X, y, groups = data
+    model = LSTMRegressor(**FAST_LSTM).fit(X, y, groups=groups)
+    order = np.argsort(np.tile(np.arange(80), 3), kind="stable")  # interleave sessions
+    pred = model.predict(X[order], groups=groups[order])
+    np.testing.assert_allclose(pred, model.predict(X, groups=groups)[order], atol=1e-12)
+
+
+def test_lstm_uses_the_past():
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(600, 1))
+    y = np.r_[0.0, X[:-1, 0]]  # the previous row's input: invisible to a row-wise model
+    kw = {"n_units": 16, "max_epochs": 30, "lr": 1e-2, "random_state": 0}
+    lstm = LSTMRegressor(sequence_length=20, burn_in=5, **kw).fit(X, y)
+    dfnn = DFNNRegressor(**kw).fit(X, y)
+    assert lstm.score(X, y) > 0.8
+    assert dfnn.score(X, y) < 0.2
+
+
+def test_groups_reach_the_lstm_through_routing_and_group_kfold(data):
+    import sklearn
+    from sklearn.model_selection import GridSearchCV, GroupKFold
+
+    X, y, groups = data
+    X = np.r_[X, X[:80]]
+    y = np.r_[y, y[:80]]
+    groups = np.r_[groups, np.full(80, 13)]
+    with sklearn.config_context(enable_metadata_routing=True):
+        lstm = LSTMRegressor(**{**FAST_LSTM, "max_epochs": 1})
+        lstm.set_fit_request(groups=True).set_score_request(groups=True)
+        search = GridSearchCV(lstm, {"n_units": [4]}, cv=GroupKFold(n_splits=2))
+        search.fit(X, y, groups=groups)
+        best = search.best_estimator_
+        # The refit saw every session, and scoring ran session by session.
+        assert best.n_sessions_ == 4
+        assert best.score(X, y, groups=groups) != pytest.approx(
+            best.score(X, y), abs=1e-9
+        )
+
+
+def test_study_pipeline_passes_groups_with_and_without_routing(data):
+    import sklearn
+
+    X, y, groups = data
+    model = make_study_pipeline("lstm", **{**FAST_LSTM, "max_epochs": 1})
+    model.fit(X, y, model__groups=groups)
+    assert model.regressor_.named_steps["model"].n_sessions_ == 3
+    expected = model.predict(X, groups=groups)
+    with sklearn.config_context(enable_metadata_routing=True):
+        routed = make_study_pipeline("lstm", **{**FAST_LSTM, "max_epochs": 1})
+        routed.fit(X, y, groups=groups)
+        assert routed.regressor_.named_steps["model"].n_sessions_ == 3
+        np.testing.assert_allclose(
+            routed.predict(X, groups=groups), expected, atol=1e-12
+        )
+
+
+# -- bad input -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["dfnn", "lstm"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_non_finite_input_is_refused(kind, bad, data):
+    X, y, groups = data
+    Xb = X.copy()
+    Xb[5, 1] = bad
+    with pytest.raises(ValueError, match="NaN|infinity"):
+        _fit(_new(kind), Xb, y, groups)
+    yb = y.copy()
+    yb[3, 0] = bad
+    with pytest.raises(ValueError, match="NaN|infinity"):
+        _fit(_new(kind), X, yb, groups)
+
+
+def test_bad_input_at_predict(fitted, data):
+    X, _, _ = data
+    with pytest.raises(ValueError, match="4 features"):
+        fitted.predict(X[:, :3])
+    with pytest.raises(ValueError, match="2D array"):
+        fitted.predict(X[0])
+    Xb = X.copy()
+    Xb[0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        fitted.predict(Xb)
+
+
+def test_lstm_sequence_errors(data):
+    X, y, groups = data
+    with pytest.raises(
+        ValueError, match=r"fewer than one sequence \(sequence_length=100\)"
+    ):
+        LSTMRegressor(**{**FAST_LSTM, "sequence_length": 100}).fit(X, y, groups=groups)
+    short = groups.copy()
+    short[:5] = 99  # a session of 5 rows
+    with pytest.raises(ValueError, match="session 99 has 5 sample"):
+        LSTMRegressor(**FAST_LSTM).fit(X, y, groups=short)
+    with pytest.raises(
+        ValueError, match="burn_in=10 must be less than sequence_length=10"
+    ):
+        LSTMRegressor(**{**FAST_LSTM, "burn_in": 10}).fit(X, y)
+    with pytest.raises(
+        ValueError, match=r"groups has shape \(239,\) but X has 240 rows"
+    ):
+        LSTMRegressor(**FAST_LSTM).fit(X, y, groups=groups[:-1])
+    model = LSTMRegressor(**FAST_LSTM).fit(X, y)
+    with pytest.raises(ValueError, match="groups has shape"):
+        model.predict(X, groups=groups[:10])
+
+
+@pytest.mark.parametrize(
+    ("params", "match"),
+    [
+        ({"n_layers": 0}, "'n_layers' parameter"),
+        ({"n_units": 2.5}, "'n_units' parameter"),
+        ({"activation": "gelu"}, "'activation' parameter"),
+        ({"validation": 1.5}, "'validation' parameter"),
+        ({"early_stopping": True}, "early_stopping=True needs a validation set"),
+        (
+            {"device": "cuda:7"}
+            if not torch.cuda.is_available()
+            else {"device": "tpu"},
+            "device=",
+        ),
+        ({"validation": 0.001}, "leaves 0 for validation"),
+    ],
+)
+def test_bad_parameters_name_themselves(params, match, data):
+    X, y, _ = data
+    with pytest.raises(ValueError, match=match):
+        DFNNRegressor(**{**FAST_DFNN, **params}).fit(X, y)
+
+
+def test_a_failed_fit_leaves_nothing_fitted(data):
+    X, y, _ = data
+    model = DFNNRegressor(**FAST_DFNN).fit(X, y)
+    check_is_fitted(model)
+    with pytest.raises(ValueError, match="NaN"):
+        model.fit(np.full_like(X, np.nan), y)
+    with pytest.raises(NotFittedError):
+        model.predict(X)
+    assert not [k for k in vars(model) if k.endswith("_")]
+
+
+def test_divergence_is_an_error_and_leaves_nothing_fitted(data):
+    X, y, groups = data
+    for model in (DFNNRegressor(**FAST_DFNN), LSTMRegressor(**FAST_LSTM)):
+        with pytest.raises(
+            FloatingPointError,
+            match=r"training diverged: the training loss is inf.*Lower lr",
+        ):
+            _fit(model, X, y * 1e20, groups)
+        assert not [k for k in vars(model) if k.endswith("_")]
+
+
+# -- persistence, ONNX ---------------------------------------------------------------
+
+
+def test_fitted_pipeline_survives_pickle_and_joblib(tmp_path, data):
+    X, y, _ = data
+    model = make_study_pipeline("dfnn", **FAST_DFNN).fit(X, y)
+    expected = model.predict(X)
+    np.testing.assert_array_equal(
+        pickle.loads(pickle.dumps(model)).predict(X), expected
+    )
+    joblib.dump(model, tmp_path / "model.joblib")
+    np.testing.assert_array_equal(
+        joblib.load(tmp_path / "model.joblib").predict(X), expected
+    )
+
+
+def test_weights_only_save_and_load(tmp_path, fitted, data):
+    from handtool.estimators import load_weights, save_weights
+
+    X, _, _groups = data
+    path = tmp_path / "model.pt"
+    save_weights(fitted, path)
+    blob = torch.load(path, weights_only=True, map_location="cpu")  # no pickled code
+    assert set(blob) == {"format", "class", "params", "fitted", "state_dict"}
+    loaded = load_weights(path)
+    assert type(loaded) is type(fitted)
+    assert loaded.get_params() == fitted.get_params()
+    np.testing.assert_array_equal(loaded.predict(X), fitted.predict(X))
+    assert loaded.loss_curve_ == fitted.loss_curve_
+
+
+def test_weights_file_errors(tmp_path, data):
+    from handtool.estimators import load_weights, save_weights
+
+    X, y, _ = data
+    torch.save({"something": torch.zeros(1)}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not a handtool weights file"):
+        load_weights(tmp_path / "other.pt")
+    with pytest.raises(NotFittedError):
+        save_weights(DFNNRegressor(), tmp_path / "x.pt")
+    with pytest.raises(TypeError, match="pickle or joblib.dump a Pipeline"):
+        save_weights(
+            make_study_pipeline("dfnn", **FAST_DFNN).fit(X, y), tmp_path / "x.pt"
+        )
+
+
+def test_onnx_export_matches_torch(tmp_path, fitted, data):
+    pytest.importorskip("onnxscript")
+    ort = pytest.importorskip("onnxruntime")
+    from handtool.estimators import export_onnx
+
+    X, _, _ = data
+    path = export_onnx(fitted, tmp_path / "model.onnx")
+    session = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+    x32 = X[:40].astype(np.float32)
+    if isinstance(fitted, DFNNRegressor):
+        (got,) = session.run(None, {"X": x32})
+    else:  # step through the first session, feeding the state back
+        n_layers, n_units = fitted.n_layers, fitted.n_units
+        h = np.zeros((n_layers, 1, n_units), np.float32)
+        c = np.zeros_like(h)
+        rows = []
+        for row in x32:
+            y, h, c = session.run(None, {"x": row[None], "h": h, "c": c})
+            rows.append(y[0])
+        got = np.array(rows)
+    np.testing.assert_allclose(got, fitted.predict(X[:40]), atol=1e-4)
+
+
+# -- the study pipeline and baselines ----------------------------------------------
+
+
+@pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
+@pytest.mark.parametrize("name", ["tree", "svr", "linear", "mlp"])
+def test_baselines_share_the_target_handling(name, data):
+    X, y, _ = data
+    params = {"max_iter": 20} if name == "mlp" else {}
+    model = make_study_pipeline(name, random_state=0, **params).fit(X * 10, y * 30)
+    assert model.predict(X * 10).shape == y.shape
+    assert model.score(X * 10, y * 30) > 0.3
+
+
+def test_make_baseline_names():
+    assert type(make_baseline("tree")).__name__ == "DecisionTreeRegressor"
+    assert type(make_baseline("svr")).__name__ == "MultiOutputRegressor"
+    assert make_baseline("mlp").hidden_layer_sizes == (20, 20)
+    with pytest.raises(ValueError, match="name='forest' is not a known estimator"):
+        make_baseline("forest")
+    with pytest.raises(TypeError, match="set them on the estimator instance"):
+        make_study_pipeline(DFNNRegressor(), n_units=3)
+
+
+def test_param_grid_names_are_stable():
+    model = make_study_pipeline("dfnn", pca=3)
+    params = model.get_params()
+    assert (
+        "regressor__model__n_layers" in params and "regressor__model__n_units" in params
+    )
+    assert [n for n, _ in model.regressor.steps] == ["scale", "pca", "model"]
+
+
+def test_angle_encoding_predicts_across_the_wrap():
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-1, 1, size=(400, 2))
+    yaw = np.degrees(np.arctan2(X[:, 0], X[:, 1]))  # jumps from 180 to -180 at X1 < 0
+    y = np.c_[yaw, 10 * X[:, 0]]
+    encoded = make_study_pipeline(
+        "dfnn", encode_angles=[0], n_units=32, max_epochs=40, lr=1e-2, random_state=0
+    ).fit(X, y)
+    pred = encoded.predict(X)
+    assert pred.min() >= -180.0 and pred.max() < 180.0
+    from handtool.metrics import rmse_per_output
+
+    plain = make_study_pipeline(
+        "dfnn", n_units=32, max_epochs=40, lr=1e-2, random_state=0
+    )
+    plain.fit(X, y)
+    assert rmse_per_output(y, pred)[0] < 0.5 * rmse_per_output(y, plain.predict(X))[0]
