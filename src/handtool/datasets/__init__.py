@@ -20,8 +20,9 @@ from ._dataset import TARGET_NAMES, Dataset
 from ._hardware import DeviceClock, JawGauge
 from ._make import make_hand_tool_dataset
 from ._model import TOOL_EULER_SEQ
-from ._session import SessionTruth, SimulatedSession, simulate_session
+from ._session import SimulatedSession, simulate_session
 from ._surgeon import SYNERGY_NAMES, TASKS, Surgeon
+from ._truth import SessionTruth
 
 __all__ = [
     "SYNERGY_NAMES",

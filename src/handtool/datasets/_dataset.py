@@ -31,7 +31,7 @@ def _finite_2d(name: str, value: ArrayLike, n: int | None) -> NDArray[np.float64
         row, col = (int(v) for v in np.argwhere(bad)[0])
         raise ValueError(
             f"{name} must be free of NaN and infinity; {name}[{row}, {col}] = "
-            f"{arr[row, col]!r} ({int(bad.any(axis=1).sum())} rows affected). Drop "
+            f"{float(arr[row, col])!r} ({int(bad.any(axis=1).sum())} rows affected). Drop "
             "invalid rows before building a Dataset and count them in meta."
         )
     return arr

@@ -13,8 +13,9 @@ from ..hand import HandModel, default_hand_model
 from . import _quat as quat
 from ._dataset import TARGET_NAMES, Dataset
 from ._model import TOOL_EULER_SEQ, SessionModel
+from ._params import _check_tasks, _draw_gauge
 from ._random import as_generator, children
-from ._session import _RNG_PARTS, _check_tasks, _draw_gauge
+from ._session import _RNG_PARTS
 from ._signals import AR1
 from ._streams import _IMU_SHARES, _IMU_TAUS_S
 from ._surgeon import TASKS, Surgeon

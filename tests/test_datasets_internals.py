@@ -1,0 +1,222 @@
+"""The simulator's building blocks against their references (scipy, closed forms)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+from scipy.spatial.transform import Rotation
+
+from handtool.datasets import Dataset, DeviceClock, JawGauge
+from handtool.datasets import _quat as quat
+from handtool.datasets._signals import AR1, UniformSpline, lowpass_noise, soft_clip
+from handtool.hand import default_hand_model
+
+finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
+quats = arrays(np.float64, (5, 4), elements=st.floats(-1.0, 1.0)).filter(
+    lambda q: np.all(np.linalg.norm(q, axis=1) > 0.1)
+)
+
+
+def _scipy(q):
+    return Rotation.from_quat(q, scalar_first=True)
+
+
+def _unit(q):
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def _same_rotation(a, b, tol=1e-9):
+    return np.all(np.abs(np.abs(np.sum(_unit(a) * _unit(b), axis=-1)) - 1.0) < tol)
+
+
+@given(quats, quats)
+def test_qmul_matches_scipy(p, q):
+    p, q = _unit(p), _unit(q)
+    ref = (_scipy(p) * _scipy(q)).as_quat(scalar_first=True)
+    assert _same_rotation(quat.qmul(p, q), ref)
+
+
+@given(quats, arrays(np.float64, (5, 3), elements=finite))
+def test_qrotate_matches_scipy(q, v):
+    q = _unit(q)
+    assert np.allclose(
+        quat.qrotate(q, v), _scipy(q).apply(v), atol=1e-9 * (1 + np.abs(v).max())
+    )
+
+
+@given(arrays(np.float64, (6, 3), elements=st.floats(-3.0, 3.0)))
+def test_qexp_qlog_match_scipy(v):
+    q = quat.qexp(v)
+    assert _same_rotation(q, Rotation.from_rotvec(v).as_quat(scalar_first=True))
+    back = quat.qlog(q)
+    assert _same_rotation(quat.qexp(back), q)
+    assert np.all(np.linalg.norm(back, axis=1) <= np.pi + 1e-9)
+
+
+@given(quats)
+def test_matrix_to_quat_matches_scipy(q):
+    m = _scipy(_unit(q)).as_matrix()
+    assert _same_rotation(quat.matrix_to_quat(m), _unit(q))
+    assert np.all(quat.matrix_to_quat(m)[:, 0] >= 0)
+
+
+@given(
+    st.sampled_from(["xyz", "zyx", "XYZ", "YZX", "zxz", "ZYZ", "xzy"]),
+    arrays(np.float64, (4, 3), elements=st.floats(-3.0, 3.0)),
+)
+def test_euler_quat_matches_scipy(seq, angles):
+    ref = Rotation.from_euler(seq, angles).as_quat(scalar_first=True)
+    assert _same_rotation(quat.euler_quat(seq, angles), ref)
+
+
+def test_forward_kinematics_matches_the_hand_model():
+    model = default_hand_model()
+    rng = np.random.default_rng(0)
+    angles = rng.uniform(-60.0, 60.0, (50, model.n_joints))
+    root = Rotation.random(50, rng=rng)
+    ref = model.segment_quaternions(angles, root)
+    mine = quat.segment_quaternions(model, angles, root.as_quat(scalar_first=True))
+    assert _same_rotation(mine, ref)
+    assert _same_rotation(
+        quat.segment_quaternions(model, angles), model.segment_quaternions(angles)
+    )
+
+
+def test_qfrom_frame_builds_the_frame():
+    x = np.array([[1.0, 1.0, 0.0], [0.0, 0.0, -2.0]])
+    z = np.array([[0.0, 0.0, 5.0], [1.0, 0.0, 0.0]])
+    m = _scipy(quat.qfrom_frame(x, z)).as_matrix()
+    assert np.allclose(m[:, :, 0], x / np.linalg.norm(x, axis=1, keepdims=True))
+    assert np.allclose(m[:, :, 2], z / np.linalg.norm(z, axis=1, keepdims=True))
+
+
+def test_euler_of_keeps_nan_rows():
+    q = np.array([[1.0, 0.0, 0.0, 0.0], [np.nan] * 4])
+    out = quat.euler_of(q, "xyz")
+    assert np.allclose(out[0], 0.0) and np.isnan(out[1]).all()
+
+
+# ------------------------------------------------------------------ signals
+def test_spline_is_smooth_and_its_derivative_is_right():
+    rng = np.random.default_rng(1)
+    s = UniformSpline(rng.standard_normal((40, 2)), h=0.1)
+    t = np.linspace(0.0, 3.5, 7001)
+    x = s(t)
+    numeric = np.gradient(x, t, axis=0)
+    assert np.allclose(s.derivative(t)[5:-5], numeric[5:-5], atol=1e-3)
+    second = np.gradient(numeric, t, axis=0)
+    # C2: the curvature changes by at most max|x'''| * dt per step (a few
+    # units here); a kink in it at a knot would jump by about |c| / h**2 = 100.
+    assert np.abs(np.diff(second[5:-5], axis=0)).max() < 10.0
+    # clamped outside its support
+    assert np.allclose(s(np.array([-5.0, 100.0])), s(np.array([0.0, s.t_end])))
+    with pytest.raises(ValueError, match="4 control points"):
+        UniformSpline(np.zeros((3, 1)), h=1.0)
+
+
+@given(st.lists(st.integers(0, 300), min_size=1, max_size=6))
+def test_ar1_does_not_depend_on_chunking(sizes):
+    whole = AR1(np.random.default_rng(5), 3, dt=0.01, tau_s=0.5)(sum(sizes))
+    gen = AR1(np.random.default_rng(5), 3, dt=0.01, tau_s=0.5)
+    parts = np.concatenate([gen(k) for k in sizes])
+    assert np.allclose(parts, whole, atol=1e-12)
+
+
+def test_ar1_and_lowpass_noise_have_unit_variance():
+    x = AR1(np.random.default_rng(2), 4, dt=0.01, tau_s=0.2)(200_000)
+    assert np.allclose(x.std(axis=0), 1.0, atol=0.05)
+    assert np.corrcoef(x[1:, 0], x[:-1, 0])[0, 1] == pytest.approx(
+        np.exp(-0.05), abs=0.01
+    )
+    y = lowpass_noise(
+        np.random.default_rng(3), 100_000, 3, rate=20.0, cutoff_hz=[0.5, 0.5, 2.0]
+    )
+    assert np.allclose(y.std(axis=0), 1.0, atol=0.1)
+    # the stretch starts stationary: no warm-up transient
+    assert np.abs(y[:2000].std(axis=0) - 1.0).max() < 0.35
+
+
+@given(arrays(np.float64, 20, elements=st.floats(-500.0, 500.0)))
+def test_soft_clip_stays_inside_and_is_identity_in_the_middle(x):
+    lo, hi = np.full(20, -10.0), np.full(20, 60.0)
+    y = soft_clip(x, lo, hi)
+    assert np.all(y >= lo) and np.all(y <= hi)
+    middle = (x > -10.0 + 10.5) & (x < 60.0 - 10.5)
+    assert np.array_equal(y[middle], x[middle])
+    assert np.all(np.diff(y[np.argsort(x)]) >= -1e-12)  # monotone
+
+
+# ------------------------------------------------------------------ hardware
+@given(
+    st.floats(-1e5, 1e5),
+    st.floats(500.0, 5000.0),
+    st.sampled_from([-1.0, 1.0]),
+    st.floats(-0.1, 0.1),
+    arrays(np.float64, 8, elements=st.floats(0.0, 30.0)),
+)
+def test_jaw_gauge_round_trip(offset, gain, sign, nonlinearity, jaw):
+    gauge = JawGauge(offset=offset, gain=sign * gain, nonlinearity=nonlinearity)
+    assert np.allclose(gauge.jaw(gauge.counts(jaw)), jaw, atol=1e-6)
+
+
+@given(
+    st.floats(0.0, 1e5),
+    st.floats(-500.0, 500.0),
+    arrays(np.float64, 5, elements=st.floats(0.0, 1e4)),
+)
+def test_device_clock_round_trip(offset, drift, t):
+    clock = DeviceClock("board", 100.0, offset_s=offset, drift_ppm=drift)
+    assert np.allclose(clock.true_time(clock.device_time(t)), t, atol=1e-7)
+
+
+# ------------------------------------------------------------------ Dataset
+@given(
+    st.integers(0, 12),
+    st.integers(1, 4),
+    st.lists(
+        st.text("abcxyz_", min_size=1, max_size=5), min_size=1, max_size=3, unique=True
+    ),
+)
+def test_dataset_save_load_round_trip(n, n_features, names):
+    import tempfile
+    from pathlib import Path
+
+    rng = np.random.default_rng(n)
+    groups = rng.integers(0, len(names), n)
+    ds = Dataset(
+        X=rng.standard_normal((n, n_features)),
+        y=rng.standard_normal((n, 4)),
+        groups=groups,
+        t=np.arange(n) / 30.0,
+        feature_names=[f"f{k}" for k in range(n_features)],
+        y_true=rng.standard_normal((n, 4)),
+        meta={
+            "session_names": names,
+            "note": "x",
+            "rows": {"mask": rng.integers(0, 3, n)},
+            "ref": np.eye(2),
+        },
+    )
+    with tempfile.TemporaryDirectory() as d:
+        back = Dataset.load(ds.save(Path(d) / "ds.npz"))
+    for key in ("X", "y", "groups", "t", "y_true"):
+        assert np.array_equal(getattr(back, key), getattr(ds, key))
+    assert back.session_names == tuple(names)
+    assert back.meta["note"] == "x" and np.array_equal(back.meta["ref"], np.eye(2))
+    assert np.array_equal(back.meta["rows"]["mask"], ds.meta["rows"]["mask"])
+
+
+def test_dataset_meta_must_be_serialisable(tmp_path):
+    ds = Dataset(
+        X=np.zeros((1, 1)),
+        y=np.zeros((1, 4)),
+        groups=[0],
+        t=[0.0],
+        feature_names=["a"],
+        meta={"f": object()},
+    )
+    with pytest.raises(ValueError, match="JSON-serialisable"):
+        ds.save(tmp_path / "x.npz")
