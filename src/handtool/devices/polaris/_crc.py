@@ -33,6 +33,28 @@ def _table() -> tuple[list[int], list[int]]:
 _T8, _T16 = _table()
 _LITTLE = sys.byteorder == "little"
 
+# Long messages: a CRC with initial value 0 is linear in the message, so it
+# is the xor over bytes of "byte b followed by k zero bytes", one table
+# lookup per byte done by numpy. Built on first use (1 MiB, ~10 ms).
+_NP_MIN = 128  # shorter messages are faster in the Python loop
+_NP_MAX = 2048
+_np_flat: np.ndarray | None = None
+_np_rows: np.ndarray | None = None
+
+
+def _numpy_tables() -> tuple[np.ndarray, np.ndarray]:
+    global _np_flat, _np_rows
+    if _np_flat is None:
+        t8 = np.array(_T8, dtype=np.uint16)
+        table = np.empty((_NP_MAX, 256), np.uint16)
+        c = t8.copy()
+        for k in range(_NP_MAX):
+            table[k] = c
+            c = (c >> 8) ^ t8[c & 0xFF]
+        _np_rows = np.arange(_NP_MAX - 1, -1, -1, dtype=np.intp) * 256
+        _np_flat = table.ravel()
+    return _np_flat, _np_rows
+
 
 def crc16(data: bytes | bytearray | memoryview, crc: int = 0) -> int:
     """CRC-16/ARC of ``data``, continuing from ``crc``.
@@ -59,6 +81,10 @@ def crc16(data: bytes | bytearray | memoryview, crc: int = 0) -> int:
     """
     mv = memoryview(data).cast("B")
     n = len(mv)
+    if _NP_MIN <= n <= _NP_MAX and not crc:
+        flat, rows = _numpy_tables()
+        index = rows[_NP_MAX - n :] + np.frombuffer(mv, np.uint8)
+        return int(np.bitwise_xor.reduce(flat.take(index)))
     t16 = _T16
     if n >= 2:
         words = mv[: n & ~1].cast("H") if _LITTLE else None

@@ -6,7 +6,7 @@ import re
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from ._crc import crc16
+from ._crc import _T16, crc16
 
 __all__ = ["MAX_ASCII_REPLY", "MAX_BX_BODY", "Reply", "ReplyReader"]
 
@@ -94,12 +94,12 @@ class ReplyReader:
         junk = 0 if pos else -1
         while pos < n:
             if buf[pos] == 0xC4:
-                end = _binary_end(buf, pos, n)
+                end, body = _binary_at(buf, pos, n)
                 if end > 0:
                     if junk >= 0:
                         self._bad(buf[junk:pos])
                         junk = -1
-                    out.append(Reply(True, bytes(buf[pos + 6 : end - 2])))
+                    out.append(Reply(True, body))
                     pos = end
                     continue
                 if end == 0 and not final:
@@ -149,25 +149,27 @@ class ReplyReader:
         return out
 
 
-def _binary_end(buf: bytearray, pos: int, n: int) -> int:
-    """End of a good BX frame at ``pos``; 0 if incomplete, -1 if not one."""
-    if n - pos < 2:
-        return 0
-    if buf[pos + 1] != 0xA5:
-        return -1
+def _binary_at(buf: bytearray, pos: int, n: int) -> tuple[int, bytes]:
+    """``(end, body)`` of a good BX frame at ``pos``; end 0 if incomplete,
+    -1 if not one."""
     if n - pos < 6:
-        return 0
-    if crc16(buf[pos : pos + 4]) != buf[pos + 4] | buf[pos + 5] << 8:
-        return -1
+        return (0, b"") if n - pos < 2 or buf[pos + 1] == 0xA5 else (-1, b"")
+    if buf[pos + 1] != 0xA5:
+        return -1, b""
+    t16 = _T16  # the 4-byte header CRC, inline: two words
+    head = t16[t16[0xA5C4] ^ (buf[pos + 2] | buf[pos + 3] << 8)]
+    if head != buf[pos + 4] | buf[pos + 5] << 8:
+        return -1, b""
     size = buf[pos + 2] | buf[pos + 3] << 8
     if size < 3 or size > MAX_BX_BODY:
-        return -1
+        return -1, b""
     end = pos + 8 + size
     if n < end:
-        return 0
-    if crc16(buf[pos + 6 : end - 2]) != buf[end - 2] | buf[end - 1] << 8:
-        return -1
-    return end
+        return 0, b""
+    body = bytes(buf[pos + 6 : end - 2])
+    if crc16(body) != buf[end - 2] | buf[end - 1] << 8:
+        return -1, b""
+    return end, body
 
 
 def _ascii_start(buf: bytearray, pos: int, cr: int) -> int:
