@@ -264,3 +264,30 @@ def test_tcp_disconnect_and_board_restart():
             drain(board, [])
         board.reconnect()
         assert len(read_n(board, 5)) == 5
+
+
+@pytest.mark.parametrize("dialect", ["v1", "legacy"])
+def test_emulator_plays_a_simulated_session(dialect):
+    from handtool.datasets import simulate_session
+
+    session = simulate_session(duration_s=5.0, random_state=0, imu_dropout_per_min=30)
+    imu, hx = session.streams["imu"], session.streams["hx711"]
+    emu = BoardEmulator(imu=imu, hx711=hx, dialect=dialect, rate_hz=2000.0, loop=False)
+    with emu.serve_pyserial(), IMUBoard(emu.server.device_url("imu-board")) as board:
+        frames = read_n(board, 300)
+    assert len(frames) == 300 and board.stats.corrupt == 0
+    valid = np.stack([f.valid for f in frames])
+    q = np.stack([f.quaternions for f in frames])
+    if dialect == "v1":
+        j = np.searchsorted(imu.counter, [f.counter for f in frames])
+        np.testing.assert_array_equal(imu.counter[j], [f.counter for f in frames])
+        np.testing.assert_array_equal(valid, imu["valid"][j])
+        dot = np.abs(np.sum(q * imu["quaternion"][j], axis=-1))[valid]
+        assert np.abs(dot - 1).max() < 2e-4
+        new = [f for f in frames if f.hx711_new]
+        np.testing.assert_array_equal(
+            [f.hx711_counts for f in new],
+            hx["counts"][np.searchsorted(hx.counter, [f.hx711_counter for f in new])],
+        )
+    assert (~valid).any()  # the session's dropouts arrive flagged
+    assert np.isnan(q[~valid]).all() and np.isfinite(q[valid]).all()
