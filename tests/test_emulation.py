@@ -160,7 +160,7 @@ def test_tcp_binds_loopback_and_takes_one_client_at_a_time():
 
 def test_fault_injection_over_a_real_stream(served):
     emu, server = served
-    port = serial.serial_for_url(client_url(server), timeout=0.3)
+    port = serial.serial_for_url(client_url(server), timeout=0.15)
     try:
         assert wait_until(lambda: server.connected)
         emu.faults.drop_next()

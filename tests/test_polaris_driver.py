@@ -414,3 +414,24 @@ def test_constructor_checks(tools, tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         dev.close()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_faulty_line_never_yields_a_wrong_frame(tools, seed):
+    emu = make_emulator(seed=seed)
+    with emu.serve_pyserial() as address:
+        url = f"polaris+pyserial://{address}"
+        with Polaris(
+            url, tools=tools, reply_timeout=0.05, max_timeouts=50, **FAST
+        ) as dev:
+            emu.faults.corrupt_rate, emu.faults.split_rate = 0.2, 0.2
+            emu.faults.truncate_rate, emu.faults.drop_rate = 0.05, 0.05
+            frames = [dev.read(timeout=2) for _ in range(15)]
+    assert None not in frames
+    counters = [f.counter for f in frames]
+    assert all(b > a for a, b in itertools.pairwise(counters))
+    for f in frames:  # every frame that came through is right
+        np.testing.assert_allclose(f["wrist"].translation, WRIST[1])
+        np.testing.assert_allclose(f["tool"].quaternion, TOOL[0])
+    assert dev.stats.corrupt > 0
+    assert sum(emu.faults.counts.values()) > 0

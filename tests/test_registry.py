@@ -58,6 +58,29 @@ def test_builtin_plugins_are_registered():
         registry()["x"] = "y"  # read-only view
 
 
+def test_unregister_before_anything_else_sticks():
+    code = (
+        "import handtool.devices as d\n"
+        "d.unregister('polaris')\n"
+        "assert 'polaris' not in d.available(), d.available()\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_pyserial_handtool_urls_work_without_importing_the_emulators_first():
+    code = (
+        "import handtool.devices as d\n"
+        "from handtool.exceptions import DeviceError\n"
+        "try:\n"
+        "    d.open_transport(d.parse_device_url('x+pyserial://handtool://none'), baudrate=9600)\n"
+        "except DeviceError as e:\n"
+        "    assert 'no live emulator' in str(e), e\n"
+        "else:\n"
+        "    raise SystemExit('opened a handtool:// URL with no emulator behind it')\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
 def test_plugins_are_imported_lazily():
     code = (
         "import sys, handtool.devices as d\n"

@@ -100,6 +100,7 @@ def unregister(name: str) -> None:
     --------
     >>> unregister("no-such-plugin")
     """
+    _read_entry_points()  # else a later first read would bring the name back
     with _lock:
         _targets.pop(name, None)
         _loaded.pop(name, None)

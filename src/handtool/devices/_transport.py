@@ -97,6 +97,8 @@ def open_transport(
         target = f"socket://{host}:{port}"
     else:
         target = url.target
+    if target.startswith("handtool://"):
+        from . import _emulation  # noqa: F401 - registers the handtool:// handler
     try:
         if url.transport == "tcp":
             tcp = _TCPSerial(None, baudrate=baudrate, timeout=timeout, **kwargs)
