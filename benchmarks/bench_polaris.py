@@ -74,12 +74,14 @@ def _bitwise_crc(data: bytes) -> int:
     return crc
 
 
-def _best(fn, repeat: int = 5) -> float:
+def _best(fn, repeat: int = 7) -> float:
+    """Least CPU time of this thread over ``repeat`` runs (the machine may be
+    shared: CPU time is not inflated by other processes, wall time is)."""
     best = float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.thread_time() - t0)
     return best
 
 
@@ -158,7 +160,7 @@ def parser_table(n: int = 5000) -> None:
                     "x first row": f"{rate / ref:.2f}",
                 }
             )
-    print(f"Reply parsing, one core, {n} replies each (best of 5):")
+    print(f"Reply parsing, one core, {n} replies each (least CPU time of 7 runs):")
     print_table(
         rows,
         [

@@ -239,6 +239,8 @@ def test_disconnect_and_reconnect(transport, tmp_path):
         assert port.read(5) == b"BACK\r"
         port.close()
     assert emu.counters["disconnects"] >= 2
+    if transport == "pty":
+        assert not os.path.lexists(options["link"])  # stop() removes the link
 
 
 def test_pty_output_is_discarded_while_nobody_listens():

@@ -47,7 +47,10 @@ context manager whose ``with`` value is the address:
 
 ``server.device_url("polaris")`` gives the URL for :func:`handtool.devices.open`.
 :func:`serve_forever` is what ``handtool emulate`` calls: it prints the
-address as the first line on stdout, then serves until interrupted.
+address as the first line on stdout, then serves until interrupted;
+:func:`emulator_class` finds a plugin's emulator (``Device.emulator``)::
+
+    serve_forever(emulator_class("polaris")(), "tcp", port=8765)
 
 What each transport can show the emulator
 -----------------------------------------

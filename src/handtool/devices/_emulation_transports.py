@@ -364,6 +364,12 @@ class PtyServer(EmulatorServer):
         self._watch: _Inotify | None = None
         self._writer = _FdWriter(emulator)
 
+    def stop(self) -> None:
+        super().stop()
+        if self.link and os.path.islink(self.link):
+            with contextlib.suppress(OSError):
+                os.unlink(self.link)
+
     def _open(self) -> None:
         self.master, self.slave = os.openpty()
         tty.setraw(self.slave)

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ...timeseries import Stream
-from .._emulation import Emulator, SerialSettings
+from .._emulation import Emulator
 from ._codec import (
     OPT_OUT_OF_VOLUME,
     OPT_PASSIVE_STRAYS,
@@ -249,11 +249,6 @@ class PolarisEmulator(Emulator):
 
     def on_break(self, duration: float) -> None:
         self._reset()
-
-    def on_settings(
-        self, settings: SerialSettings, previous: SerialSettings | None
-    ) -> None:
-        pass
 
     def _reset(self) -> None:
         self._power_on()
