@@ -12,7 +12,7 @@ arrays (:func:`build_dataset`).
 """
 
 from ._clock import DEFAULT_RATES, ClockModel, ClockSegment, device_time, fit_clock
-from ._lag import LagReport, angular_speed, estimate_lag
+from ._lag import LagReport, angular_velocity, estimate_lag
 from ._resample import gaussian_sigma, make_grid, resample_linear, resample_orientation
 from ._session import AlignedSession, align_session, session_streams
 
@@ -23,7 +23,7 @@ __all__ = [
     "ClockSegment",
     "LagReport",
     "align_session",
-    "angular_speed",
+    "angular_velocity",
     "device_time",
     "estimate_lag",
     "fit_clock",

@@ -9,10 +9,15 @@ the device does. :func:`fit_clock` fits ``host = offset + slope * device``
 robustly in every stretch between restarts, so each sample gets a time on the
 host clock with the device's precision instead of the transport's jitter.
 
-The fit works on windows of samples: in each window a low quantile of
-``host - device`` (the fastest deliveries, see ``quantile``) follows the
-clock, whatever the jitter does above it; a Theil-Sen line through the
-windows gives the drift, and the quantile of all residuals the offset.
+The fit works on windows of samples: in each window the median of
+``host - device`` follows the clock, whatever bursts of late deliveries do;
+a Theil-Sen line through the windows gives the drift. The offset is the mean
+delivery delay once gross outliers (a stalled transport) are set aside, so
+that two streams whose transports have the same mean latency but different
+jitter come out on the same clock; the residual mean latency difference
+between glove and tracker is what :func:`~handtool.alignment.estimate_lag`
+finds. Pass ``quantile`` to follow, say, the fastest 5 % of deliveries
+instead.
 """
 
 from __future__ import annotations
@@ -169,7 +174,7 @@ class ClockModel:
     n_duplicates: int = 0
     n_outliers: int = 0
     residual_ns: dict[str, float] = field(default_factory=dict)
-    quantile: float = 0.05
+    quantile: float | None = None
     outlier_ns: float = 0.0
     reject_ns: float = 0.0
 
@@ -185,18 +190,29 @@ class ClockModel:
 
     @property
     def drift_ppm(self) -> float:
-        """How much faster the host clock runs than the device's, in ppm.
+        """Rate error of the device clock against the host's, in ppm.
 
-        Relative to the nominal unit; meaningless for ``source="host"`` or an
-        estimated counter rate.
+        Positive: the device clock runs fast. Relative to the nominal unit;
+        meaningless for ``source="host"`` or an estimated counter rate.
         """
-        return (self.main.slope - 1.0) * 1e6
+        return (1.0 / self.main.slope - 1.0) * 1e6
 
     @property
     def offset_ns(self) -> float:
         """Host time minus device time at the first sample of the main segment."""
         seg = self.main
         return float(seg.host_ref + seg.offset_ns - seg.x_ref)
+
+    def device_time_at(self, host_ns: int) -> float:
+        """The device clock's reading (nominal ns) at a host time, main segment.
+
+        The inverse of the model: the device time whose samples the model
+        puts at ``host_ns``. Includes the stream's mean delivery latency (a
+        sample taken at device time ``x`` is placed where it arrives on
+        average).
+        """
+        seg = self.main
+        return float(seg.x_ref + ((host_ns - seg.host_ref) - seg.offset_ns) / seg.slope)
 
     def to_host(self, x_ns: ArrayLike, host_ns: ArrayLike) -> NDArray[np.int64]:
         """Map device times to host times, choosing segments by receipt time.
@@ -255,10 +271,24 @@ def _theil_sen(x: NDArray[np.float64], y: NDArray[np.float64]) -> float:
     return float(np.median((y[j] - y[i])[ok] / dx[ok]))
 
 
+def _location(r: NDArray[np.float64], quantile: float | None) -> float:
+    """The offset of residuals: a quantile, or the mean without gross outliers."""
+    if quantile is not None:
+        return float(np.quantile(r, quantile))
+    med = np.median(r)
+    q25, q75 = np.quantile(r, [0.25, 0.75])
+    spread = max(q75 - q25, 1e3)  # at least 1 us
+    keep = np.abs(r - med) <= 10.0 * spread
+    return float(np.mean(r[keep]))
+
+
 def _fit_line(
-    x: NDArray[np.float64], y: NDArray[np.float64], quantile: float, slope: float | None
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    quantile: float | None,
+    slope: float | None,
 ) -> tuple[float, float]:
-    """Offset and slope of ``y ~ offset + slope * x`` through low quantiles."""
+    """Offset and slope of ``y ~ offset + slope * x``, robustly."""
     d = y - x
     n = len(x)
     if slope is None:
@@ -270,13 +300,13 @@ def _fit_line(
             for a, b in itertools.pairwise(idx):
                 if b - a >= 5:
                     xm.append(np.median(x[a:b]))
-                    dq.append(np.quantile(d[a:b], quantile))
+                    dq.append(np.median(d[a:b]))
             s = _theil_sen(np.array(xm), np.array(dq))
         else:
             s = 0.0
         slope = 1.0 + s
     r = y - slope * x
-    return float(np.quantile(r, quantile)), float(slope)
+    return _location(r, quantile), float(slope)
 
 
 def fit_clock(
@@ -284,7 +314,7 @@ def fit_clock(
     *,
     source: str = "auto",
     rate: float | None = None,
-    quantile: float = 0.05,
+    quantile: float | None = None,
     reset_tolerance_s: float = 0.25,
     min_segment: int = 20,
 ) -> ClockModel:
@@ -298,11 +328,10 @@ def fit_clock(
     source : {"auto", "device_time_us", "counter", "host"}, default="auto"
     rate : float, optional
         Nominal counter rate in Hz (see :func:`device_time`).
-    quantile : float, default=0.05
-        Which quantile of ``host - device`` the line follows. Transport
-        delays only ever add to the receipt time, so a low quantile tracks the
-        fastest deliveries and ignores bursts of late ones; use 0.5 when the
-        jitter is symmetric.
+    quantile : float, optional
+        Place the line at this quantile of the delivery delays (0.05: the
+        fastest deliveries). By default it is placed at their mean, gross
+        outliers (stalls beyond ten interquartile ranges) set aside.
     reset_tolerance_s : float, default=0.25
         A jump of ``host - device`` larger than this that persists (not a
         single late sample) is a device restart: a new segment starts.
@@ -324,21 +353,21 @@ def fit_clock(
 
     >>> rng = np.random.default_rng(0)
     >>> dev_us = np.arange(0, 60_000_000, 10_000)          # 100 Hz for 60 s
-    >>> host = 3e9 + dev_us * 1000 * (1 + 50e-6) + rng.uniform(1e6, 4e6, dev_us.size)
+    >>> host = 3e9 + dev_us * 1000 / (1 - 50e-6) + rng.uniform(1e6, 4e6, dev_us.size)
     >>> s = Stream(name="imu", host_ns=host.astype(np.int64),
     ...            counter=np.arange(dev_us.size), fields={"device_time_us": dev_us})
     >>> model = fit_clock(s)
     >>> round(model.drift_ppm), model.n_resets
-    (50, 0)
+    (-50, 0)
     >>> t, ok = model.times(s)
-    >>> late_ms = (t - (3e9 + dev_us * 1000 * (1 + 50e-6))) / 1e6
-    >>> print(f"{late_ms.min():.2f} {late_ms.max():.2f} ms", bool(ok.all()))
-    1.1... 1.1... ms True
+    >>> late_ms = (t - (3e9 + dev_us * 1000 / (1 - 50e-6))) / 1e6
+    >>> print(f"{late_ms.min():.1f} {late_ms.max():.1f} ms", bool(ok.all()))
+    2.5 2.5 ms True
 
-    The receipt jitter is gone; what stays is the fastest delivery's delay
-    (about 1 ms here), the same for every sample.
+    The receipt jitter is gone; what stays is the mean delivery delay (2.5 ms
+    here), the same for every sample.
     """
-    if not 0.0 < quantile < 1.0:
+    if quantile is not None and not 0.0 < quantile < 1.0:
         raise ValueError(f"quantile={quantile!r} must be strictly between 0 and 1.")
     n = len(stream)
     if n < 2:

@@ -19,12 +19,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..exceptions import AlignmentError
-from ._quat import qconj, qexp, qlog, qmul, qslerp
+from ._quat import qexp, qmul, qslerp
 
 __all__ = ["gaussian_sigma", "make_grid", "resample_linear", "resample_orientation"]
 
 #: Grid points processed at once (bounds the memory of the kernel step).
-_CHUNK = 16_384
+_CHUNK = 4096
 
 
 def make_grid(start_ns: int, stop_ns: int, rate: float) -> NDArray[np.int64]:
@@ -83,7 +83,8 @@ def _brackets(
     i = np.where((i == n - 1) & (grid == t[-1]), n - 2, i)
     ok = (i >= 0) & (i < n - 1)
     ic = np.clip(i, 0, n - 2)
-    ok &= ~gap[ic]
+    # a grid point on a sample is that sample, whatever its neighbours
+    ok &= ~gap[ic] | (grid == t[ic]) | (grid == t[ic + 1])
     span = (t[ic + 1] - t[ic]).astype(np.float64)
     frac = np.where(ok, (grid - t[ic]) / np.where(span > 0, span, 1.0), 0.0)
     return ic, frac, ok
@@ -92,24 +93,27 @@ def _brackets(
 def _local_linear(
     w: NDArray[np.float64], dt: NDArray[np.float64], y: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """Intercept at dt = 0 of a weighted line through ``y`` (per grid point).
+    """Intercept at dt = 0 of a weighted line through ``y``, per grid point.
 
-    A local-linear kernel smoother: unlike a plain weighted mean it has no
-    bias for a steady trend when the samples sit unevenly around the grid
-    point. Falls back to the weighted mean where the line is undetermined.
+    ``w`` is (G, K, C) weights of K window samples for C columns, ``dt``
+    (G, K) their time offsets, ``y`` (G, K, C, D) the values. A local-linear
+    kernel smoother: unlike a weighted mean it has no bias for a steady trend
+    when the samples sit unevenly around the grid point. Falls back to the
+    weighted mean where the line is undetermined.
     """
     dts = dt * 1e-6  # ms, for conditioning
     sw = w.sum(axis=1)
-    st = (w * dts).sum(axis=1)
-    stt = (w * dts * dts).sum(axis=1)
-    sy = np.einsum("gk,gkd->gd", w, y)
-    sty = np.einsum("gk,gkd->gd", w * dts, y)
+    wt = w * dts[:, :, None]
+    st = wt.sum(axis=1)
+    stt = (wt * dts[:, :, None]).sum(axis=1)
+    sy = np.einsum("gkc,gkcd->gcd", w, y)
+    sty = np.einsum("gkc,gkcd->gcd", wt, y)
     den = sw * stt - st * st
     good = den > 1e-9 * np.maximum(sw * stt, 1e-300)
-    safe_den = np.where(good, den, 1.0)
-    a = (stt[:, None] * sy - st[:, None] * sty) / safe_den[:, None]
-    mean = sy / np.where(sw > 0, sw, 1.0)[:, None]
-    return np.where(good[:, None], a, mean)
+    safe = np.where(good, den, 1.0)[..., None]
+    a = (stt[..., None] * sy - st[..., None] * sty) / safe
+    mean = sy / np.where(sw > 0, sw, 1.0)[..., None]
+    return np.where(good[..., None], a, mean)
 
 
 def _kernel(
@@ -132,7 +136,7 @@ def _kernel(
     half = np.minimum(
         np.minimum(grid - t[starts][s], t[stops][s] - grid), 3.0 * sigma_ns
     )
-    k = int(np.ceil(3.0 * sigma_ns / max(period_ns, 1.0))) + 1
+    k = max(int(np.ceil(3.0 * sigma_ns / max(period_ns, 1.0))), 1)
     offsets = np.arange(-k + 1, k + 1)
     j = np.clip(i[:, None] + offsets[None, :], 0, len(t) - 1)
     dt = (t[j] - grid[:, None]).astype(np.float64)
@@ -212,40 +216,169 @@ def resample_orientation(
     if qa.ndim != 3 or qa.shape[-1] != 4:
         raise ValueError(f"q must have shape (n, 4) or (n, k, 4), got {np.shape(q)!r}.")
     n, ncol, _ = qa.shape
-    t, ok_all = _prepare(t_ns, None, n)
-    valid_a = (
-        np.ones((n, ncol), bool) if valid is None else np.asarray(valid, dtype=bool)
-    )
-    if valid_a.ndim == 1:
-        valid_a = np.repeat(valid_a[:, None], ncol, axis=1)
+    t, _ = _prepare(t_ns, None, n)
+    v = np.ones((n, ncol), bool) if valid is None else np.asarray(valid, dtype=bool)
+    if v.ndim == 1:
+        v = np.repeat(v[:, None], ncol, axis=1)
+    if v.shape != (n, ncol):
+        raise ValueError(
+            f"valid must have shape ({n},) or ({n}, {ncol}), got {v.shape!r}."
+        )
+    v = v & np.isfinite(qa).all(axis=2)
     grid = np.asarray(grid_ns, dtype=np.int64)
     m = len(grid)
-    out = np.full((m, ncol, 4), np.nan)
+    out = np.empty((m, ncol, 4))
     mask = np.zeros((m, ncol), dtype=bool)
-    max_gap_ns = max_gap * period_ns
-    sigma = None if lowpass_hz is None else gaussian_sigma(lowpass_hz) * 1e9
-    for c in range(ncol):
-        keep = valid_a[:, c] & np.isfinite(qa[:, c]).all(axis=1) & ok_all
-        tc = t[keep]
-        qc = qa[keep, c]
-        if len(tc) < 2:
-            continue
-        qc = qc / np.linalg.norm(qc, axis=1, keepdims=True)
-        gap = _gaps(tc, max_gap_ns)
-        i, frac, ok = _brackets(tc, grid, gap)
-        idx = np.flatnonzero(ok)
-        for a in range(0, len(idx), _CHUNK):
-            sel = idx[a : a + _CHUNK]
-            ref = qslerp(qc[i[sel]], qc[i[sel] + 1], frac[sel])
-            if sigma is not None:
-                j, w, dt = _kernel(tc, grid[sel], i[sel], sigma, period_ns, gap)
-                delta = qlog(qmul(qconj(ref)[:, None, :], qc[j]))
-                ref = qmul(ref, qexp(_local_linear(w, dt, delta)))
-            out[sel, c] = np.where(ref[:, :1] < 0, -ref, ref)
-            mask[sel, c] = True
+    if n >= 2 and m:
+        # brk[i, c]: no interpolation between samples i and i + 1 of column c
+        brk = (np.diff(t) > max_gap * period_ns)[:, None] | ~v[:-1] | ~v[1:]
+        i = np.searchsorted(t, grid, side="right") - 1
+        i = np.where((i == n - 1) & (grid == t[-1]), n - 2, i)
+        inside = (i >= 0) & (i < n - 1)
+        ic = np.clip(i, 0, n - 2)
+        # a grid point on a valid sample is that sample, whatever its neighbours
+        on_left = (grid == t[ic])[:, None] & v[ic]
+        on_right = (grid == t[ic + 1])[:, None] & v[ic + 1]
+        mask = inside[:, None] & (~brk[ic] | on_left | on_right)
+        span = (t[ic + 1] - t[ic]).astype(np.float64)
+        frac = (grid - t[ic]) / np.where(span > 0, span, 1.0)
+        lp = None
+        if lowpass_hz is not None:
+            sigma = gaussian_sigma(lowpass_hz) * 1e9
+            lp = _Segments(t, brk, sigma, period_ns, qa, v)
+        any_row = mask.any(axis=1)
+        out[~any_row] = np.nan
+        rows = np.flatnonzero(any_row)
+        for a in range(0, len(rows), _CHUNK):
+            sel = rows[a : a + _CHUNK]
+            ii = ic[sel]
+            q0, q1 = qa[ii], qa[ii + 1]
+            ref = qslerp(q0, q1, np.broadcast_to(frac[sel][:, None], (len(sel), ncol)))
+            ref = np.where(on_left[sel][..., None], q0, ref)
+            ref = np.where(on_right[sel][..., None], q1, ref)
+            if lp is not None:
+                j, w, dt = lp.window(grid[sel], ii)
+                ref = qmul(ref, qexp(_tangent_fit(ref, lp.comp, j, w, dt)))
+            ref /= np.linalg.norm(ref, axis=-1, keepdims=True)
+            ref = np.where(ref[..., :1] < 0, -ref, ref)
+            out[sel] = np.where(mask[sel][..., None], ref, np.nan)
+    else:
+        out.fill(np.nan)
     if single:
         return out[:, 0], mask[:, 0]
     return out, mask
+
+
+def _tangent_fit(
+    ref: NDArray[np.float64],
+    comp: NDArray[np.float32],
+    j: NDArray[np.intp],
+    w: NDArray[np.float32],
+    dt: NDArray[np.float32],
+) -> NDArray[np.float64]:
+    """Local-linear fit of the window's rotation vectors relative to ``ref``.
+
+    ``ref`` (G, C, 4) is the Slerp value of each grid point and column,
+    ``comp`` (n, C, 4) the samples' quaternions (missing ones as identity),
+    ``j`` (K, G) the window's sample indices, ``w`` (K, G, C) weights (zero
+    outside the window), ``dt`` (K, G, 1) time offsets in ms. Returns the
+    correction (G, C, 3), a rotation vector in radians. Window first, so the
+    sums over it add contiguous planes.
+    """
+    aw, ax, ay, az = (ref[..., k].astype(np.float32) for k in range(4))
+    b = np.take(comp, j, axis=0)  # (K, G, C, 4)
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    # conj(ref) * q: the window sample relative to the Slerp value
+    rw = aw * bw + ax * bx + ay * by + az * bz
+    rx = aw * bx - ax * bw - ay * bz + az * by
+    ry = aw * by - ay * bw - az * bx + ax * bz
+    rz = aw * bz - az * bw - ax * by + ay * bx
+    s = np.sqrt(rx * rx + ry * ry + rz * rz)
+    scale = np.arctan2(s, np.abs(rw))
+    scale /= np.maximum(s, np.float32(1e-30))
+    scale = np.copysign(scale, rw)
+    scale *= 2.0 * w  # rotation vector = r * scale; weighted
+    sw = w.sum(axis=0)
+    wt = w * dt
+    st = wt.sum(axis=0)
+    stt = (wt * dt).sum(axis=0)
+    den = sw * stt - st * st
+    good = den > 1e-6 * np.maximum(sw * stt, np.float32(1e-30))
+    den = np.where(good, den, np.float32(1.0))
+    sw = np.where(sw > 0, sw, np.float32(1.0))
+    sdt = scale * dt
+    out = np.empty((*sw.shape, 3))
+    for d, r in enumerate((rx, ry, rz)):
+        sy = (scale * r).sum(axis=0)  # sum of w * y
+        sty = (sdt * r).sum(axis=0)  # sum of w * dt * y
+        out[..., d] = np.where(good, (stt * sy - st * sty) / den, sy / sw)
+    return out
+
+
+class _Segments:
+    """Gap-free segments of each column, for the low-pass window.
+
+    Breaks are rare, so each column keeps only their positions; a window
+    sample belongs to the grid point's segment when it lies between the
+    breaks around the grid point's left neighbour.
+    """
+
+    def __init__(
+        self,
+        t: NDArray[np.int64],
+        brk: NDArray[np.bool_],
+        sigma_ns: float,
+        period_ns: float,
+        qa: NDArray[np.float64],
+        valid: NDArray[np.bool_],
+    ) -> None:
+        self.breaks = [np.flatnonzero(brk[:, c]) for c in range(brk.shape[1])]
+        self.t = t
+        self.sigma = sigma_ns
+        k = max(int(np.ceil(3.0 * sigma_ns / max(period_ns, 1.0))), 1)
+        self.offsets = np.arange(-k + 1, k + 1)
+        # single precision, missing samples as identity: the window maths is
+        # memory-bound, and its small rotations need no more
+        comp = qa.astype(np.float32)
+        if not valid.all():
+            comp[~valid] = (1.0, 0.0, 0.0, 0.0)
+        self.comp = comp
+
+    def window(
+        self, grid: NDArray[np.int64], i: NDArray[np.intp]
+    ) -> tuple[NDArray[np.intp], NDArray[np.float32], NDArray[np.float32]]:
+        """Sample indices (K, G), weights (K, G, C), time offsets (K, G, 1) in ms."""
+        t = self.t
+        n = len(t)
+        j = np.clip(i[None, :] + self.offsets[:, None], 0, n - 1)
+        dt = ((np.take(t, j) - grid[None, :]) * 1e-6).astype(np.float32)  # ms
+        sig = np.float32(self.sigma * 1e-6)
+        base = np.exp(np.float32(-0.5) * (dt / sig) ** 2)
+        cols = len(self.breaks)
+        first = np.empty((len(i), cols), dtype=np.intp)
+        last = np.empty((len(i), cols), dtype=np.intp)
+        for c, b in enumerate(self.breaks):
+            # segment of sample i: after break b[p - 1], up to break b[p]
+            p = np.searchsorted(b, i, side="left")
+            first[:, c] = (
+                np.where(p > 0, b[np.maximum(p - 1, 0)] + 1, 0) if len(b) else 0
+            )
+            last[:, c] = (
+                np.where(p < len(b), b[np.minimum(p, len(b) - 1)], n - 1)
+                if len(b)
+                else n - 1
+            )
+        half = np.minimum(
+            np.minimum(
+                grid[:, None] - np.take(t, first), np.take(t, last) - grid[:, None]
+            ),
+            3.0 * self.sigma,
+        )
+        half = (half * 1e-6).astype(np.float32) + np.float32(1e-6)
+        inside = np.abs(dt)[:, :, None] <= half[None]
+        inside &= (j[:, :, None] >= first[None]) & (j[:, :, None] <= last[None])
+        w = base[:, :, None] * inside
+        return j, w, dt[:, :, None]
 
 
 def resample_linear(
@@ -311,7 +444,8 @@ def resample_linear(
             ref = vk[i[sel]] * (1.0 - f) + vk[i[sel] + 1] * f
             if sigma is not None:
                 j, w, dt = _kernel(tk, grid[sel], i[sel], sigma, period_ns, gap)
-                ref = ref + _local_linear(w, dt, vk[j] - ref[:, None, :])
+                y = (vk[j] - ref[:, None, :])[:, :, None, :]
+                ref = ref + _local_linear(w[:, :, None], dt, y)[:, 0]
             out[sel] = ref
             mask[sel] = True
     if single:

@@ -13,7 +13,7 @@ from ..exceptions import AlignmentError
 from ..hand import HandModel, default_hand_model
 from ..timeseries import Stream
 from ._clock import ClockModel, device_time, fit_clock
-from ._lag import LagReport, estimate_lag
+from ._lag import LagReport, _coarse, angular_velocity, lag_from_grid
 from ._resample import make_grid, resample_linear, resample_orientation
 
 __all__ = ["AlignedSession", "align_session", "session_streams"]
@@ -38,6 +38,8 @@ class AlignedSession:
         Per Polaris tool: ``"quaternion"`` (m, 4) w-first, ``"translation"``
         (m, 3) mm, ``"mask"`` (m,).
     hx711_counts : ndarray of float64, shape (m,) or None
+        Raw counts, interpolated; a sample stands for the middle of its
+        conversion period (half a period before the board read it).
     hx711_mask : ndarray of bool, shape (m,) or None
     clocks : dict of str to ClockModel
     lag : LagReport or None
@@ -114,6 +116,13 @@ def session_streams(session: Any) -> dict[str, Stream]:
     return out
 
 
+def _order(t: NDArray[np.int64]) -> slice | NDArray[np.intp]:
+    """Indices that sort ``t``; a slice (no copy) when it is sorted already."""
+    if len(t) < 2 or (np.diff(t) >= 0).all():
+        return slice(None)
+    return np.argsort(t, kind="stable")
+
+
 def _period(t: NDArray[np.int64]) -> float:
     d = np.diff(t)
     d = d[d > 0]
@@ -133,12 +142,12 @@ def align_session(
     *,
     rate: float = 30.0,
     lag: float | str | None = "estimate",
-    glove_sensor: str = "hand",
+    glove_sensor: str = "auto",
     wrist_tool: str = "wrist",
     hand_model: HandModel | None = None,
     max_gap: float = 1.5,
     lowpass_hz: float | str | None = "auto",
-    clock_quantile: float = 0.05,
+    clock_quantile: float | None = None,
     max_lag_s: float = 0.5,
     name: str | None = None,
 ) -> AlignedSession:
@@ -146,9 +155,10 @@ def align_session(
 
     1. Fit each stream's clock (:func:`fit_clock`); the HX711's board time is
        mapped with the board's (IMU) clock model when the board sends it.
-    2. Estimate the tracker's lag behind the glove from the angular speeds
-       of ``glove_sensor`` and ``wrist_tool`` (:func:`estimate_lag`) and
-       subtract it from the tracker's times, if the estimate is confident.
+    2. Estimate the tracker's lag behind the glove from the angular
+       velocities of ``glove_sensor`` and ``wrist_tool`` on the grid (see
+       :func:`estimate_lag`) and subtract it from the tracker's times, if
+       the estimate is confident.
     3. Resample onto a grid at ``rate`` over the time both the glove and the
        tracker recorded: Slerp for orientations, linear for positions and
        counts, low-passed first where the stream is faster than the grid,
@@ -163,8 +173,10 @@ def align_session(
     lag : "estimate", float or None, default="estimate"
         ``"estimate"``: from the data. A number: that lag in seconds.
         ``None``: no lag correction.
-    glove_sensor : str, default="hand"
+    glove_sensor : str, default="auto"
         The glove sensor on the segment that carries ``wrist_tool``.
+        ``"auto"`` tries the root (forearm) and the hand sensor and keeps
+        the one whose motion matches the marker's best.
     wrist_tool : str, default="wrist"
     hand_model : HandModel, optional
         Sensor order of the IMU stream; the recording's, else the default.
@@ -173,8 +185,8 @@ def align_session(
     lowpass_hz : "auto", float or None, default="auto"
         Anti-alias cutoff for streams faster than the grid; ``"auto"`` is
         0.4 x ``rate``.
-    clock_quantile : float, default=0.05
-        See :func:`fit_clock`.
+    clock_quantile : float, optional
+        See :func:`fit_clock` (``quantile``).
     max_lag_s : float, default=0.5
     name : str, optional
         Session name; from the recording's file name when it has one.
@@ -211,6 +223,7 @@ def align_session(
     clocks["polaris"] = fit_clock(pol, quantile=clock_quantile)
     pol_t, pol_ok = clocks["polaris"].times(pol)
     hx_t = hx_ok = None
+    hx_note = ""
     if hx is not None and len(hx) >= 2:
         board = clocks["imu"]
         has_time = (
@@ -219,7 +232,13 @@ def align_session(
         )
         if has_time and board.source == "device_time_us":
             x, _, _ = device_time(hx, source="device_time_us")
-            hx_t = board.to_host(x, hx.host_ns)
+            # the board stamps a sample when it reads it; the value is the
+            # mean over the conversion period that just ended
+            hx_rate = float(hx.meta.get("rate_hz") or 0.0) or 1e9 / _period(hx.host_ns)
+            hx_t = board.to_host(x, hx.host_ns) - round(0.5e9 / hx_rate)
+            hx_note = (
+                f"hx711 on the board clock, centred on its {hx_rate:g} Hz conversions"
+            )
             hx_ok = np.ones(len(hx), bool)
             hx_ok[1:] = np.diff(hx.counter) != 0
             clocks["hx711"] = board
@@ -227,36 +246,14 @@ def align_session(
             clocks["hx711"] = fit_clock(hx, quantile=clock_quantile)
             hx_t, hx_ok = clocks["hx711"].times(hx)
 
-    order_imu = np.argsort(imu_t, kind="stable")
-    order_pol = np.argsort(pol_t, kind="stable")
+    order_imu = _order(imu_t)
+    order_pol = _order(pol_t)
     imu_t, imu_ok, q = imu_t[order_imu], imu_ok[order_imu], q[order_imu]
     imu_valid = (
         np.asarray(imu["valid"], bool)[order_imu] if "valid" in imu.fields else None
     )
     pol_t, pol_ok = pol_t[order_pol], pol_ok[order_pol]
     imu_period, pol_period = _period(imu_t), _period(pol_t)
-
-    wrist_q = np.asarray(pol[f"{wrist_tool}/quaternion"], np.float64)[order_pol]
-    report = None
-    applied = 0.0
-    if lag == "estimate":
-        g = hand_model.sensor_index(glove_sensor)
-        gv = imu_ok if imu_valid is None else imu_ok & imu_valid[:, g]
-        report = estimate_lag(
-            imu_t,
-            q[:, g],
-            pol_t,
-            wrist_q,
-            glove_period_ns=imu_period,
-            tracker_period_ns=pol_period,
-            glove_valid=gv,
-            tracker_valid=pol_ok,
-            max_lag_s=max_lag_s,
-        )
-        applied = report.lag_s if report.confident else 0.0
-    elif lag is not None:
-        applied = float(lag)
-    pol_t = pol_t - round(applied * 1e9)
 
     start = max(imu_t[imu_ok][0], pol_t[pol_ok][0])
     stop = min(imu_t[imu_ok][-1], pol_t[pol_ok][-1])
@@ -276,36 +273,57 @@ def align_session(
         max_gap=max_gap,
         lowpass_hz=lp(imu_period),
     )
-    tool_out: dict[str, dict[str, NDArray[Any]]] = {}
-    for tool in tools:
+
+    def resample_tool(tool: str, times: NDArray[np.int64]) -> dict[str, NDArray[Any]]:
         tq = np.asarray(pol[f"{tool}/quaternion"], np.float64)[order_pol]
         tr = np.asarray(pol[f"{tool}/translation"], np.float64)[order_pol]
         ok = pol_ok & np.isfinite(tq).all(axis=1) & np.isfinite(tr).all(axis=1)
-        qq, mq = resample_orientation(
-            pol_t,
-            tq,
-            grid,
-            period_ns=pol_period,
-            valid=ok,
-            max_gap=max_gap,
-            lowpass_hz=lp(pol_period),
-        )
-        pp, mp = resample_linear(
-            pol_t,
-            tr,
-            grid,
-            period_ns=pol_period,
-            valid=ok,
-            max_gap=max_gap,
-            lowpass_hz=lp(pol_period),
-        )
+        kw = {
+            "period_ns": pol_period,
+            "valid": ok,
+            "max_gap": max_gap,
+            "lowpass_hz": lp(pol_period),
+        }
+        qq, mq = resample_orientation(times, tq, grid, **kw)
+        pp, mp = resample_linear(times, tr, grid, **kw)
         mask = mq & mp
         qq[~mask] = np.nan
         pp[~mask] = np.nan
-        tool_out[tool] = {"quaternion": qq, "translation": pp, "mask": mask}
+        return {"quaternion": qq, "translation": pp, "mask": mask}
+
+    report = None
+    applied = 0.0
+    if lag == "estimate":
+        wrist = resample_tool(wrist_tool, pol_t)
+        w_omega = angular_velocity(wrist["quaternion"], wrist["mask"], rate)
+        if glove_sensor == "auto":
+            names = list(dict.fromkeys([hand_model.root, hand_model.axes_sensor]))
+        else:
+            names = [glove_sensor]
+        best: tuple[float, str, NDArray[np.float64]] | None = None
+        for sensor in names:
+            g = hand_model.sensor_index(sensor)
+            omega = angular_velocity(imu_q[:, g], imu_mask[:, g], rate)
+            _, r = _coarse(
+                np.linalg.norm(omega, axis=1),
+                np.linalg.norm(w_omega, axis=1),
+                int(np.ceil(max_lag_s * rate)),
+            )
+            peak = float(np.max(r)) if len(r) else -np.inf
+            if best is None or peak > best[0]:
+                best = (peak, sensor, omega)
+        assert best is not None
+        report = lag_from_grid(best[2], w_omega, rate, max_lag_s=max_lag_s)
+        report.glove_sensor = best[1]
+        applied = report.lag_s if report.confident else 0.0
+    elif lag is not None:
+        applied = float(lag)
+    pol_t = pol_t - round(applied * 1e9)
+
+    tool_out = {tool: resample_tool(tool, pol_t) for tool in tools}
     hx_counts = hx_mask = None
     if hx_t is not None:
-        order = np.argsort(hx_t, kind="stable")
+        order = _order(hx_t)
         ht, hok = hx_t[order], hx_ok[order]
         hp = _period(ht[hok])
         hx_counts, hx_mask = resample_linear(
@@ -331,5 +349,8 @@ def align_session(
         lag_applied_s=applied,
         hand_model=hand_model,
         name=name,
-        meta={"periods_ns": {"imu": imu_period, "polaris": pol_period}},
+        meta={
+            "periods_ns": {"imu": imu_period, "polaris": pol_period},
+            "hx711": hx_note,
+        },
     )
