@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from handtool.datasets import Dataset, DeviceClock, JawGauge
 from handtool.datasets import _quat as quat
-from handtool.datasets._signals import AR1, UniformSpline, lowpass_noise, soft_clip
+from handtool.datasets._signals import UniformSpline, lowpass_noise, soft_clip
 from handtool.hand import default_hand_model
 
 finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
@@ -117,26 +117,27 @@ def test_spline_is_smooth_and_its_derivative_is_right():
         UniformSpline(np.zeros((3, 1)), h=1.0)
 
 
-@given(st.lists(st.integers(0, 300), min_size=1, max_size=6))
-def test_ar1_does_not_depend_on_chunking(sizes):
-    whole = AR1(np.random.default_rng(5), 3, dt=0.01, tau_s=0.5)(sum(sizes))
-    gen = AR1(np.random.default_rng(5), 3, dt=0.01, tau_s=0.5)
-    parts = np.concatenate([gen(k) for k in sizes])
-    assert np.allclose(parts, whole, atol=1e-12)
-
-
-def test_ar1_and_lowpass_noise_have_unit_variance():
-    x = AR1(np.random.default_rng(2), 4, dt=0.01, tau_s=0.2)(200_000)
-    assert np.allclose(x.std(axis=0), 1.0, atol=0.05)
-    assert np.corrcoef(x[1:, 0], x[:-1, 0])[0, 1] == pytest.approx(
-        np.exp(-0.05), abs=0.01
-    )
+def test_lowpass_noise_has_unit_variance_from_the_start():
     y = lowpass_noise(
         np.random.default_rng(3), 100_000, 3, rate=20.0, cutoff_hz=[0.5, 0.5, 2.0]
     )
     assert np.allclose(y.std(axis=0), 1.0, atol=0.1)
     # the stretch starts stationary: no warm-up transient
     assert np.abs(y[:2000].std(axis=0) - 1.0).max() < 0.35
+
+
+def test_imu_error_is_about_the_asked_size_and_mostly_shared():
+    from handtool.datasets._streams import IMUError
+
+    error = IMUError(np.random.default_rng(4), 12, 600.0, noise_deg=1.0)
+    t = np.arange(0.0, 600.0, 0.05)
+    e = error(t)
+    angle = np.degrees(2.0 * np.arccos(np.clip(np.abs(e[..., 0]), 0.0, 1.0)))
+    assert np.sqrt(np.mean(angle**2)) == pytest.approx(1.0, rel=0.15)
+    # relative to another sensor, the shared part cancels
+    rel = quat.qmul(quat.qconj(e[:, 0]), e[:, 1])
+    rel_angle = np.degrees(2.0 * np.arccos(np.clip(np.abs(rel[:, 0]), 0.0, 1.0)))
+    assert np.sqrt(np.mean(rel_angle**2)) == pytest.approx(np.sqrt(2 * 0.3), rel=0.15)
 
 
 @given(arrays(np.float64, 20, elements=st.floats(-500.0, 500.0)))

@@ -99,11 +99,12 @@ def check_model(model: HandModel) -> None:
 
 
 def contacts(
-    model: HandModel, grip: Grip, seg: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    model: HandModel, grip: Grip, seg: NDArray[np.float64], *, middle: bool = True
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
     """Index pad, thumb pad and middle-finger support points (n, 3), hand frame.
 
     ``seg`` are segment orientations (n, n_sensors, 4) relative to the hand.
+    With ``middle=False`` the middle finger's point is not computed (None).
     """
     ix = _index(model)
     L = grip.lengths
@@ -129,6 +130,8 @@ def contacts(
         L[6:9],
         np.array([0.7 * L[8], 0.0, -pad]),
     )
+    if not middle:
+        return ff, th, None
     # The shaft lies on the radial side of the middle finger's distal phalanx.
     mf = chain(
         grip.mf_mcp,
@@ -166,6 +169,14 @@ def grip_state(
     phi = np.arctan2(-local[:, 1], local[:, 2])
     aperture = np.linalg.norm(line, axis=1)
     return q0, origin, phi, aperture
+
+
+def aperture(
+    model: HandModel, grip: Grip, seg: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Thumb-index pad distance (n,) mm, alone (what the jaw needs)."""
+    ff, th, _ = contacts(model, grip, seg, middle=False)
+    return np.linalg.norm(ff - th, axis=1)
 
 
 def tool_in_hand(

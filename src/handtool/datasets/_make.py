@@ -16,8 +16,7 @@ from ._model import TOOL_EULER_SEQ, SessionModel
 from ._params import _check_tasks, _draw_gauge
 from ._random import as_generator, children
 from ._session import _RNG_PARTS
-from ._signals import AR1
-from ._streams import _IMU_SHARES, _IMU_TAUS_S
+from ._streams import IMUError
 from ._surgeon import TASKS, Surgeon
 
 __all__ = ["make_hand_tool_dataset"]
@@ -240,15 +239,10 @@ def _session_rows(
     n, ns = t.shape[0], hand_model.n_sensors
 
     # IMU errors, as in the device streams (world frame, mostly shared).
-    r = rng["imu"]
-    sd = np.radians(imu_noise_deg) * np.sqrt(np.array(_IMU_SHARES) / 3.0)
-    r_common, r_indiv, r_white, r_cal = r.spawn(4)
-    err = sd[0] * AR1(r_common, 3, dt=1.0 / rate, tau_s=_IMU_TAUS_S[0])(n)[:, None, :]
-    err = err + sd[1] * AR1(r_indiv, 3 * ns, dt=1.0 / rate, tau_s=_IMU_TAUS_S[1])(
-        n
-    ).reshape(n, ns, 3)
-    err += sd[2] * r_white.standard_normal((n, ns, 3))
-    seg = quat.qmul(quat.qexp(err), kin["segments"])
+    r_error, r_cal = rng["imu"].spawn(2)
+    error = IMUError(r_error, ns, duration_s, imu_noise_deg)
+    seg = quat.qmul(error(t), kin["segments"])
+    sd = error.sd
     # A static-pose calibration averages a couple of seconds of slow error:
     # a small residual rotation per sensor stays (the hand's is the reference).
     residual = quat.qexp(sd[1] / np.sqrt(2.0) * r_cal.standard_normal((ns, 3)))

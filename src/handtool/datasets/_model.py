@@ -193,21 +193,17 @@ class SessionModel:
 
     def tool_in_hand(
         self, t: NDArray[np.float64], slip_deg: NDArray[np.float64] | None = None
-    ):
-        """Tool rotation and origin in the hand frame, and jaw (deg), at ``t``.
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Tool rotation and origin in the hand frame at ``t``.
 
-        The fingers are read ``grip_lag_s`` earlier (grip compliance). The
-        jaw is 0 (closed, locked) while the tool is not in the hand.
+        The fingers are read ``grip_lag_s`` earlier (grip compliance).
         """
         lagged = t - self.surgeon.grip_lag_s
         joints = self.motion.joints(lagged)
         seg = self._segments_in_hand(joints)
         if slip_deg is None:
             slip_deg = self.motion.evaluate(t)["slip_deg"]
-        q, origin = gr.tool_in_hand(
-            self.hand_model, self.grip, seg, np.radians(slip_deg)
-        )
-        return q, origin, self._jaw(t)
+        return gr.tool_in_hand(self.hand_model, self.grip, seg, np.radians(slip_deg))
 
     def jaw(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         """Jaw angle (deg) at ``t``."""
@@ -219,20 +215,28 @@ class SessionModel:
     def _jaw(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         lagged = t - JAW_LAG_SHARE * self.surgeon.grip_lag_s
         seg = self._segments_in_hand(self.motion.joints(lagged))
-        _, _, _, aperture = gr.grip_state(self.hand_model, self.grip, seg)
-        jaw = gr.jaw_from_aperture(self.grip, aperture)
+        jaw = gr.jaw_from_aperture(
+            self.grip, gr.aperture(self.hand_model, self.grip, seg)
+        )
         if self.motion.static_pose_s > 0:
             jaw = jaw * np.clip((t - self.motion.hold_from_s) / 0.5, 0.0, 1.0)
         return jaw
 
     def kinematics(
-        self, t: NDArray[np.float64], *, segments: bool = True
+        self,
+        t: NDArray[np.float64],
+        *,
+        segments: bool = True,
+        angles: bool = True,
+        jaw: bool = True,
     ) -> dict[str, NDArray]:
         """:meth:`kinematics_chunk` over cache-sized pieces of ``t``, joined."""
         t = np.asarray(t, dtype=np.float64)
         out: dict[str, NDArray] = {}
         for lo, hi in chunks(t.shape[0]):
-            part = self.kinematics_chunk(t[lo:hi], segments=segments)
+            part = self.kinematics_chunk(
+                t[lo:hi], segments=segments, angles=angles, jaw=jaw
+            )
             if not out:
                 out = {
                     k: np.empty((t.shape[0], *v.shape[1:]), dtype=v.dtype)
@@ -241,16 +245,19 @@ class SessionModel:
             for k, v in part.items():
                 out[k][lo:hi] = v
         if not out:
-            out = {
-                k: np.asarray(v)[:0]
-                for k, v in self.kinematics_chunk(
-                    np.zeros(1), segments=segments
-                ).items()
-            }
+            empty = self.kinematics_chunk(
+                np.zeros(1), segments=segments, angles=angles, jaw=jaw
+            )
+            out = {k: np.asarray(v)[:0] for k, v in empty.items()}
         return out
 
     def kinematics_chunk(
-        self, t: NDArray[np.float64], *, segments: bool = True
+        self,
+        t: NDArray[np.float64],
+        *,
+        segments: bool = True,
+        angles: bool = True,
+        jaw: bool = True,
     ) -> dict[str, NDArray]:
         """Everything noise-free at instants ``t`` (see :class:`SessionTruth`).
 
@@ -267,7 +274,7 @@ class SessionModel:
             out["segments"] = quat.segment_quaternions(
                 self.hand_model, mo["joints"], mo["q_forearm"]
             )
-        q_tool, origin, jaw = self.tool_in_hand(t, mo["slip_deg"])
+        q_tool, origin = self.tool_in_hand(t, mo["slip_deg"])
         q_hand = self._hand_in_forearm(mo["joints"])
         poses = self.poses(mo["q_forearm"], mo["p_forearm"], q_hand, q_tool, origin)
         held = self.motion.held(t)
@@ -275,8 +282,10 @@ class SessionModel:
             poses[key][~held] = np.nan
         out.update(poses)
         out["held"] = held
-        out["jaw"] = jaw
-        out["tool_angles"] = quat.euler_of(poses["rel_q"], TOOL_EULER_SEQ)
+        if jaw:
+            out["jaw"] = self._jaw(t)
+        if angles:
+            out["tool_angles"] = quat.euler_of(poses["rel_q"], TOOL_EULER_SEQ)
         return out
 
     def poses(self, q_f, p_f, q_hand, q_tool, origin) -> dict[str, NDArray[np.float64]]:

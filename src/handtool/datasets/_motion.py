@@ -142,6 +142,18 @@ TASK_SPECS: dict[str, TaskSpec] = {
 }
 
 
+def _mix(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``a @ b`` for a thin ``a`` (n, k <= 5), without BLAS.
+
+    A BLAS call per small product is slower than k fused multiply-adds, and
+    a multi-threaded BLAS contending for one core is slower still.
+    """
+    out = a[:, :1] * b[0]
+    for k in range(1, a.shape[1]):
+        out += a[:, k : k + 1] * b[k]
+    return out
+
+
 def _axis_index(target: str) -> int:
     return "xyz".index(target.split(":", 1)[1])
 
@@ -315,7 +327,7 @@ class Motion:
         phases = s[:, _C_TASK0 + nt : _C_TASK0 + 2 * nt]
 
         syn = s[:, _C_SYN].copy()
-        joints = weights @ self._rest
+        joints = _mix(weights, self._rest)
         joints[:, 13:15] += s[:, _C_WRIST] * _WRIST_STD_DEG * self.surgeon.motion_deg
         rot = s[:, _C_FROT] * _FOREARM_ROT_STD_DEG
         pos = s[:, _C_FPOS] * _FOREARM_POS_STD_MM
@@ -336,13 +348,13 @@ class Motion:
                     pos[:, _axis_index(r.target)] += value
                 else:
                     joints[:, self._joint_col[r.target]] += value
-        joints += syn @ self._syn.T
+        joints += _mix(syn, self._syn.T)
         joints += s[:, _C_IND] * self.surgeon.independent_deg
         trem = s[:, _C_TREM]
         wt = 2.0 * np.pi * self.surgeon.tremor_hz * t
         c, sn = np.cos(wt)[:, None], np.sin(wt)[:, None]
         sources = trem[:, 0::2] * c - trem[:, 1::2] * sn
-        joints += sources @ self._tremor_mix.T
+        joints += _mix(sources, self._tremor_mix.T)
         b = self.blend(t)
         joints = b[:, None] * soft_clip(joints, self._lo, self._hi)
         if joints_only:

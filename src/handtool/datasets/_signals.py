@@ -126,54 +126,6 @@ def lowpass_noise(
     return out
 
 
-def ar1_noise(
-    rng: np.random.Generator, n: int, channels: int, *, dt: float, tau_s: float
-) -> NDArray[np.float64]:
-    """Unit-variance Ornstein-Uhlenbeck samples at spacing ``dt`` (s).
-
-    Starts in the stationary distribution, so any stretch is stationary.
-    """
-    a = float(np.exp(-dt / tau_s)) if tau_s > 0 else 0.0
-    e = rng.standard_normal((n, channels))
-    e[1:] *= np.sqrt(1.0 - a * a)
-    if a == 0.0:
-        return e
-    return signal.lfilter([1.0], [1.0, -a], e, axis=0)
-
-
-class AR1:
-    """Unit-variance Ornstein-Uhlenbeck samples at spacing ``dt``, drawn in pieces.
-
-    Successive calls continue one stationary process, so a long stream can be
-    generated chunk by chunk (each chunk small enough to stay in cache) with
-    the same result as one call, whatever the chunk sizes.
-    """
-
-    def __init__(
-        self, rng: np.random.Generator, channels: int, *, dt: float, tau_s: float
-    ) -> None:
-        self.rng = rng
-        self.channels = int(channels)
-        self.a = float(np.exp(-dt / tau_s)) if tau_s > 0 else 0.0
-        self._last: NDArray[np.float64] | None = None
-
-    def __call__(self, n: int) -> NDArray[np.float64]:
-        e = self.rng.standard_normal((n, self.channels))
-        if n == 0:
-            return e
-        a = self.a
-        if self._last is None:
-            e[1:] *= np.sqrt(1.0 - a * a)
-            zi = np.zeros((1, self.channels))
-        else:
-            e *= np.sqrt(1.0 - a * a)
-            zi = a * self._last[None, :]
-        if a > 0.0:
-            e, _ = signal.lfilter([1.0], [1.0, -a], e, axis=0, zi=zi)
-        self._last = e[-1].copy()
-        return e
-
-
 def chunks(n: int, size: int = 8192):
     """``(lo, hi)`` index ranges covering ``range(n)`` in cache-sized pieces."""
     for lo in range(0, n, size):
@@ -197,11 +149,15 @@ def soft_clip(
     ``m`` is ``margin`` times the range. The output stays strictly inside
     ``(lo, hi)`` and is continuously differentiable.
     """
-    m = margin * (hi - lo)
-    a, b = lo + m, hi - m
-    below = x < a
-    above = x > b
     out = np.array(x, dtype=np.float64, copy=True)
-    out = np.where(below, a - m * np.tanh((a - x) / m), out)
-    out = np.where(above, b + m * np.tanh((x - b) / m), out)
+    m = np.broadcast_to(margin * (np.asarray(hi) - np.asarray(lo)), out.shape)
+    a = np.broadcast_to(np.asarray(lo) + m, out.shape)
+    b = np.broadcast_to(np.asarray(hi) - m, out.shape)
+    # Only the few values near the bounds need the (costly) tanh.
+    below = out < a
+    if below.any():
+        out[below] = a[below] - m[below] * np.tanh((a[below] - out[below]) / m[below])
+    above = out > b
+    if above.any():
+        out[above] = b[above] + m[above] * np.tanh((out[above] - b[above]) / m[above])
     return out

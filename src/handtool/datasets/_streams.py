@@ -16,7 +16,7 @@ from ..timeseries import Stream
 from . import _quat as quat
 from ._hardware import HX711_MAX, HX711_MIN, DeviceClock, JawGauge
 from ._model import SessionModel
-from ._signals import AR1, chunks
+from ._signals import UniformSpline, chunks, lowpass_noise, n_control_points
 
 Q14 = float(1 << 14)
 #: NDI port status of an enabled, initialised, occupied port.
@@ -27,6 +27,7 @@ TOOLS = ("wrist", "tool")
 # and white.
 _IMU_SHARES = (0.7, 0.2, 0.1)
 _IMU_TAUS_S = (3.0, 1.0)
+_IMU_KNOT_S = 0.1
 # Sensors whose NDOF heading jumps near the steel instrument.
 _NEAR_TOOL = ("ff_middle", "ff_distal", "th_proximal", "th_distal", "mf_distal")
 
@@ -39,6 +40,53 @@ class IMUOptions:
     heading_drift_deg_per_min: NDArray[np.float64]
     dropout_per_min: float
     magnetic_jumps_per_min: float
+
+
+class IMUError:
+    """World-frame orientation error of each IMU, readable at any instants.
+
+    The error's variance splits into a part shared by the whole glove (field
+    and fusion errors: slow, time scale 3 s), a slow part of each sensor's
+    own (1 s) and white noise per sample; ``noise_deg`` is the RMS angle of
+    the sum. The slow parts are B-splines over filtered noise, so the error
+    does not depend on the frame rate it is read at.
+    """
+
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        n_sensors: int,
+        duration_s: float,
+        noise_deg: float,
+    ) -> None:
+        r_slow, self._white = rng.spawn(2)
+        self.n_sensors = int(n_sensors)
+        self.sd = np.radians(noise_deg) * np.sqrt(np.array(_IMU_SHARES) / 3.0)
+        m = n_control_points(duration_s + 1.0, _IMU_KNOT_S)
+        rate = 1.0 / _IMU_KNOT_S
+        coef = np.empty((m, 3 + 3 * self.n_sensors))
+        for cols, tau, sd in (
+            (slice(0, 3), _IMU_TAUS_S[0], self.sd[0]),
+            (slice(3, None), _IMU_TAUS_S[1], self.sd[1]),
+        ):
+            width = coef[:, cols].shape[1]
+            coef[:, cols] = sd * lowpass_noise(
+                r_slow,
+                m,
+                width,
+                rate=rate,
+                cutoff_hz=1.0 / (2.0 * np.pi * tau),
+                order=1,
+            )
+        self.spline = UniformSpline(coef, _IMU_KNOT_S)
+
+    def __call__(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Error rotations (n, n_sensors, 4), w-first, to multiply on the left."""
+        n, ns = t.shape[0], self.n_sensors
+        slow = self.spline(t)
+        err = slow[:, None, :3] + slow[:, 3:].reshape(n, ns, 3)
+        err += self.sd[2] * self._white.standard_normal((n, ns, 3))
+        return quat.qexp(err)
 
 
 def host_times(
@@ -82,21 +130,13 @@ def imu_stream(
     device_s = counter / clock.rate_hz
     t = clock.true_time(device_s)
     n = t.shape[0]
-    # World-frame orientation error: common to the glove (slow), per sensor
-    # (slow) and white; each from its own generator so chunking is invisible.
-    dt = 1.0 / clock.rate_hz
-    sd = np.radians(options.noise_deg) * np.sqrt(np.array(_IMU_SHARES) / 3.0)
-    r_common, r_indiv, r_white, r_head = rng.spawn(4)
-    common = AR1(r_common, 3, dt=dt, tau_s=_IMU_TAUS_S[0])
-    indiv = AR1(r_indiv, 3 * ns, dt=dt, tau_s=_IMU_TAUS_S[1])
+    r_error, r_head = rng.spawn(2)
+    error = IMUError(r_error, ns, model.duration_s, options.noise_deg)
     heading = _heading(options, hm.sensor_names, t, r_head)
     quant = np.empty((n, ns, 4))
     for lo, hi in chunks(n):
-        m = hi - lo
         seg, _ = model.segments(t[lo:hi])
-        err = sd[0] * common(m)[:, None, :] + sd[1] * indiv(m).reshape(m, ns, 3)
-        err += sd[2] * r_white.standard_normal((m, ns, 3))
-        q = quat.qmul(quat.qexp(err), seg)
+        q = quat.qmul(error(t[lo:hi]), seg)
         if heading is not None:
             q = quat.qmul(quat.qaxis("z", np.radians(heading[lo:hi])), q)
         q = quat.qcanonical(quat.qmul(q, model.imu_mounting[None]))
@@ -335,7 +375,7 @@ def polaris_stream(
     counter = sample_counters(clock, model.duration_s, clock.rate_hz)
     t = clock.true_time(counter / clock.rate_hz)
     n = t.shape[0]
-    kin = model.kinematics(t, segments=False)
+    kin = model.kinematics(t, segments=False, angles=False, jaw=False)
     fields: dict[str, NDArray] = {}
     units: dict[str, str] = {}
     for tool, per_min in zip(TOOLS, occlusion_per_min, strict=True):

@@ -1,0 +1,101 @@
+"""The synthetic surgeon: one hour of every device stream, against the 5 s target.
+
+Peers side by side, in one process, on one core:
+
+- ``simulate_session(duration_s=3600)``: the IMU (12 x 100 Hz), HX711
+  (80 Hz) and Polaris (60 Hz) streams of an hour, against the 5 s target and
+  against real time;
+- its ground truth on the 100 Hz grid (computed lazily, on first access);
+- ``make_hand_tool_dataset()`` (the default ~10,000 rows);
+- the forward kinematics the streams need, numpy kernels against scipy's
+  Rotation (``HandModel.segment_quaternions``), per sample.
+
+Run with ``python -m benchmarks simulator``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from benchmarks._util import pin_one_core, print_table
+
+TARGET_S = 5.0
+
+
+def _best(fn, repeat: int) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def main() -> None:
+    pin_one_core()
+    from handtool.datasets import _quat as quat
+    from handtool.datasets import make_hand_tool_dataset, simulate_session
+    from handtool.hand import default_hand_model
+
+    simulate_session(duration_s=10.0, random_state=0)  # warm imports and caches
+    hour = _best(lambda: simulate_session(duration_s=3600.0, random_state=0), repeat=3)
+    session = simulate_session(duration_s=3600.0, random_state=0)
+    sizes = {k: len(v) for k, v in session.streams.items()}
+    t0 = time.perf_counter()
+    _ = session.truth.targets
+    truth = time.perf_counter() - t0
+    dataset = _best(lambda: make_hand_tool_dataset(random_state=0), repeat=3)
+    rows = [
+        {
+            "what": "simulate_session, 1 h, all streams",
+            "seconds": f"{hour:.2f}",
+            "vs target": f"{hour / TARGET_S:.2f} x 5 s",
+            "vs real time": f"{3600.0 / hour:.0f}x faster",
+        },
+        {
+            "what": "  its truth on the 100 Hz grid (lazy)",
+            "seconds": f"{truth:.2f}",
+            "vs target": "",
+            "vs real time": f"{3600.0 / truth:.0f}x faster",
+        },
+        {
+            "what": "make_hand_tool_dataset() default",
+            "seconds": f"{dataset:.3f}",
+            "vs target": "",
+            "vs real time": "",
+        },
+    ]
+    print_table(rows, ["what", "seconds", "vs target", "vs real time"])
+    print(
+        "  samples: "
+        + ", ".join(f"{k} {v:,}" for k, v in sizes.items())
+        + f"  ({sizes['imu'] * 12:,} IMU quaternions)"
+    )
+
+    model = default_hand_model()
+    n = 20_000
+    angles = np.random.default_rng(0).uniform(-40.0, 40.0, (n, model.n_joints))
+    ours = _best(lambda: quat.segment_quaternions(model, angles), repeat=5)
+    scipy_fk = _best(lambda: model.segment_quaternions(angles), repeat=3)
+    print()
+    print_table(
+        [
+            {
+                "forward kinematics": "numpy kernels (_quat)",
+                "us/sample": f"{ours / n * 1e6:.2f}",
+                "ratio": "1.00",
+            },
+            {
+                "forward kinematics": "scipy Rotation (HandModel)",
+                "us/sample": f"{scipy_fk / n * 1e6:.2f}",
+                "ratio": f"{scipy_fk / ours:.1f}",
+            },
+        ],
+        ["forward kinematics", "us/sample", "ratio"],
+    )
+
+
+if __name__ == "__main__":
+    main()
