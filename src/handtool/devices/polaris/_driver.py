@@ -330,7 +330,6 @@ class Polaris(Device):
             self.mode.upper(), f"{self.reply_options:04X}", crc=self.crc
         )
         self._poll_text = f"{self.mode.upper()}:{self.reply_options:04X}"
-        self._by_handle = {h: name for name, h in self.handles.items()}
 
     def _break_reset(self) -> None:
         port = self._port
@@ -343,18 +342,18 @@ class Polaris(Device):
         except (serial.SerialException, OSError) as err:
             raise self._lose(err) from err
         self._reader.finish()
-        reply = self._wait_reply(time.monotonic() + self.reset_timeout, "break")
-        if reply is None:
-            raise DeviceError(
-                f"no RESET from the Polaris at {self.url.target!r} within {self.reset_timeout} s "
-                "of a serial break. A pty or TCP link cannot carry a break; pass reset=False "
-                "there.\n" + PORT_CHECKLIST
-            )
-        if reply.payload != b"RESET":
-            raise ProtocolError(
-                f"expected RESET after a break, got {reply.payload!r}.",
-                raw=reply.payload,
-            )
+        deadline = time.monotonic() + self.reset_timeout
+        while True:
+            reply = self._wait_reply(deadline, "break")
+            if reply is None:
+                raise DeviceError(
+                    f"no RESET from the Polaris at {self.url.target!r} within "
+                    f"{self.reset_timeout} s of a serial break. A pty or TCP link cannot "
+                    "carry a break; pass reset=False there.\n" + PORT_CHECKLIST
+                )
+            if reply.payload == b"RESET":
+                return
+            self._record_corrupt(reply.payload, "reply before RESET after a break")
 
     def _disconnect(self) -> None:
         if self._port is None:
