@@ -435,3 +435,27 @@ def test_a_faulty_line_never_yields_a_wrong_frame(tools, seed):
         np.testing.assert_allclose(f["tool"].quaternion, TOOL[0])
     assert dev.stats.corrupt > 0
     assert sum(emu.faults.counts.values()) > 0
+
+
+def test_the_emulator_plays_a_simulated_session(tools):
+    simulate_session = pytest.importorskip("handtool.datasets").simulate_session
+    session = simulate_session(duration_s=1.5, static_pose_s=0, random_state=0)
+    stream = session.streams["polaris"]
+    emu = PolarisEmulator.from_session(session, reset_delay=0.0)
+    with (
+        emu.serve_pyserial() as address,
+        Polaris(f"polaris+pyserial://{address}", tools=tools, **FAST) as dev,
+    ):
+        frames = [dev.read() for _ in range(10)]
+    for f in frames:
+        for name in ("wrist", "tool"):
+            pose = f[name]
+            rows = stream[f"{name}/translation"]
+            if pose.visible:  # one of the stream's samples, to float32 precision
+                hit = np.all(np.isclose(rows, pose.translation, atol=1e-3), axis=1)
+                assert hit.any()
+                q = stream[f"{name}/quaternion"][hit][0]
+                np.testing.assert_allclose(pose.quaternion, q, atol=1e-6)
+                assert pose.status == stream[f"{name}/status"][hit][0]
+            else:
+                assert pose.state == "missing" and np.isnan(rows).any()
