@@ -71,13 +71,15 @@ def _lines(n: int) -> dict[str, list[bytes]]:
     return {"v1": v1, "legacy": legacy, "v1 (non-canonical)": loose}
 
 
-def _best(fn, repeat: int = 5) -> float:
-    best = float("inf")
+def _best(fn, repeat: int = 7) -> tuple[float, float]:
+    """Best wall and best CPU (this thread's) time of ``fn`` over ``repeat`` runs."""
+    wall = cpu = float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+        wall = min(wall, time.perf_counter() - t0)
+        cpu = min(cpu, time.thread_time() - c0)
+    return wall, cpu
 
 
 def _feed_chunks(lines: list[bytes], size: int = 65536) -> None:
@@ -122,7 +124,8 @@ def parser_table(n: int = 4000) -> None:
         else:
             peers.append(("json.loads + numpy (ROS reader)", _ros_style))
         for how, fn in peers:
-            rate = n / _best(lambda fn=fn, lines=lines: fn(lines))
+            wall, cpu = _best(lambda fn=fn, lines=lines: fn(lines))
+            rate = n / cpu
             ref = ref or rate
             rows.append(
                 {
@@ -130,12 +133,28 @@ def parser_table(n: int = 4000) -> None:
                     "how": how,
                     "lines/s": f"{rate:,.0f}",
                     "us/line": f"{1e6 / rate:.1f}",
+                    "wall lines/s": f"{n / wall:,.0f}",
                     "x target": f"{rate / TARGET:.2f}",
                     "x first row": f"{rate / ref:.2f}",
                 }
             )
-    print(f"Parser throughput, one core, {n} lines of 12 IMUs each (best of 5):")
-    print_table(rows, ["lines", "how", "lines/s", "us/line", "x target", "x first row"])
+    print(
+        f"Parser throughput, one core, {n} lines of 12 IMUs each, best of 7; rates "
+        "from this thread's CPU time (wall-clock rate beside it: on a shared "
+        "machine it also counts time other processes took):"
+    )
+    print_table(
+        rows,
+        [
+            "lines",
+            "how",
+            "lines/s",
+            "us/line",
+            "wall lines/s",
+            "x target",
+            "x first row",
+        ],
+    )
 
 
 def driver_table(seconds: float = 2.0) -> None:

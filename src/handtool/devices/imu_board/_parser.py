@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 import time
 import zlib
@@ -32,10 +33,13 @@ _SALVAGE_SENSOR = re.compile(
 )
 _SCALE = {"v1": Q14_SCALE, "legacy": LEGACY_SCALE}
 _TO_WXYZ = [3, 0, 1, 2]
+_INT16_NORM2 = 4 * 32767**2
+_MAX, _ALL = np.maximum.reduce, np.logical_and.reduce
 # JSON integers (no leading zeros) for the canonical-line fast path.
 _I = rb"-?(?:0|[1-9][0-9]{0,4})"
 _U = rb"(?:0|[1-9][0-9]{0,19})"
 _C = rb"-?(?:0|[1-9][0-9]{0,7})"
+_B = rb"(?:25[0-5]|2[0-4][0-9]|1[0-9][0-9]|[1-9]?[0-9])"  # 0-255
 # Raw CALIB_STAT byte -> (sys, gyro, accel, mag), bits 7-6, 5-4, 3-2, 1-0.
 _CAL_TABLE = np.array(
     [[(b >> 6) & 3, (b >> 4) & 3, (b >> 2) & 3, b & 3] for b in range(256)],
@@ -144,6 +148,16 @@ class BoardParser:
         self.max_line = max_line
         self.norm_tolerance = float(norm_tolerance)
         self.salvage_truncated = bool(salvage_truncated)
+        # Accepted squared raw norms per dialect, from norm_tolerance.
+        # (Integers: squared norms of integer quaternions are exact, and numpy
+        # compares int64 with a Python int three times faster than with a float.)
+        self._bounds = {
+            d: (
+                math.ceil((max(0.0, 1 - norm_tolerance) * sc) ** 2),
+                math.floor(((1 + norm_tolerance) * sc) ** 2),
+            )
+            for d, sc in _SCALE.items()
+        }
         self.corrupt_log: deque[CorruptRecord] = deque(maxlen=10_000)
         self._on_corrupt = on_corrupt
         self.dialect_seen: str | None = None
@@ -441,10 +455,17 @@ class BoardParser:
         """Rows -> frames: numbers, range checks and normalisation in one go.
 
         Written for few numpy calls: a driver keeping up in real time builds
-        one frame per read, and each call costs microseconds cold.
+        one frame per read, and each call costs a microsecond or more.
         """
         k, n = len(rows), self.n_sensors
-        q = _int_block([r[1] for r in rows], (k, n, 4))
+        cal_all = None
+        if all(type(r[2]) is bytes for r in rows):  # canonical v1: one parse for both
+            parts = [x for r in rows for x in (r[1], r[2])]
+            block = np.fromstring(b",".join(parts), dtype=np.int64, sep=",")
+            block = block.reshape(k, 5 * n)
+            q, cal_all = block[:, : 4 * n].reshape(k, n, 4), block[:, 4 * n :]
+        else:
+            q = _int_block([r[1] for r in rows], (k, n, 4))
         swap = [
             i for i, r in enumerate(rows) if r[0] == "legacy" and type(r[1]) is bytes
         ]
@@ -458,16 +479,18 @@ class BoardParser:
                 q = sub
             else:
                 q[swap] = sub
-        cal = _int_block([r[2] for r in rows], (k, n))
+        n2 = np.vecdot(q, q)  # exact squared norms, int64
         bad: set[int] = set()
-        if q.max() > 32767 or q.min() < -32768 or cal.max() > 255:
+        # A component outside int16 makes the squared norm exceed 4 * 32767**2;
+        # only then look closer. (cal bytes are range-checked when parsed.)
+        if _MAX(n2, axis=None) > _INT16_NORM2:
             out = (q.min(axis=(1, 2)) < -32768) | (q.max(axis=(1, 2)) > 32767)
-            bad.update(np.flatnonzero(out | (cal.max(axis=1) > 255)).tolist())
+            bad.update(np.flatnonzero(out).tolist())
         keep, meta = [], []
         for i, r in enumerate(rows):
             if i in bad:
                 self._report(
-                    r[8], "value out of range (quaternion int16, cal byte 0-255)"
+                    r[8], "value out of range (quaternion components are int16)"
                 )
                 continue
             m = self._order(r)
@@ -476,22 +499,26 @@ class BoardParser:
                 meta.append(m)
         if not keep:
             return []
+        if cal_all is not None:
+            cal = cal_all if len(keep) == k else cal_all[keep]
+        else:
+            cal = _int_block([rows[i][2] for i in keep], (len(keep), n))
         if len(keep) < k:
-            q, cal = q[keep], cal[keep]
+            q, n2 = q[keep], n2[keep]
         dialects = {m[6] for m in meta}
         if len(dialects) == 1:
-            scale = _SCALE[dialects.pop()]
+            lo, hi = self._bounds[dialects.pop()]
         else:
-            scale = np.array([_SCALE[m[6]] for m in meta])[:, None]
-        qf = q.astype(np.float64)
-        norm = np.sqrt(np.einsum("kij,kij->ki", qf, qf))
-        tol = self.norm_tolerance
-        valid = (norm >= (1.0 - tol) * scale) & (norm <= (1.0 + tol) * scale)
-        if valid.all():
-            qf /= norm[..., None]
+            lo = np.array([self._bounds[m[6]][0] for m in meta])[:, None]
+            hi = np.array([self._bounds[m[6]][1] for m in meta])[:, None]
+        valid = (n2 >= lo) & (n2 <= hi)
+        norm = np.sqrt(n2)[..., None]
+        if _ALL(valid, axis=None):
+            qf = q / norm
         else:
-            np.divide(qf, norm[..., None], out=qf, where=valid[..., None])
-            qf[~valid] = np.nan
+            qf = np.divide(
+                q, norm, out=np.full(q.shape, np.nan), where=valid[..., None]
+            )
         levels = _CAL_TABLE[cal]
         qf.flags.writeable = valid.flags.writeable = levels.flags.writeable = False
         self.frames += len(keep)
@@ -503,6 +530,8 @@ class BoardParser:
 
 def _int_block(parts: list, shape: tuple[int, ...]) -> np.ndarray:
     """Integers from comma-separated texts (regex-checked) and/or lists."""
+    if len(parts) == 1 and type(parts[0]) is bytes:
+        return np.fromstring(parts[0], dtype=np.int64, sep=",").reshape(shape)
     kinds = {type(p) for p in parts}
     if kinds == {bytes}:
         return np.fromstring(b",".join(parts), dtype=np.int64, sep=",").reshape(shape)
@@ -530,7 +559,7 @@ def _v1_regex(n: int) -> re.Pattern[bytes]:
     return re.compile(
         rb'\{"v":1,"seq":(%s),"t":(%s),"q":\[(%s(?:,%s){%d})\],"cal":\[(%s(?:,%s){%d})\],'
         rb'"hx":\[(%s),(%s),(%s)\]\}'
-        % (_U, _U, _I, _I, 4 * n - 1, _U, _U, n - 1, _U, _C, _U)
+        % (_U, _U, _I, _I, 4 * n - 1, _B, _B, n - 1, _U, _C, _U)
     )
 
 
