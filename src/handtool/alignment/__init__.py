@@ -12,6 +12,7 @@ arrays (:func:`build_dataset`).
 """
 
 from ._clock import DEFAULT_RATES, ClockModel, ClockSegment, device_time, fit_clock
+from ._dataset import build_dataset, to_dataset
 from ._lag import LagReport, angular_velocity, estimate_lag
 from ._resample import gaussian_sigma, make_grid, resample_linear, resample_orientation
 from ._session import AlignedSession, align_session, session_streams
@@ -24,6 +25,7 @@ __all__ = [
     "LagReport",
     "align_session",
     "angular_velocity",
+    "build_dataset",
     "device_time",
     "estimate_lag",
     "fit_clock",
@@ -32,4 +34,5 @@ __all__ = [
     "resample_linear",
     "resample_orientation",
     "session_streams",
+    "to_dataset",
 ]

@@ -322,10 +322,12 @@ def align_session(
 
     tool_out = {tool: resample_tool(tool, pol_t) for tool in tools}
     hx_counts = hx_mask = None
+    lowpass = {"imu": lp(imu_period), "polaris": lp(pol_period), "hx711": None}
     if hx_t is not None:
         order = _order(hx_t)
         ht, hok = hx_t[order], hx_ok[order]
         hp = _period(ht[hok])
+        lowpass["hx711"] = lp(hp)
         hx_counts, hx_mask = resample_linear(
             ht,
             np.asarray(hx["counts"], np.float64)[order],
@@ -351,6 +353,7 @@ def align_session(
         name=name,
         meta={
             "periods_ns": {"imu": imu_period, "polaris": pol_period},
+            "lowpass_hz": lowpass,
             "hx711": hx_note,
         },
     )
