@@ -86,7 +86,7 @@ def test_random_bytes_through_the_driver(junk):
     with IMUBoard("imu-board+pyserial://loop://", request_info=False) as board:
         board._port.write(junk + b"\n" + v1(1))
         frames = []
-        while (f := board.read(timeout=0.1)) is not None:
+        while (f := board.read_nowait()) is not None:
             frames.append(f)
         assert frames and frames[-1].counter == 1
         assert board.stats.corrupt == len(board.corrupt_log)
