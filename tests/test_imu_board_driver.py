@@ -194,6 +194,7 @@ def test_emulator_faults_are_counted_never_hidden(streams):
     emu.garbage_rate = 0.05
     emu.faults.truncate_rate = 0.05
     emu.faults.corrupt_rate = 0.05
+    emu.faults.split_rate = 0.1  # lines in two pieces: nothing lost
     emu.set_missing([2])
     with emu.serve_pyserial(), IMUBoard(emu.server.device_url("imu-board")) as board:
         frames = read_n(board, 400)

@@ -149,6 +149,12 @@ class BoardEmulator(Emulator):
     seed : int or None, default=None
         Seed of the fault generator and of garbage bytes.
 
+    Fault injection: :meth:`inject_garbage` and :attr:`garbage_rate` (random
+    bytes before a line), :meth:`set_missing` (sensors not read),
+    :meth:`restart` (a reboot), ``disconnect(hold=...)``/``reconnect()``
+    (unplugging), and the base class's :attr:`faults` on every line: dropped,
+    corrupted (one byte flipped), split into pieces, truncated, delayed.
+
     Attributes
     ----------
     missing : set of int
