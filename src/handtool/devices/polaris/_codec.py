@@ -12,6 +12,7 @@ import re
 import struct
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -90,9 +91,8 @@ def encode_command(name: str, params: str = "", *, crc: bool = True) -> bytes:
     return text.encode("ascii") + b"\r"
 
 
-@dataclass(frozen=True, slots=True)
-class ToolRecord:
-    """One port handle in a TX or BX reply.
+class ToolRecord(NamedTuple):
+    """One port handle in a TX or BX reply (a named tuple: cheap to build).
 
     Attributes
     ----------

@@ -7,6 +7,7 @@ character before it (name and colon included); a reply's covers its payload.
 
 from __future__ import annotations
 
+import array
 import sys
 
 import numpy as np
@@ -14,7 +15,7 @@ import numpy as np
 __all__ = ["crc16", "crc16_hex"]
 
 
-def _table() -> tuple[list[int], list[int]]:
+def _table() -> tuple[list[int], array.array]:
     one = []
     for byte in range(256):
         crc = byte
@@ -27,7 +28,9 @@ def _table() -> tuple[list[int], list[int]]:
     word = np.arange(65536, dtype=np.int64)
     c = t8[word & 0xFF] ^ (word >> 8)
     two = (c >> 8) ^ t8[c & 0xFF]
-    return one, two.tolist()
+    # An array of uint16 (128 KiB, stays in cache) rather than a list of
+    # 65536 int objects (2.5 MiB, cache misses on a busy machine).
+    return one, array.array("H", two.astype(np.uint16).tobytes())
 
 
 _T8, _T16 = _table()
