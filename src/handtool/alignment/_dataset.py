@@ -348,6 +348,11 @@ def build_dataset(
     parts = []
     for i, raw in enumerate(sessions):
         session = _load(raw)
+        jaw = jaws[i] if jaws[i] is not None else _from_session(session, "jaw")
+        where = (
+            f"session {i} ({getattr(session, 'path', None) or type(session).__name__})"
+        )
+        _jaw_function(jaw, where)  # fail before the work, not after
         if isinstance(session, AlignedSession):
             aligned = session
         else:
@@ -355,7 +360,6 @@ def build_dataset(
             aligned = align_session(session, rate=rate, name=name, **align_options)
         if names is not None:
             aligned.name = names[i]
-        jaw = jaws[i] if jaws[i] is not None else _from_session(session, "jaw")
         pose = (
             poses[i] if poses[i] is not None else _from_session(session, "static_pose")
         )

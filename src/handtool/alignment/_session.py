@@ -123,6 +123,16 @@ def _order(t: NDArray[np.int64]) -> slice | NDArray[np.intp]:
     return np.argsort(t, kind="stable")
 
 
+def _counter_rate(x_ns: NDArray[np.float64], counter: NDArray[np.int64]) -> float:
+    """Samples per second of a counter against a device time (robust)."""
+    dc = np.diff(counter)
+    dx = np.diff(x_ns)
+    ok = (dc > 0) & (dx > 0)
+    if not ok.any():
+        raise AlignmentError("the HX711 counter never advances; cannot find its rate.")
+    return float(1e9 / np.median(dx[ok] / dc[ok]))
+
+
 def _period(t: NDArray[np.int64]) -> float:
     d = np.diff(t)
     d = d[d > 0]
@@ -234,7 +244,9 @@ def align_session(
             x, _, _ = device_time(hx, source="device_time_us")
             # the board stamps a sample when it reads it; the value is the
             # mean over the conversion period that just ended
-            hx_rate = float(hx.meta.get("rate_hz") or 0.0) or 1e9 / _period(hx.host_ns)
+            hx_rate = float(hx.meta.get("rate_hz") or 0.0) or _counter_rate(
+                x, hx.counter
+            )
             hx_t = board.to_host(x, hx.host_ns) - round(0.5e9 / hx_rate)
             hx_note = (
                 f"hx711 on the board clock, centred on its {hx_rate:g} Hz conversions"

@@ -207,6 +207,7 @@ class _StreamBuilder:
         self.device = meta.get("device", "")
         self.topic = channel.topic
         self.fields: dict[str, dict[str, Any]] = json.loads(meta.get("fields", "{}"))
+        self.meta: dict[str, Any] = _maybe_json(meta.get("meta", "{}")) or {}
         self.host: list[int] = []
         self.counter: list[int] = []
         self.values: dict[str, list[Any]] = {k: [] for k in self.fields}
@@ -235,7 +236,12 @@ class _StreamBuilder:
                     f"and type in every message ({err}); the file is damaged."
                 ) from err
         units = {k: v.get("unit", "") for k, v in self.fields.items()}
-        meta = {"device": self.device, "topic": self.topic, "device_info": device_info}
+        meta = {
+            **(self.meta if isinstance(self.meta, dict) else {}),
+            "device": self.device,
+            "topic": self.topic,
+            "device_info": device_info,
+        }
         return Stream(
             name=self.stream,
             host_ns=np.array(self.host, dtype=np.int64),

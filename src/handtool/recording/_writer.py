@@ -350,6 +350,7 @@ class SessionWriter:
         *,
         device: str | None = None,
         units: Mapping[str, str] | None = None,
+        meta: Mapping[str, Any] | None = None,
     ) -> None:
         """Write one device sample (and its Foxglove views).
 
@@ -369,6 +370,9 @@ class SessionWriter:
             Which device produced it (a channel per device and stream).
         units : mapping, optional
             Units of fields beyond :data:`~._schemas.DEFAULT_UNITS`.
+        meta : mapping, optional
+            The stream's metadata (nominal rate...), kept with its channel;
+            only read at a stream's first sample.
         """
         key = (device, stream)
         channel = self._stream_channel.get(key)
@@ -381,13 +385,17 @@ class SessionWriter:
                     **describe_field(v),
                     "unit": units.get(f) or unit_of(stream, f),
                 }
-            meta = {
+            chan_meta = {
                 "stream": stream,
                 "device": device or "",
                 "fields": encode(info).decode(),
+                "meta": to_json_text(dict(meta or {})),
             }
             channel = self._channel(
-                topic, f"handtool.{stream}", stream_schema(stream, dict(fields)), meta
+                topic,
+                f"handtool.{stream}",
+                stream_schema(stream, dict(fields)),
+                chan_meta,
             )
             self._stream_channel[key] = channel
         self._write(
@@ -552,6 +560,8 @@ def write_session(
     *,
     metadata: Mapping[str, Mapping[str, Any]] | None = None,
     hand_model: HandModel | None = None,
+    calibrations: Mapping[str, Any] | None = None,
+    notes: str = "",
     **options: Any,
 ) -> Path:
     """Write streams you already have to a session file, in time order.
@@ -566,6 +576,10 @@ def write_session(
         Extra MCAP metadata records, by name.
     hand_model : HandModel, optional
         Stored in the file and used for the skeleton view.
+    calibrations : mapping of str to object, optional
+        Stored as ``calibration/<name>.json`` (see
+        :class:`~handtool.recording.Recorder`).
+    notes : str, default=""
     **options
         Passed to :class:`SessionWriter` (``overwrite``, ``foxglove``...).
 
@@ -594,8 +608,14 @@ def write_session(
     try:
         from ._recorder import session_metadata
 
-        for name, data in session_metadata(hand_model=writer.hand_model).items():
+        meta = session_metadata(notes=notes, hand_model=writer.hand_model)
+        meta["handtool.session"]["calibrations"] = " ".join(calibrations or {})
+        for name, data in meta.items():
             writer.write_metadata(name, data)
+        for name, cal in (calibrations or {}).items():
+            text = to_json_text(cal)
+            writer.write_attachment(f"calibration/{name}.json", text)
+            writer.write_metadata(f"handtool.calibration.{name}", {"json": text})
         writer.write_attachment(
             "hand_model.json", to_json_text(writer.hand_model.to_dict())
         )
@@ -619,6 +639,7 @@ def write_session(
                     fields,
                     device=device,
                     units=s.units,
+                    meta=s.meta,
                 )
     finally:
         writer.close()
