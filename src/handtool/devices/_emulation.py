@@ -100,11 +100,11 @@ import serial
 from ._emulation_transports import (
     EmulatorServer,
     PtyServer,
-    PyserialServer,
     SerialSettings,
     TcpServer,
 )
-from ._emulation_transports import live_emulators as _live_emulators
+from ._pyserial._server import PyserialServer
+from ._pyserial._server import live_emulators as _live_emulators
 
 __all__ = [
     "Emulator",

@@ -45,7 +45,7 @@ class Serial(SerialBase):
 
     # ------------------------------------------------------------ life
     def open(self) -> None:
-        from .._emulation_transports import find_live
+        from ._server import find_live
 
         if self.is_open:
             raise SerialException("Port is already open.")
