@@ -11,11 +11,12 @@ from sklearn.utils.validation import (
 )
 
 from ..rotations import wrap_degrees
+from ._base import RowStepper, StepperTransformerMixin
 
 __all__ = ["AngleEncoder"]
 
 
-class AngleEncoder(TransformerMixin, BaseEstimator):
+class AngleEncoder(StepperTransformerMixin, TransformerMixin, BaseEstimator):
     """Encode angle columns as (sin, cos) so a regressor can cross the wrap.
 
     A yaw that moves from 179 to -179 degrees jumps by 358 in degrees but not
@@ -179,31 +180,10 @@ class AngleEncoder(TransformerMixin, BaseEstimator):
             out += [f"{name}_sin", f"{name}_cos"] if angle else [str(name)]
         return np.asarray(out, dtype=object)
 
-    def __sklearn_tags__(self):
-        tags = super().__sklearn_tags__()
-        tags.transformer_tags.preserves_dtype = ["float64"]
-        return tags
-
-    def _make_stepper(self):
-        """A one-row transform for the real-time loop (see handtool.streaming)."""
-        check_is_fitted(self)
-        return _RowStepper(self.transform, self.n_features_in_, self._n_out)
-
     def _make_inverse_stepper(self):
         """A one-row inverse transform, for a TransformedTargetRegressor's output."""
         check_is_fitted(self)
         return _InverseStepper(self)
-
-
-class _RowStepper:
-    def __init__(self, fn, n_in, n_out):
-        self._fn, self.n_in, self.n_out = fn, n_in, n_out
-
-    def reset(self) -> None:
-        """Stateless; nothing to reset."""
-
-    def step(self, row: np.ndarray) -> np.ndarray:
-        return self._fn(row[None])[0]
 
 
 class _InverseStepper:
@@ -227,3 +207,6 @@ class _InverseStepper:
             self._out[self._angle] = np.mod(angle + np.pi, 2 * np.pi) - np.pi
         self._out[~self._angle] = row[self._plain_src]
         return self._out
+
+
+AngleEncoder.stepper_class = RowStepper

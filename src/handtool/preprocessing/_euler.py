@@ -15,6 +15,7 @@ from sklearn.utils.validation import (
     validate_data,
 )
 
+from ._base import StepperTransformerMixin
 from ._kernels import euler_from_matrices, is_tait_bryan, rotation_matrices
 from ._validation import check_quaternion_blocks
 
@@ -23,7 +24,7 @@ __all__ = ["QuaternionToEuler"]
 _SEQ_RE = re.compile(r"^(?:[XYZ]{3}|[xyz]{3})$")
 
 
-class QuaternionToEuler(TransformerMixin, BaseEstimator):
+class QuaternionToEuler(StepperTransformerMixin, TransformerMixin, BaseEstimator):
     """Euler angles of every quaternion in a row, vectorised.
 
     Columns come in blocks of four, (w, x, y, z), scalar first; each block
@@ -136,16 +137,6 @@ class QuaternionToEuler(TransformerMixin, BaseEstimator):
             out += [f"{prefix}_{axis}" for axis in self.seq]
         return np.asarray(out, dtype=object)
 
-    def __sklearn_tags__(self):
-        tags = super().__sklearn_tags__()
-        tags.transformer_tags.preserves_dtype = ["float64"]
-        return tags
-
-    def _make_stepper(self):
-        """A one-row transform for the real-time loop (see handtool.streaming)."""
-        check_is_fitted(self)
-        return _EulerStepper(self)
-
 
 class _EulerStepper:
     def __init__(self, fitted: QuaternionToEuler):
@@ -166,3 +157,6 @@ class _EulerStepper:
         return euler_from_matrices(
             m, self._fitted.seq, degrees=self._fitted.degrees
         ).ravel()
+
+
+QuaternionToEuler.stepper_class = _EulerStepper

@@ -17,6 +17,7 @@ from sklearn.utils.validation import (
 
 from ..hand import HandModel, default_hand_model
 from ..rotations import check_quaternions
+from ._base import StepperTransformerMixin
 from ._kernels import (
     PRODUCT_TENSOR,
     euler_from_matrices,
@@ -29,7 +30,7 @@ from ._validation import check_quaternion_blocks
 __all__ = ["JointAngles"]
 
 
-class JointAngles(TransformerMixin, BaseEstimator):
+class JointAngles(StepperTransformerMixin, TransformerMixin, BaseEstimator):
     """Joint angles in degrees from the glove's IMU quaternions.
 
     Each joint reads the rotation of a child segment in its parent's frame,
@@ -215,16 +216,6 @@ class JointAngles(TransformerMixin, BaseEstimator):
         _check_feature_names_in(self, input_features)
         return np.asarray(self.hand_model_.joint_names, dtype=object)
 
-    def __sklearn_tags__(self):
-        tags = super().__sklearn_tags__()
-        tags.transformer_tags.preserves_dtype = ["float64"]
-        return tags
-
-    def _make_stepper(self):
-        """A one-row transform for the real-time loop (see handtool.streaming)."""
-        check_is_fitted(self)
-        return _JointAnglesStepper(self)
-
 
 class _JointAnglesStepper:
     """Single-row JointAngles with a handful of numpy calls; same numbers as ``transform``."""
@@ -270,3 +261,6 @@ class _JointAnglesStepper:
             angles = euler_from_matrices(rotation_matrices(rel), seq)
             self._out[dst] = angles.ravel()[src]
         return self._out
+
+
+JointAngles.stepper_class = _JointAnglesStepper
