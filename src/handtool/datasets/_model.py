@@ -151,7 +151,7 @@ class SessionModel:
         reference = Motion(
             self.hand_model, self.surgeon, TASKS, 120.0, np.random.default_rng(seed)
         )
-        seg = self._segments_in_hand(reference.joints(np.linspace(0.0, 120.0, 2400)))
+        seg = self._segments_in_hand(reference.joints(np.linspace(0.0, 120.0, 2400), tremor=False))
         _, _, _, aperture = gr.grip_state(self.hand_model, grip, seg)
         closed, opened = np.percentile(aperture, [40.0, 97.0])
         opened = max(float(opened), float(closed) + 2.0)
@@ -213,8 +213,9 @@ class SessionModel:
         return out
 
     def _jaw(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        # The handles' friction filters the finger tremor out of the jaw.
         lagged = t - JAW_LAG_SHARE * self.surgeon.grip_lag_s
-        seg = self._segments_in_hand(self.motion.joints(lagged))
+        seg = self._segments_in_hand(self.motion.joints(lagged, tremor=False))
         jaw = gr.jaw_from_aperture(
             self.grip, gr.aperture(self.hand_model, self.grip, seg)
         )

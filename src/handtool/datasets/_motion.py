@@ -315,9 +315,13 @@ class Motion:
         return t >= self.hold_from_s
 
     def evaluate(
-        self, t: NDArray[np.float64], *, joints_only: bool = False
+        self, t: NDArray[np.float64], *, joints_only: bool = False, tremor: bool = True
     ) -> dict[str, NDArray[np.float64]]:
-        """Motion at instants ``t`` (s): joints, forearm pose, slip, task weights."""
+        """Motion at instants ``t`` (s): joints, forearm pose, slip, task weights.
+
+        ``tremor=False`` leaves the physiological tremor out of the joints
+        (what the jaw, behind the handles' friction, responds to).
+        """
         t = np.asarray(t, dtype=np.float64)
         s = self.spline(t)
         nt = self._n_tasks
@@ -354,7 +358,8 @@ class Motion:
         wt = 2.0 * np.pi * self.surgeon.tremor_hz * t
         c, sn = np.cos(wt)[:, None], np.sin(wt)[:, None]
         sources = trem[:, 0::2] * c - trem[:, 1::2] * sn
-        joints += _mix(sources, self._tremor_mix.T)
+        if tremor:
+            joints += _mix(sources, self._tremor_mix.T)
         b = self.blend(t)
         joints = b[:, None] * soft_clip(joints, self._lo, self._hi)
         if joints_only:
@@ -374,6 +379,6 @@ class Motion:
             "task_weights": weights,
         }
 
-    def joints(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+    def joints(self, t: NDArray[np.float64], *, tremor: bool = True) -> NDArray[np.float64]:
         """Joint angles only (deg)."""
-        return self.evaluate(t, joints_only=True)["joints"]
+        return self.evaluate(t, joints_only=True, tremor=tremor)["joints"]

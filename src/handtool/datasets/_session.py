@@ -57,6 +57,15 @@ class SimulatedSession:
     surgeon : Surgeon
     params : dict
         The resolved parameters of the simulation (plain data).
+
+    Examples
+    --------
+    >>> session = simulate_session(duration_s=4.0, random_state=0)
+    >>> imu = session.streams["imu"]
+    >>> imu.counter[1] - imu.counter[0], imu["device_time_us"][1] - imu["device_time_us"][0]
+    (np.int64(1), np.int64(10000))
+    >>> session.streams["polaris"]["tool/quaternion"].shape[1]
+    4
     """
 
     streams: dict[str, Stream]

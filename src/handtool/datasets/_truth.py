@@ -91,6 +91,19 @@ class SessionTruth:
         The camera's pose in the world (camera-to-world).
     surgeon : Surgeon
     task_names : tuple of str
+
+    Examples
+    --------
+    >>> from handtool.datasets import simulate_session
+    >>> truth = simulate_session(duration_s=5.0, random_state=1).truth
+    >>> truth.joint_angles.shape, truth.targets.shape
+    ((500, 15), (500, 4))
+    >>> bool(truth.held[0]), bool(truth.held[-1])  # static pose first
+    (False, True)
+    >>> round(truth.lag_s, 3)
+    0.017
+    >>> truth.evaluate([4.0, 4.5])["jaw"].shape
+    (2,)
     """
 
     def __init__(
