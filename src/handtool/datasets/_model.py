@@ -151,7 +151,9 @@ class SessionModel:
         reference = Motion(
             self.hand_model, self.surgeon, TASKS, 120.0, np.random.default_rng(seed)
         )
-        seg = self._segments_in_hand(reference.joints(np.linspace(0.0, 120.0, 2400), tremor=False))
+        seg = self._segments_in_hand(
+            reference.joints(np.linspace(0.0, 120.0, 2400), tremor=False)
+        )
         _, _, _, aperture = gr.grip_state(self.hand_model, grip, seg)
         closed, opened = np.percentile(aperture, [40.0, 97.0])
         opened = max(float(opened), float(closed) + 2.0)

@@ -379,6 +379,8 @@ class Motion:
             "task_weights": weights,
         }
 
-    def joints(self, t: NDArray[np.float64], *, tremor: bool = True) -> NDArray[np.float64]:
+    def joints(
+        self, t: NDArray[np.float64], *, tremor: bool = True
+    ) -> NDArray[np.float64]:
         """Joint angles only (deg)."""
         return self.evaluate(t, joints_only=True, tremor=tremor)["joints"]
