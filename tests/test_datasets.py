@@ -391,6 +391,34 @@ def test_custom_hand_model_needs_the_glove_sensors():
     )
     with pytest.raises(ValueError, match="lacks the sensors"):
         simulate_session(duration_s=4.0, hand_model=tiny)
+    # other ranges and sequences are fine; other joint names are not
+    default = default_hand_model()
+    wide = HandModel(
+        sensors=default.sensors,
+        joints=tuple(
+            Joint(
+                j.name,
+                j.parent,
+                j.child,
+                j.component,
+                j.seq,
+                (j.range_deg[0] - 5, j.range_deg[1] + 5),
+            )
+            for j in default.joints
+        ),
+        name="wide",
+    )
+    s = simulate_session(duration_s=4.0, hand_model=wide, random_state=0)
+    assert s.params["hand_model"] == "wide"
+    renamed = HandModel(
+        sensors=default.sensors,
+        joints=tuple(
+            Joint(f"x{k}", j.parent, j.child, j.component, j.seq)
+            for k, j in enumerate(default.joints)
+        ),
+    )
+    with pytest.raises(ValueError, match="drives the default glove's joints"):
+        simulate_session(duration_s=4.0, hand_model=renamed)
 
 
 def test_jaw_gauge_inverse():

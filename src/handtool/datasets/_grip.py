@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ..hand import HandModel
+from ..hand import HandModel, default_hand_model
 from . import _quat as quat
 from ._signals import smoothstep
 from ._surgeon import Surgeon
@@ -88,47 +88,69 @@ def _index(model: HandModel) -> dict[str, int]:
 
 
 def check_model(model: HandModel) -> None:
-    """The grip needs the default glove's segments (any joint definitions)."""
+    """The simulator needs the default glove's segments and joint names.
+
+    The joints' Euler sequences, components and ranges may differ (the
+    surgeon's postures and synergies are given per joint name).
+    """
     missing = [n for n in REQUIRED_SENSORS if n not in model.sensor_names]
     if missing:
         raise ValueError(
             f"hand_model {model.name!r} lacks the sensors {missing!r} the grip "
-            "simulation needs; give a model with the default glove's 12 sensor "
+            "simulation needs; give a model with the default glove's sensor "
             "names (its joint definitions may differ)."
+        )
+    expected = default_hand_model().joint_names
+    if model.joint_names != expected:
+        raise ValueError(
+            f"hand_model {model.name!r} has the joints {list(model.joint_names)!r}; the "
+            f"simulator drives the default glove's joints {list(expected)!r}, in that "
+            "order (their sequences, components and ranges may differ)."
         )
 
 
 def contacts(
-    model: HandModel, grip: Grip, seg: NDArray[np.float64], *, middle: bool = True
+    model: HandModel,
+    grip: Grip,
+    seg: list[quat.Components | None],
+    *,
+    middle: bool = True,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
     """Index pad, thumb pad and middle-finger support points (n, 3), hand frame.
 
-    ``seg`` are segment orientations (n, n_sensors, 4) relative to the hand.
+    ``seg`` are the segment orientations relative to the hand, as per-sensor
+    component arrays (:func:`handtool.datasets._quat.segment_components`).
     With ``middle=False`` the middle finger's point is not computed (None).
     """
     ix = _index(model)
     L = grip.lengths
-    ex = np.array([1.0, 0.0, 0.0])
+    pad = grip.pad_mm
 
     def chain(
-        base: NDArray, names: tuple[str, str, str], lens: NDArray, tip: NDArray
+        base: NDArray,
+        names: tuple[str, str, str],
+        lens: NDArray,
+        tip: tuple[float, float, float],
     ) -> NDArray:
-        p = base + quat.qrotate(seg[:, ix[names[0]]], ex * lens[0])
-        p = p + quat.qrotate(seg[:, ix[names[1]]], ex * lens[1])
-        return p + quat.qrotate(seg[:, ix[names[2]]], tip)
+        px, py, pz = (float(v) for v in base)
+        for name, vec in zip(
+            names, ((lens[0], 0.0, 0.0), (lens[1], 0.0, 0.0), tip), strict=True
+        ):
+            rx, ry, rz = quat.rotate_const(seg[ix[name]], vec)  # type: ignore[arg-type]
+            px, py, pz = px + rx, py + ry, pz + rz
+        return np.stack([px, py, pz], axis=-1)
 
-    pad = grip.pad_mm
     ff = chain(
         grip.ff_mcp,
         ("ff_proximal", "ff_middle", "ff_distal"),
         L[0:3],
-        np.array([0.7 * L[2], 0.0, -pad]),
+        (0.7 * L[2], 0.0, -pad),
     )
     th = chain(
         grip.th_cmc,
         ("th_metacarpal", "th_proximal", "th_distal"),
         L[6:9],
-        np.array([0.7 * L[8], 0.0, -pad]),
+        (0.7 * L[8], 0.0, -pad),
     )
     if not middle:
         return ff, th, None
@@ -137,7 +159,7 @@ def contacts(
         grip.mf_mcp,
         ("mf_proximal", "mf_middle", "mf_distal"),
         L[3:6],
-        np.array([0.5 * L[5], pad, -0.5 * pad]),
+        (0.5 * L[5], pad, -0.5 * pad),
     )
     return ff, th, mf
 
@@ -199,11 +221,3 @@ def jaw_from_aperture(grip: Grip, aperture: NDArray[np.float64]) -> NDArray[np.f
     """Jaw angle (deg, within [0, 30]) of the handles' spread."""
     u = (aperture - grip.aperture_closed) / (grip.aperture_open - grip.aperture_closed)
     return JAW_MAX_DEG * smoothstep(u)
-
-
-def relative_to_hand(
-    seg_world: NDArray[np.float64], hand_index: int
-) -> NDArray[np.float64]:
-    """Segment orientations expressed in the hand frame."""
-    hand = seg_world[:, hand_index : hand_index + 1]
-    return quat.qmul(quat.qconj(hand), seg_world)

@@ -113,9 +113,6 @@ class SessionModel:
         edge = [(seq, cols) for p, c, seq, cols in hand_model._edges if c == self._hand]
         self._wrist_edge = edge[0] if edge else ("YZX", (-1, -1, -1))
         self._wrist_cols = [col for col in self._wrist_edge[1] if col >= 0]
-        # With the wrist zeroed the hand frame is the forearm's, unless some
-        # other edge rotates the hand (not in a well-formed model).
-        self._hand_moves_with_fingers = False
         self.grip = self._calibrate_grip(gr.Grip.of(surgeon))
         r = rng["mounting"]
         mount = _random_rotations(r, hand_model.n_sensors, mounting_deg)
@@ -166,14 +163,17 @@ class SessionModel:
             }
         )
 
-    def _segments_in_hand(self, joints: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Segment orientations in the hand frame (the wrist joints play no part)."""
+    def _segments_in_hand(
+        self, joints: NDArray[np.float64]
+    ) -> list[quat.Components | None]:
+        """Segment orientations in the hand frame, as component arrays.
+
+        With the wrist joints zeroed, the hand's frame is the forearm's, the
+        root of the forward kinematics.
+        """
         joints = joints.copy()
         joints[:, self._wrist_cols] = 0.0
-        seg = quat.segment_quaternions(self.hand_model, joints)
-        if self._hand_moves_with_fingers:
-            return gr.relative_to_hand(seg, self._hand)
-        return seg
+        return quat.segment_components(self.hand_model, joints)
 
     def _hand_in_forearm(self, joints: NDArray[np.float64]) -> NDArray[np.float64]:
         """The hand's orientation in the forearm frame: the wrist joints alone."""

@@ -365,10 +365,13 @@ class Motion:
         if joints_only:
             return {"joints": joints}
         rot += 0.2 * self.surgeon.tremor_deg * sources[:, :1]
-        q_forearm = quat.qmul(
-            quat.qmul(self.q_flat, quat.qexp(b[:, None] * self._v_task)),
-            quat.qexp(b[:, None] * np.radians(rot)),
-        )
+        if np.all(b == 1.0):  # past the pick-up: no blend from the flat pose
+            q_forearm = quat.qmul(self.q_task, quat.qexp(np.radians(rot)))
+        else:
+            q_forearm = quat.qmul(
+                quat.qmul(self.q_flat, quat.qexp(b[:, None] * self._v_task)),
+                quat.qexp(b[:, None] * np.radians(rot)),
+            )
         p_forearm = (1.0 - b)[:, None] * _FLAT_POSITION_MM + b[:, None] * pos
         slip = s[:, _C_SLIP] * self.surgeon.slip_deg
         return {

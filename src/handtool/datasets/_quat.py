@@ -229,6 +229,55 @@ def euler_quat(seq: str, angles_rad: NDArray[np.float64]) -> NDArray[np.float64]
     return np.stack(_euler_c(seq, cols, a.shape[0]), axis=-1)
 
 
+Components = tuple[
+    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]
+]
+
+
+def segment_components(
+    model: HandModel,
+    angles_deg: NDArray[np.float64],
+    root: NDArray[np.float64] | None = None,
+) -> list[Components | None]:
+    """Forward kinematics as per-sensor (w, x, y, z) component arrays.
+
+    The hot-path form of :func:`segment_quaternions`: one tuple of four
+    contiguous (n,) arrays per sensor (``None`` for the identity).
+    """
+    n = angles_deg.shape[0]
+    rad = np.radians(np.asarray(angles_deg, dtype=np.float64).T)  # (n_joints, n)
+    rel: dict[int, tuple[NDArray[np.float64], ...]] = {}
+    for _p, c, seq, cols in model._edges:
+        rel[c] = _euler_c(seq, [rad[col] if col >= 0 else None for col in cols], n)
+    order = model._order
+    comps: list[Components | None] = [None] * model.n_sensors
+    if root is not None:
+        r = np.broadcast_to(np.asarray(root, dtype=np.float64), (n, 4))
+        comps[order[0]] = tuple(np.ascontiguousarray(r[:, k]) for k in range(4))  # type: ignore[assignment]
+    index = {s.name: i for i, s in enumerate(model.sensors)}
+    for i in order[1:]:
+        parent = comps[index[model.sensors[i].parent]]  # type: ignore[index]
+        if i not in rel:
+            comps[i] = parent
+        elif parent is None:
+            comps[i] = rel[i]  # type: ignore[assignment]
+        else:
+            comps[i] = _qmul_c(parent, rel[i])  # type: ignore[assignment]
+    return comps
+
+
+def stack_components(comps: list[Components | None], n: int) -> NDArray[np.float64]:
+    """(n, len(comps), 4) array of per-sensor component tuples."""
+    out = np.empty((n, len(comps), 4))
+    for i, q in enumerate(comps):
+        if q is None:
+            out[:, i] = (1.0, 0.0, 0.0, 0.0)
+        else:
+            for k in range(4):
+                out[:, i, k] = q[k]
+    return out
+
+
 def segment_quaternions(
     model: HandModel,
     angles_deg: NDArray[np.float64],
@@ -248,37 +297,44 @@ def segment_quaternions(
     quaternions : ndarray of shape (n, n_sensors, 4)
         Segment-to-world, (w, x, y, z), in sensor order.
     """
-    n = angles_deg.shape[0]
-    rad = np.radians(
-        np.asarray(angles_deg, dtype=np.float64).T
-    )  # (n_joints, n), rows contiguous
-    rel: dict[int, tuple[NDArray[np.float64], ...]] = {}
-    for _p, c, seq, cols in model._edges:
-        rel[c] = _euler_c(seq, [rad[col] if col >= 0 else None for col in cols], n)
-    order = model._order
-    comps: list[tuple[NDArray[np.float64], ...] | None] = [None] * model.n_sensors
-    if root is None:
-        comps[order[0]] = None  # identity, resolved below
-    else:
-        r = np.broadcast_to(np.asarray(root, dtype=np.float64), (n, 4))
-        comps[order[0]] = tuple(np.ascontiguousarray(r[:, k]) for k in range(4))
-    index = {s.name: i for i, s in enumerate(model.sensors)}
-    for i in order[1:]:
-        parent = comps[index[model.sensors[i].parent]]  # type: ignore[index]
-        if i not in rel:
-            comps[i] = parent
-        elif parent is None:
-            comps[i] = rel[i]
-        else:
-            comps[i] = _qmul_c(parent, rel[i])
-    out = np.empty((n, model.n_sensors, 4))
-    for i, q in enumerate(comps):
-        if q is None:
-            out[:, i] = (1.0, 0.0, 0.0, 0.0)
-        else:
-            for k in range(4):
-                out[:, i, k] = q[k]
-    return out
+    return stack_components(
+        segment_components(model, angles_deg, root), angles_deg.shape[0]
+    )
+
+
+def qmul_const(q: Components, c: NDArray[np.float64]) -> Components:
+    """``q * c`` for component arrays ``q`` and one constant quaternion ``c``."""
+    return _qmul_c(q, tuple(float(v) for v in c))  # type: ignore[arg-type,return-value]
+
+
+def rotate_const(
+    q: Components, v: tuple[float, float, float]
+) -> tuple[NDArray[np.float64], ...]:
+    """Rotate one constant vector ``v`` by component quaternions ``q``."""
+    w, x, y, z = q
+    vx, vy, vz = (float(c) for c in v)
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (
+        vx + w * tx + (y * tz - z * ty),
+        vy + w * ty + (z * tx - x * tz),
+        vz + w * tz + (x * ty - y * tx),
+    )
+
+
+def small_rotation(
+    vx: NDArray[np.float64], vy: NDArray[np.float64], vz: NDArray[np.float64]
+) -> Components:
+    """A unit quaternion for a small rotation vector, as components.
+
+    ``normalise(1, v / 2)``: the rotation by ``2 atan(|v| / 2)`` about ``v``,
+    which is ``|v|`` to within ``|v|**3 / 12``. Used for random errors, whose
+    law this leaves unchanged at the sizes they have (degrees).
+    """
+    hx, hy, hz = 0.5 * vx, 0.5 * vy, 0.5 * vz
+    inv = 1.0 / np.sqrt(1.0 + hx * hx + hy * hy + hz * hz)
+    return (inv, hx * inv, hy * inv, hz * inv)
 
 
 def to_rotation(q: NDArray[np.float64]) -> Rotation:

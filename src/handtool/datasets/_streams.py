@@ -80,13 +80,21 @@ class IMUError:
             )
         self.spline = UniformSpline(coef, _IMU_KNOT_S)
 
+    def components(self, t: NDArray[np.float64]) -> list[quat.Components]:
+        """Error rotations per sensor as (w, x, y, z) component arrays."""
+        n, ns = t.shape[0], self.n_sensors
+        slow = self.spline(t).T  # (3 + 3 ns, n)
+        white = self._white.standard_normal((ns, 3, n))
+        white *= self.sd[2]
+        out = []
+        for i in range(ns):
+            v = slow[:3] + slow[3 + 3 * i : 6 + 3 * i] + white[i]
+            out.append(quat.small_rotation(v[0], v[1], v[2]))
+        return out
+
     def __call__(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         """Error rotations (n, n_sensors, 4), w-first, to multiply on the left."""
-        n, ns = t.shape[0], self.n_sensors
-        slow = self.spline(t)
-        err = slow[:, None, :3] + slow[:, 3:].reshape(n, ns, 3)
-        err += self.sd[2] * self._white.standard_normal((n, ns, 3))
-        return quat.qexp(err)
+        return quat.stack_components(self.components(t), t.shape[0])  # type: ignore[arg-type]
 
 
 def host_times(
@@ -134,13 +142,27 @@ def imu_stream(
     error = IMUError(r_error, ns, model.duration_s, options.noise_deg)
     heading = _heading(options, hm.sensor_names, t, r_head)
     quant = np.empty((n, ns, 4))
+    identity = np.array([1.0, 0.0, 0.0, 0.0])
     for lo, hi in chunks(n):
-        seg, _ = model.segments(t[lo:hi])
-        q = quat.qmul(error(t[lo:hi]), seg)
+        tc = t[lo:hi]
+        mo = model.motion.evaluate(tc)
+        segs = quat.segment_components(hm, mo["joints"], mo["q_forearm"])
+        errs = error.components(tc)
         if heading is not None:
-            q = quat.qmul(quat.qaxis("z", np.radians(heading[lo:hi])), q)
-        q = quat.qcanonical(quat.qmul(q, model.imu_mounting[None]))
-        quant[lo:hi] = np.clip(np.round(q * Q14), -32768, 32767) / Q14
+            half = 0.5 * np.radians(heading[lo:hi])
+            cos, sin = np.cos(half), np.sin(half)
+        for i in range(ns):
+            seg = segs[i]
+            if seg is None:
+                seg = tuple(np.full(hi - lo, v) for v in identity)
+            q = quat._qmul_c(errs[i], seg)  # type: ignore[arg-type]
+            if heading is not None:
+                q = quat._elementary(q, "z", cos[:, i], sin[:, i], right=False)
+            q = quat.qmul_const(q, model.imu_mounting[i])  # type: ignore[arg-type]
+            sign = np.where(q[0] < 0.0, -Q14, Q14)
+            for k in range(4):
+                quant[lo:hi, i, k] = np.clip(np.round(q[k] * sign), -32768, 32767)
+    quant /= Q14
 
     valid = np.ones((n, ns), dtype=bool)
     if options.dropout_per_min > 0 and n:
