@@ -18,7 +18,17 @@ from ..exceptions import HandtoolError
 
 __all__ = ["build_parser", "main"]
 
-_COMMAND_MODULES = ("_demo",)
+_COMMAND_MODULES = (
+    "_demo",
+    "_devices",
+    "_emulate",
+    "_calibrate",
+    "_record",
+    "_align",
+    "_train",
+    "_reproduce",
+    "_teleop",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

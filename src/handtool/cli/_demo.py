@@ -1,103 +1,419 @@
-"""``handtool demo``: the smallest honest end-to-end run on simulated data."""
+"""``handtool demo``: record, align, train and report, end to end, without hardware.
+
+The emulators play simulated surgeons on a real byte stream; the production
+drivers, the Recorder and the alignment turn them into a data set exactly as
+they would real sessions. Real-time recording is slow, so the recorded
+sessions are short and run side by side; the simulator's quick path adds
+longer sessions for training, and the held-out test sessions are recorded
+ones. The output says what came from where.
+"""
 
 from __future__ import annotations
 
 import argparse
+import threading
 import time
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-EXAMPLE = """example:
-  handtool demo --sessions 6 --duration 60
+from ._common import add_command, make_device, progress, save_model, status
+
+EXAMPLE = """\
+handtool demo                         # about 3-5 minutes on a two-core laptop
+handtool demo --quick                 # under a minute: tiny sessions and models
+handtool demo --board imu-board:///dev/ttyACM0 --tracker polaris:///dev/ttyUSB0 \\
+    --tools wrist=wrist.rom,tool=tool.rom --sessions 4 --seconds 120
 """
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
+    p = add_command(
+        subparsers,
         "demo",
-        help="simulate surgeons, train models, print the study's Table 1",
+        help="record simulated surgeons through the real stack, train, print Table 1",
         description=(
-            "Simulate surgery sessions, train models on some sessions, and score them "
-            "on sessions they never saw, printing a table like the study's Table 1."
+            "The whole workflow in one command. Without hardware: simulate surgeons, "
+            "calibrate the jaw gauge and capture each session's static pose through "
+            "the emulated glove board, record short sessions through the emulators, "
+            "the real drivers and the Recorder (side by side, in real time), align "
+            "them, add longer sessions from the simulator's quick path for training, "
+            "train and sweep a DFNN and an LSTM, evaluate every model on held-out "
+            "recorded sessions, print the study's Table 1 and write the study report. "
+            "With --board and --tracker it records real devices instead (you are asked "
+            "to set the jaw, hold the static pose and start each session)."
         ),
-        epilog=EXAMPLE,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        example=EXAMPLE,
     )
     p.add_argument(
-        "--sessions", type=int, default=6, help="simulated sessions (default 6)"
+        "--sessions", type=int, help="sessions to record (default 3; --quick 2)"
     )
     p.add_argument(
-        "--duration", type=float, default=60.0, help="seconds per session (default 60)"
+        "--seconds",
+        type=float,
+        help="seconds per recorded session (default 25; --quick 4)",
+    )
+    p.add_argument(
+        "--sim-sessions",
+        type=int,
+        help="extra simulated training sessions (default 5; --quick 3)",
+    )
+    p.add_argument(
+        "--sim-seconds",
+        type=float,
+        help="seconds per simulated session (default 56; --quick 12)",
+    )
+    p.add_argument(
+        "-o",
+        "--output",
+        default="demo",
+        help="folder for the recordings, models and report (default demo/)",
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="tiny sessions and models: a smoke test of the whole stack",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument(
+        "--transport",
+        default="pyserial",
+        choices=("pyserial", "pty", "tcp"),
+        help="the emulators' byte stream (default pyserial)",
+    )
+    p.add_argument(
+        "--n-jobs", type=int, help="parallel fits in the sweep (-1: every core)"
+    )
+    p.add_argument("--board", metavar="URL", help="a real glove board (with --tracker)")
+    p.add_argument("--tracker", metavar="URL", help="a real tracker (with --board)")
+    p.add_argument("--tools", help="with --tracker: wrist=wrist.rom,tool=tool.rom")
     p.set_defaults(func=run)
 
 
-def _models(seed: int) -> dict[str, object]:
-    from sklearn.compose import TransformedTargetRegressor
-    from sklearn.linear_model import Ridge
-    from sklearn.neural_network import MLPRegressor
-    from sklearn.pipeline import make_pipeline
-    from sklearn.preprocessing import StandardScaler
-    from sklearn.tree import DecisionTreeRegressor
-
-    def scaled(reg):
-        return TransformedTargetRegressor(
-            regressor=make_pipeline(StandardScaler(), reg), transformer=StandardScaler()
-        )
-
-    return {
-        "MLP 2x20": scaled(
-            MLPRegressor(hidden_layer_sizes=(20, 20), max_iter=300, random_state=seed)
-        ),
-        "tree": scaled(DecisionTreeRegressor(min_samples_leaf=5, random_state=seed)),
-        "linear": scaled(Ridge(alpha=1.0)),
+def _sizes(args: argparse.Namespace) -> dict[str, Any]:
+    quick = args.quick
+    sizes = {
+        "sessions": args.sessions or (2 if quick else 3),
+        "seconds": args.seconds or (4.0 if quick else 25.0),
+        "sim_sessions": args.sim_sessions
+        if args.sim_sessions is not None
+        else (3 if quick else 5),
+        "sim_seconds": args.sim_seconds or (12.0 if quick else 56.0),
     }
-
-
-def run(args: argparse.Namespace) -> int:
-    from ..datasets import make_hand_tool_dataset
-    from ..metrics import regression_report
-
-    if args.sessions < 2:
+    if sizes["sessions"] < 1 or sizes["seconds"] < 2:
         raise ValueError(
-            f"--sessions {args.sessions!r}: need at least 2 sessions to hold one out."
+            f"--sessions {sizes['sessions']!r} and --seconds {sizes['seconds']!r}: record at "
+            "least one session of at least 2 s."
         )
-    print(f"simulating {args.sessions} sessions of {args.duration:g} s ...", flush=True)
-    data = make_hand_tool_dataset(
-        n_sessions=args.sessions, duration_s=args.duration, random_state=args.seed
+    return sizes
+
+
+# ------------------------------------------------------------- recording
+def _record_simulated(
+    args: argparse.Namespace,
+    sizes: dict[str, Any],
+    rec_dir: Path,
+    pool: list[Any],
+    jaw: Any,
+) -> list[Path]:
+    """Record every session at once: one emulated rig and Recorder each."""
+    from ..calibration import capture_static_pose
+    from ..datasets import simulate_session
+    from ..recording import Recorder
+    from ._rig import EmulatedRig, instrument_gauge
+
+    gauge = instrument_gauge(args.seed)
+    seconds = sizes["seconds"]
+    paths = [
+        rec_dir / f"rec{k + 1}-{pool[k % len(pool)].name}.mcap"
+        for k in range(sizes["sessions"])
+    ]
+    results: dict[int, Any] = {}
+    errors: list[BaseException] = []
+
+    def one(k: int) -> None:
+        try:
+            session = simulate_session(
+                surgeon=pool[k % len(pool)],
+                duration_s=seconds + 5.0,
+                static_pose_s=2.5,
+                jaw_gauge=gauge,
+                random_state=np.random.default_rng([args.seed, 100 + k]),
+            )
+            with EmulatedRig(session, transport=args.transport) as rig:
+                pose = capture_static_pose(rig.board, 150)
+                recorder = Recorder(
+                    {"imu-board": rig.board, "polaris": rig.polaris},
+                    paths[k],
+                    overwrite=True,
+                    notes=f"handtool demo: simulated {pool[k % len(pool)].name}, played by the emulators",
+                    metadata={
+                        "simulated": "handtool.datasets.simulate_session",
+                        "surgeon": pool[k % len(pool)].name,
+                    },
+                    calibrations={"jaw": jaw, "static_pose": pose},
+                )
+                results[k] = recorder.record(seconds)
+        except BaseException as err:
+            errors.append(err)
+
+    threads = [
+        threading.Thread(target=one, args=(k,), daemon=True)
+        for k in range(sizes["sessions"])
+    ]
+    for t in threads:
+        t.start()
+    bar = progress(
+        total=round(seconds + 2),
+        desc="recording",
+        unit="s",
+        bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s",
     )
-    sessions = np.unique(data.groups)
-    test_sessions = sessions[-max(1, len(sessions) // 3) :]
-    test = np.isin(data.groups, test_sessions)
-    X_train, y_train, X_test, y_test = (
-        data.X[~test],
-        data.y[~test],
-        data.X[test],
-        data.y[test],
+    start = time.monotonic()
+    while any(t.is_alive() for t in threads):
+        time.sleep(0.25)
+        bar.n = min(round(time.monotonic() - start), bar.total)
+        bar.refresh()
+    bar.close()
+    if errors:
+        raise errors[0]
+    for k in sorted(results):
+        status(f"  {paths[k].name}: {results[k]}")
+    return paths
+
+
+def _record_real(
+    args: argparse.Namespace, sizes: dict[str, Any], rec_dir: Path
+) -> list[Path]:
+    """Record real devices, one session after the other, asking the operator."""
+    from ..calibration import calibrate_jaw, capture_static_pose
+    from ..recording import Recorder
+    from ._record import record_session
+
+    board = make_device(args.board)
+    tracker = make_device(args.tracker, tools=args.tools)
+    paths = []
+    with board, tracker:
+        status(
+            "jaw calibration: set the needle holder's jaw with gauge blocks when asked"
+        )
+        jaw = calibrate_jaw(board)
+        jaw.save(rec_dir / "jaw.json")
+        for k in range(sizes["sessions"]):
+            input(
+                f"session {k + 1}/{sizes['sessions']}: hold the static pose (hand flat, fingers together), press Enter"
+            )
+            pose = capture_static_pose(board)
+            input("pick up the instrument; press Enter to start recording")
+            path = rec_dir / f"rec{k + 1}.mcap"
+            recorder = Recorder(
+                {"imu-board": board, "polaris": tracker},
+                path,
+                overwrite=True,
+                notes=f"handtool demo session {k + 1}",
+                calibrations={"jaw": jaw, "static_pose": pose},
+            )
+            status(
+                f"  {path.name}: {record_session(recorder, sizes['seconds'], desc=f'session {k + 1}')}"
+            )
+            paths.append(path)
+    return paths
+
+
+# -------------------------------------------------------------- aligning
+def _align(paths: list[Path]) -> Any:
+    from ..alignment import align_session, to_dataset
+    from ..recording import read_session
+
+    aligned, jaws, poses = [], [], []
+    for path in paths:
+        rec = read_session(path)
+        a = align_session(rec, name=path.stem)
+        lag = (
+            "not estimated"
+            if a.lag is None
+            else f"{a.lag.lag_s * 1e3:+.1f} ms"
+            + ("" if a.lag.confident else " (not confident; 0 applied)")
+        )
+        cover = ", ".join(
+            f"{k} {100 * v['mask'].mean():.0f} %" for k, v in a.tools.items()
+        )
+        status(
+            f"  {path.stem}: {len(a)} grid points at {a.rate:g} Hz; glove-tracker lag {lag}; tracker visible {cover}"
+        )
+        aligned.append(a)
+        jaws.append(rec.calibration("jaw"))
+        poses.append(rec.calibration("static_pose"))
+    from ..datasets import Dataset
+
+    # to_dataset per session: each session's own jaw calibration and static pose
+    parts = [
+        to_dataset(
+            a, jaw_calibration=j, representation="angles", static_pose=p, skip_s=2.0
+        )
+        for a, j, p in zip(aligned, jaws, poses, strict=True)
+    ]
+    data = Dataset.concatenate(parts) if len(parts) > 1 else parts[0]
+    data.meta["n_dropped"] = int(sum(p.meta["n_dropped"] for p in parts))
+    status(
+        f"  {len(data):,} rows from {data.n_sessions} recorded sessions ({data.meta['n_dropped']} invalid rows dropped)"
     )
-    print(
-        f"{len(X_train)} training rows, {len(X_test)} rows from held-out sessions {test_sessions.tolist()}"
+    return data
+
+
+def _plain(ds: Any) -> Any:
+    """The dataset without per-row metadata, so sources can be joined."""
+    from ..datasets import Dataset
+
+    meta = {
+        k: v for k, v in ds.meta.items() if k not in ("rows", "parts", "static_pose")
+    }
+    meta["session_names"] = list(ds.session_names)
+    return Dataset(
+        X=ds.X,
+        y=ds.y,
+        groups=ds.groups,
+        t=ds.t,
+        feature_names=ds.feature_names,
+        target_names=ds.target_names,
+        meta=meta,
     )
 
-    preds, train_preds, times = {}, {}, {}
-    for name, model in _models(args.seed).items():
-        t0 = time.perf_counter()
-        model.fit(X_train, y_train)
-        print(f"  fitted {name} in {time.perf_counter() - t0:.1f} s", flush=True)
-        train_preds[name] = model.predict(X_train)
-        t0 = time.perf_counter()
-        preds[name] = model.predict(X_test)
-        times[name] = (time.perf_counter() - t0) / len(X_test)
+
+# ------------------------------------------------------------------- run
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from ..datasets import Dataset, make_hand_tool_dataset
+    from ..report import StudyConfig, run_study, write_report
+    from ._rig import emulated_jaw_calibration, instrument_gauge, surgeon_pool
+
+    real = bool(args.board or args.tracker)
+    if real and not (args.board and args.tracker):
+        raise ValueError(
+            "give both --board URL and --tracker URL for a demo on real devices (or neither)."
+        )
+    sizes = _sizes(args)
+    if real and sizes["sessions"] < 3:
+        raise ValueError(
+            f"--sessions {sizes['sessions']}: on real devices the demo needs at least 3 sessions (train, choose, test)."
+        )
+    out = Path(args.output)
+    rec_dir = out / "recordings"
+    rec_dir.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    n_steps = 5 if real else 6
+    step = iter(range(1, n_steps + 1))
+
+    def header(text: str) -> None:
+        status(f"[{next(step)}/{n_steps}] {text}")
+
+    if real:
+        header(
+            f"recording {sizes['sessions']} sessions of {sizes['seconds']:g} s from {args.board} and {args.tracker}"
+        )
+        paths = _record_real(args, sizes, rec_dir)
+    else:
+        pool = surgeon_pool(3, args.seed)
+        header(
+            "calibrating the simulated needle holder's jaw gauge through the emulated board (real driver)"
+        )
+        jaw = emulated_jaw_calibration(instrument_gauge(args.seed), say=status)
+        gauge = instrument_gauge(args.seed)
+        test = np.linspace(1.0, 29.0, 15)
+        err = np.abs(jaw.apply(gauge.counts(test)) - test).max()
+        status(
+            f"  fitted counts -> degrees at {', '.join(f'{a:g}' for a in jaw.angles)} deg; largest error against the true gauge {err:.2f} deg"
+        )
+        header(
+            f"recording {sizes['sessions']} simulated sessions of {sizes['seconds']:g} s side by side: "
+            f"simulator -> {args.transport} emulators -> real drivers -> Recorder (real time; static pose captured first)"
+        )
+        paths = _record_simulated(args, sizes, rec_dir, pool, jaw)
+    header(
+        "aligning the recordings: clock models, glove-tracker lag, 30 Hz grid, gaps dropped"
+    )
+    recorded = _align(paths)
+    recorded_names = list(recorded.session_names)
+    recorded.save(out / "recorded.npz")
+
+    parts = [_plain(recorded)]
+    provenance = [
+        f"- **recorded** ({', '.join(recorded_names)}): {len(recorded):,} rows, "
+        + (
+            "real devices"
+            if real
+            else f"simulated surgeons played by the emulators over {args.transport}, read by the real drivers"
+        )
+        + ", recorded to MCAP by the Recorder, aligned by handtool.alignment"
+    ]
+    if not real and sizes["sim_sessions"]:
+        header(
+            f"simulating {sizes['sim_sessions']} more sessions of {sizes['sim_seconds']:g} s for training (the simulator's quick path)"
+        )
+        direct = make_hand_tool_dataset(
+            n_sessions=sizes["sim_sessions"],
+            duration_s=sizes["sim_seconds"],
+            surgeons=pool,
+            random_state=args.seed,
+        )
+        provenance.append(
+            f"- **simulated directly** ({direct.n_sessions} sessions): {len(direct):,} rows from "
+            "make_hand_tool_dataset (the same surgeons and physics, perfectly aligned), used for training only"
+        )
+        parts.insert(0, _plain(direct))
+    data = Dataset.concatenate(parts) if len(parts) > 1 else parts[0]
+    tests = recorded_names[1:] if len(recorded_names) > 1 else recorded_names
+    header(
+        f"training and evaluating: DFNN and LSTM (sweep), baselines; tested on recorded session(s) {', '.join(tests)}"
+    )
+    config = (StudyConfig.quick if args.quick else StudyConfig.demo)(
+        random_state=args.seed, n_jobs=args.n_jobs
+    )
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        results = run_study(data, config=config, test_sessions=tests, log=status)
+    finally:
+        torch.set_num_threads(before)
+    for label, key in (("DFNN", "dfnn"), ("LSTM", "lstm")):
+        save_model(
+            results.models[label],
+            out / f"{key}.joblib",
+            {
+                "estimator": key,
+                "input": "joint_angles",
+                "feature_names": results.data["feature_names"],
+                "target_names": results.data["target_names"],
+                "train_sessions": results.data["train_sessions"],
+                "sequence_model": key == "lstm",
+                "data": "handtool demo",
+            },
+        )
+    preamble = "Where the data came from:\n\n" + "\n".join(provenance)
+    path = write_report(
+        results,
+        out,
+        title="handtool demo: the study on recorded sessions",
+        preamble=preamble,
+    )
     print()
     print(
-        regression_report(
-            y_test,
-            preds,
-            target_names=list(data.target_names),
-            y_train=y_train,
-            y_train_pred=train_preds,
-            predict_time=times,
-        )
+        f"Table 1: held-out recorded session(s) {', '.join(tests)} ({results.data['test_rows']:,} rows)"
     )
+    print(results.table_text)
+    print()
+    print("where the data came from:")
+    print("\n".join(provenance))
+    print(
+        f"best architectures: DFNN l={results.sweep['best']['dfnn'][0]} n={results.sweep['best']['dfnn'][1]}, LSTM l={results.sweep['best']['lstm'][0]} n={results.sweep['best']['lstm'][1]}"
+    )
+    print(
+        f"report: {path}; models: {out / 'dfnn.joblib'}, {out / 'lstm.joblib'}; recordings: {rec_dir}/"
+    )
+    print(
+        f"next: handtool teleop {out / 'dfnn.joblib'} --simulate --sink stdout --duration 5"
+    )
+    status(f"demo finished in {time.perf_counter() - started:.0f} s")
     return 0

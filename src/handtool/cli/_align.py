@@ -1,0 +1,142 @@
+"""``handtool align``: recorded sessions -> one data set file."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from ._common import add_command, status
+
+EXAMPLE = """\
+handtool align s01.mcap s02.mcap s03.mcap -o data.npz
+handtool align s*.mcap --jaw jaw.json --representation quaternions --csv data.csv -o data.npz
+"""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = add_command(
+        subparsers,
+        "align",
+        help="align recorded sessions into a data set (X, y, groups)",
+        description=(
+            "Read MCAP session files, put every stream on the host clock (robust "
+            "clock models per device), estimate the glove-tracker lag from the data, "
+            "resample to one grid (Slerp for orientations, never across a gap) and "
+            "build the training arrays: X the 15 joint angles (with each session's "
+            "static pose) or the 48 raw quaternion columns, y the tool's roll, pitch, "
+            "yaw relative to the wrist marker and the jaw from the calibrated gauge, "
+            "one group per session. Invalid rows are dropped and counted. Writes a "
+            ".npz data set for 'handtool train', 'sweep', 'evaluate' and 'reproduce'."
+        ),
+        example=EXAMPLE,
+    )
+    p.add_argument(
+        "sessions", nargs="+", help="MCAP session files from 'handtool record'"
+    )
+    p.add_argument("-o", "--output", required=True, help="the .npz data set to write")
+    p.add_argument(
+        "--representation",
+        choices=("angles", "quaternions"),
+        default="angles",
+        help="X as joint angles (default) or raw quaternions",
+    )
+    p.add_argument(
+        "--jaw",
+        help="jaw calibration JSON for every session (default: each recording's own)",
+    )
+    p.add_argument(
+        "--pose",
+        help="static-pose JSON for every session (default: each recording's own)",
+    )
+    p.add_argument(
+        "--rate",
+        type=float,
+        default=30.0,
+        help="grid rate in Hz (default 30, the study's)",
+    )
+    p.add_argument(
+        "--skip",
+        type=float,
+        default=0.0,
+        help="drop the first seconds of each session (static pose, pick-up)",
+    )
+    p.add_argument(
+        "--lag",
+        default="estimate",
+        help="glove-tracker lag: 'estimate' (default), seconds, or 'none'",
+    )
+    p.add_argument("--csv", help="also export the rows as CSV")
+    p.set_defaults(func=run)
+
+
+def _lag(text: str) -> Any:
+    if text == "estimate":
+        return "estimate"
+    if text == "none":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(
+            f"--lag {text!r}: give 'estimate', 'none' or a number of seconds."
+        ) from None
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..alignment import align_session, to_dataset
+    from ..calibration import JawCalibration, StaticPose
+    from ..datasets import Dataset
+    from ..recording import read_session
+    from ._common import progress
+
+    jaw = JawCalibration.load(args.jaw) if args.jaw else None
+    pose = StaticPose.load(args.pose) if args.pose else None
+    aligned, jaws, poses = [], [], []
+    for path in progress(args.sessions, desc="aligning", unit="session"):
+        p = Path(path)
+        if not p.exists():
+            raise FileNotFoundError(f"session file {path!r} does not exist.")
+        rec = read_session(p)
+        if not rec.report.complete:
+            status(f"{p.name}: {rec.report}")
+        a = align_session(rec, rate=args.rate, lag=_lag(args.lag), name=p.stem)
+        status(a.report())
+        aligned.append(a)
+        jaws.append(jaw if jaw is not None else _stored(rec, "jaw"))
+        stored_pose = pose if pose is not None else _stored(rec, "static_pose")
+        if stored_pose is None and args.representation == "angles":
+            status(
+                f"{p.name}: no static pose stored or given (--pose); joint angles assume every "
+                "IMU is aligned with its segment"
+            )
+        poses.append(stored_pose)
+    # to_dataset per session, so each gets its own jaw calibration and pose
+    parts = [
+        to_dataset(
+            a,
+            jaw_calibration=j,
+            representation=args.representation,
+            static_pose=p,
+            skip_s=args.skip,
+        )
+        for a, j, p in zip(aligned, jaws, poses, strict=True)
+    ]
+    data = Dataset.concatenate(parts) if len(parts) > 1 else parts[0]
+    data.meta["n_dropped"] = int(sum(p.meta["n_dropped"] for p in parts))
+    out = data.save(args.output)
+    status(
+        f"{len(data):,} rows, {data.X.shape[1]} features, {data.n_sessions} sessions; {data.meta.get('n_dropped', 0)} invalid rows dropped"
+    )
+    if args.csv:
+        data.to_csv(args.csv)
+        status(f"CSV: {args.csv}")
+    print(out)
+    return 0
+
+
+def _stored(rec: Any, name: str) -> Any:
+    try:
+        return rec.calibration(name)
+    except KeyError:
+        return None

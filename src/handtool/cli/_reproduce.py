@@ -1,0 +1,115 @@
+"""``handtool reproduce``: the study, end to end, as a Markdown report."""
+
+from __future__ import annotations
+
+import argparse
+
+from ._common import add_command, load_dataset, status
+
+EXAMPLE = """\
+handtool reproduce --quick -o report/          # a first look, under a minute
+handtool reproduce -o report/ --n-jobs -1      # the full study on the simulator
+handtool reproduce --data data.npz -o report/  # on recorded sessions ('handtool align')
+"""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = add_command(
+        subparsers,
+        "reproduce",
+        help="reproduce the study as a Markdown report with figures",
+        description=(
+            "Run the study end to end and write report.md, PNG figures and "
+            "results.json to a folder: error (normalised MSE) and prediction time "
+            "against layers l and units n for the DFNN and the LSTM; Table 1 for "
+            "them and the baselines (tree, SVR, linear, scikit-learn MLP); joint "
+            "importance by tree MDI and by permutation on held-out sessions; the "
+            "networks on the 5 most important joints and on 5 principal components; "
+            "predicted against measured over a held-out stretch; and the study's "
+            "random 80/20 split against session-held-out scores. On the simulator by "
+            "default (six 56 s sessions, about 10,000 rows, as in the study), or on a "
+            "data set file. The full run trains about 50 networks and takes some 10 "
+            "to 20 minutes on a two-core laptop (less with --n-jobs -1 or a dask "
+            "cluster); --quick takes well under a minute."
+        ),
+        example=EXAMPLE,
+    )
+    p.add_argument(
+        "--data",
+        help="a data set file (.npz from 'handtool align'); default: the simulator",
+    )
+    p.add_argument(
+        "-o", "--output", default="report", help="output folder (default report/)"
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="a small study: 2 x 2 grid, 4 epochs, small data",
+    )
+    p.add_argument(
+        "--layers",
+        type=int,
+        nargs="+",
+        help="hidden layers l of the sweep (default 1 2 3 4)",
+    )
+    p.add_argument(
+        "--units",
+        type=int,
+        nargs="+",
+        help="units n of the sweep (default 10 20 40 80)",
+    )
+    p.add_argument(
+        "--epochs",
+        type=int,
+        help="training epochs of every network (default 60; --quick 4)",
+    )
+    p.add_argument(
+        "--test-sessions",
+        nargs="+",
+        help="held-out sessions, by name or index (default the last two)",
+    )
+    p.add_argument(
+        "--n-jobs", type=int, help="parallel fits in the sweep (-1: every core)"
+    )
+    p.add_argument(
+        "--scheduler", metavar="ADDRESS", help="run the sweep's fits on a dask cluster"
+    )
+    p.add_argument(
+        "--no-figures", action="store_true", help="write the Markdown and JSON only"
+    )
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..report import StudyConfig, reproduce
+    from ._train import _one_thread, dask_backend
+
+    changes = {"random_state": args.seed}
+    for flag, key in (
+        ("layers", "layers"),
+        ("units", "units"),
+        ("epochs", "max_epochs"),
+        ("n_jobs", "n_jobs"),
+    ):
+        value = getattr(args, flag)
+        if value is not None:
+            changes[key] = value
+    config = StudyConfig.quick(**changes) if args.quick else StudyConfig(**changes)
+    data = load_dataset(args.data) if args.data else None
+    tests = None
+    if args.test_sessions:
+        tests = [int(s) if s.isdigit() else s for s in args.test_sessions]
+    with dask_backend(args.scheduler), _one_thread():
+        results, path = reproduce(
+            data,
+            args.output,
+            quick=args.quick,
+            config=config,
+            test_sessions=tests,
+            figures=not args.no_figures,
+        )
+    print(results.table_text)
+    status(f"report written to {path} ({sum(results.timings.values()):.0f} s)")
+    print(path)
+    return 0

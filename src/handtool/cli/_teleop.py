@@ -1,0 +1,310 @@
+"""``handtool teleop``: the glove drives the instrument live."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._common import add_command, load_model, make_device, status
+
+EXAMPLE = """\
+handtool teleop dfnn.joblib --board imu-board:///dev/ttyACM0 --pose pose.json \\
+    --sink udp --port 9870 --engage key
+handtool teleop dfnn.joblib --simulate --sink stdout --duration 5   # no hardware
+handtool teleop dfnn.joblib --board imu-board:///dev/ttyACM0 --sink mcap --out commands.mcap
+"""
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = add_command(
+        subparsers,
+        "teleop",
+        help="drive the instrument from the glove: model in, tool commands out",
+        description=(
+            "Read the glove board, run the trained model's real-time stepper on every "
+            "frame, and send tool commands (roll, pitch, yaw, jaw in degrees) to a "
+            "sink: UDP JSON datagrams (loopback by default), stdout (one JSON line per "
+            "command) or an MCAP file. Commands are clamped to the instrument's range "
+            "(jaw 0-30 deg) and rate limited; on sensor loss or a stale frame the last "
+            "command is held and flagged, never extrapolated. With --engage key, no "
+            "motion is sent until the key is pressed (it toggles; q stops). Ctrl-C "
+            "stops. Live statistics (input rate, latency p50/p99, held, dropped) go "
+            "to stderr and to the session log."
+        ),
+        example=EXAMPLE,
+    )
+    p.add_argument("model", help="a model file from 'handtool train'")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument(
+        "--board", metavar="URL", help="the glove board, e.g. imu-board:///dev/ttyACM0"
+    )
+    src.add_argument(
+        "--simulate",
+        action="store_true",
+        help="the emulated board playing a simulated surgeon",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=3,
+        help="with --simulate: simulation seed (default 3)",
+    )
+    p.add_argument(
+        "--pose",
+        help="static-pose calibration (from 'handtool calibrate pose') for this session",
+    )
+    p.add_argument(
+        "--sink",
+        choices=("udp", "stdout", "mcap"),
+        default="udp",
+        help="where commands go (default udp)",
+    )
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="udp: destination host (default 127.0.0.1, loopback)",
+    )
+    p.add_argument(
+        "--port", type=int, default=9870, help="udp: destination port (default 9870)"
+    )
+    p.add_argument(
+        "--out",
+        default="commands.mcap",
+        help="mcap: the file to write (default commands.mcap)",
+    )
+    p.add_argument(
+        "--engage",
+        choices=("none", "key"),
+        default="none",
+        help="engage signal before motion is sent (default none)",
+    )
+    p.add_argument(
+        "--engage-key",
+        default=" ",
+        help="with --engage key: the toggle key (default space)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        help="stop after this many seconds (default: until Ctrl-C)",
+    )
+    p.add_argument("--max-frames", type=int, help="stop after this many frames")
+    p.add_argument(
+        "--low",
+        default="-180,-90,-180,0",
+        help="lowest roll,pitch,yaw,jaw in deg (default -180,-90,-180,0)",
+    )
+    p.add_argument(
+        "--high",
+        default="180,90,180,30",
+        help="highest roll,pitch,yaw,jaw in deg (default 180,90,180,30)",
+    )
+    p.add_argument(
+        "--max-rate",
+        default="360,360,360,120",
+        help="largest change per second, deg/s (default 360,360,360,120)",
+    )
+    p.add_argument(
+        "--stale-after",
+        type=float,
+        default=0.1,
+        help="hold the last command after this many s without fresh input (default 0.1)",
+    )
+    p.add_argument(
+        "--log",
+        default="teleop.json",
+        help="session log with the statistics (default teleop.json; '' for none)",
+    )
+    p.set_defaults(func=run)
+
+
+def _four(name: str, text: str) -> tuple[float, float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise ValueError(
+            f"--{name} {text!r}: give four numbers roll,pitch,yaw,jaw in degrees, e.g. 0,0,0,30."
+        )
+    return values  # type: ignore[return-value]
+
+
+class KeyEngage:
+    """A terminal key toggles the engage signal; ``q`` stops. Starts disengaged."""
+
+    def __init__(self, key: str, on_quit: Any) -> None:
+        if not sys.stdin.isatty():
+            raise ValueError(
+                "--engage key needs a terminal on stdin; use --engage none, or run it in a terminal."
+            )
+        if len(key) != 1:
+            raise ValueError(f"--engage-key {key!r} must be one character.")
+        self.key, self.on_quit = key, on_quit
+        self.engaged = False
+        self._stop = threading.Event()
+
+    def __call__(self) -> bool:
+        return self.engaged
+
+    @contextlib.contextmanager
+    def listening(self) -> Iterator[None]:
+        import termios
+        import tty
+
+        fd = sys.stdin.fileno()
+        saved = termios.tcgetattr(fd)
+        tty.setcbreak(fd)
+        thread = threading.Thread(target=self._loop, args=(fd,), daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            self._stop.set()
+            termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+
+    def _loop(self, fd: int) -> None:
+        import select
+
+        while not self._stop.is_set():
+            ready, _, _ = select.select([fd], [], [], 0.1)
+            if not ready:
+                continue
+            ch = os.read(fd, 1).decode(errors="replace")
+            if ch == self.key:
+                self.engaged = not self.engaged
+                status(
+                    "ENGAGED: motion is sent"
+                    if self.engaged
+                    else "disengaged: no motion is sent"
+                )
+            elif ch in ("q", "Q"):
+                self.on_quit()
+
+
+def _sink(args: argparse.Namespace) -> Any:
+    from ..teleop import MCAPSink, StreamSink, UDPSink
+
+    if args.sink == "udp":
+        return UDPSink(host=args.host, port=args.port)
+    if args.sink == "stdout":
+        return StreamSink(sys.stdout)
+    return MCAPSink(args.out)
+
+
+def _stepper(model: Any, meta: dict[str, Any], pose: Any) -> Any:
+    """The model as one step per frame, from the frame's 48 quaternion columns."""
+    from sklearn.pipeline import Pipeline
+
+    from ..preprocessing import JointAngles
+    from ..streaming import make_stepper
+
+    if meta.get("input", "joint_angles") != "joint_angles":
+        return make_stepper(model)
+    reference = None if pose is None else pose.for_model()
+    first = (
+        np.tile([1.0, 0.0, 0.0, 0.0], 12)[None]
+        if reference is None
+        else reference[None]
+    )
+    angles = JointAngles(static_pose=reference).fit(first)
+    return make_stepper(Pipeline([("joint_angles", angles), ("model", model)]))
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..teleop import SafetyLimits, Teleoperator
+
+    model, meta = load_model(args.model)
+    limits = SafetyLimits(
+        low=_four("low", args.low),
+        high=_four("high", args.high),
+        max_rate=_four("max-rate", args.max_rate),
+        stale_after_s=args.stale_after,
+    )
+    pose = None
+    if args.pose:
+        from ..calibration import StaticPose
+
+        pose = StaticPose.load(args.pose)
+    with contextlib.ExitStack() as stack:
+        if args.simulate:
+            from ..datasets import simulate_session
+            from ._rig import EmulatedRig
+
+            session = simulate_session(duration_s=60.0, random_state=args.seed)
+            rig = stack.enter_context(EmulatedRig(session, tracker=False, loop=True))
+            board = rig.board
+            status(
+                f"emulated board at {rig.urls['board']}, playing a simulated surgeon"
+            )
+            if pose is None:
+                from ..calibration import capture_static_pose
+
+                status("capturing the simulated surgeon's static pose (1.5 s)")
+                pose = capture_static_pose(board, 150)
+        else:
+            board = stack.enter_context(make_device(args.board))
+        if pose is None and meta.get("input", "joint_angles") == "joint_angles":
+            status(
+                "no --pose: taking every IMU as aligned with its segment; capture the "
+                "session's static pose with 'handtool calibrate pose' for real use"
+            )
+        stepper = _stepper(model, meta, pose)
+        sink = stack.enter_context(_sink(args))
+        op: Any = None
+        engage = None
+        if args.engage == "key":
+            engage = KeyEngage(args.engage_key, lambda: op.stop())
+            stack.enter_context(engage.listening())
+            status(
+                f"disengaged: press {'space' if args.engage_key == ' ' else repr(args.engage_key)} to engage, q to stop"
+            )
+        op = Teleoperator(
+            board,
+            stepper,
+            sink,
+            limits=limits,
+            engage=engage,
+            log_path=args.log or None,
+        )
+        previous = None
+        if threading.current_thread() is threading.main_thread():
+            previous = signal.signal(signal.SIGINT, lambda *_: op.stop())
+        tty = sys.stderr.isatty()
+        where = {
+            "udp": f"udp://{args.host}:{args.port}",
+            "stdout": "stdout",
+            "mcap": args.out,
+        }[args.sink]
+        status(
+            f"teleoperating: {meta.get('estimator', 'model')} -> {where}; Ctrl-C stops"
+        )
+        try:
+            stats = op.run(
+                duration_s=args.duration,
+                max_frames=args.max_frames,
+                on_status=lambda s: print(
+                    s.status_line(),
+                    end="\r" if tty else "\n",
+                    file=sys.stderr,
+                    flush=True,
+                ),
+            )
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGINT, previous)
+    if tty:
+        print(file=sys.stderr)
+    status(f"stopped: {stats.status_line()}; flags {stats.flags or 'none'}")
+    if args.log:
+        status(f"session log: {Path(args.log)}")
+    return 0

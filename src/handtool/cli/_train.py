@@ -1,0 +1,521 @@
+"""``handtool train``, ``evaluate`` and ``sweep``: models from data sets."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import time
+import tomllib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._common import add_command, load_dataset, load_model, progress, save_model, status
+
+TRAIN_EXAMPLE = """\
+handtool train --data data.npz --model dfnn --layers 2 --units 20 --epochs 200 -o dfnn.joblib
+handtool train --config train.toml          # the same from a file (flags override it)
+handtool train --model lstm --epochs 30 --test-sessions 1 -o lstm.joblib   # simulated data
+
+train.toml:
+  model = "dfnn"            # dfnn, lstm, tree, svr, linear, mlp
+  data = "data.npz"         # leave out for the simulator
+  output = "dfnn.joblib"
+  select = 5                # optional: keep the 5 most important joints
+  [params]                  # the estimator's constructor parameters
+  n_layers = 2
+  n_units = 20
+  max_epochs = 200
+"""
+
+EVALUATE_EXAMPLE = """\
+handtool evaluate dfnn.joblib --data held_out.npz
+handtool evaluate dfnn.joblib                 # on freshly simulated sessions
+"""
+
+SWEEP_EXAMPLE = """\
+handtool sweep --data data.npz --layers 1 2 3 4 --units 10 20 40 80 --cv 3 -o sweep.json
+handtool sweep --scheduler tcp://10.0.0.5:8786 --n-jobs -1    # on a dask cluster
+"""
+
+
+def _data_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--data",
+        help="a data set file (.npz from 'handtool align'); default: the simulator",
+    )
+    p.add_argument(
+        "--sim-sessions",
+        type=int,
+        default=6,
+        help="without --data: simulated sessions (default 6)",
+    )
+    p.add_argument(
+        "--sim-seconds",
+        type=float,
+        default=56.0,
+        help="without --data: seconds per session (default 56)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = add_command(
+        subparsers,
+        "train",
+        help="train a model (DFNN, LSTM or a baseline) and write the fitted Pipeline",
+        description=(
+            "Train the study's pipeline (standardised joint angles -> model -> "
+            "standardised targets) on a data set and write it, with what it was "
+            "trained on, to a file for 'handtool evaluate' and 'handtool teleop'. "
+            "Settings come from a TOML/JSON config file, flags, or both (flags win). "
+            "Quaternion data sets are turned into joint angles with each session's "
+            "static pose."
+        ),
+        example=TRAIN_EXAMPLE,
+    )
+    p.add_argument(
+        "--config",
+        help="TOML or JSON file with model, data, output, select, pca, params",
+    )
+    p.add_argument(
+        "--model", help="dfnn, lstm, tree, svr, linear or mlp (default dfnn)"
+    )
+    _data_arguments(p)
+    p.add_argument("--layers", type=int, help="hidden layers l (networks)")
+    p.add_argument("--units", type=int, help="units per layer n (networks)")
+    p.add_argument("--epochs", type=int, help="training epochs (networks)")
+    p.add_argument("--lr", type=float, help="learning rate (networks)")
+    p.add_argument("--batch-size", type=int, help="mini-batch size (networks)")
+    p.add_argument("--select", type=int, help="keep the k most important joints")
+    p.add_argument("--pca", type=int, help="reduce to this many principal components")
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="any constructor parameter, value as JSON (repeatable)",
+    )
+    p.add_argument(
+        "--test-sessions",
+        type=int,
+        default=0,
+        help="hold out the last N sessions and report Table 1 on them",
+    )
+    p.add_argument("-o", "--output", help="model file to write (default model.joblib)")
+    p.add_argument(
+        "--verbose", action="store_true", help="print the networks' per-epoch losses"
+    )
+    p.set_defaults(func=run_train)
+
+    e = add_command(
+        subparsers,
+        "evaluate",
+        help="score a trained model on a data set (Table 1)",
+        description=(
+            "Score a model written by 'handtool train' on a data set: per-output RMSE "
+            "(degrees, wrap-aware), r2 and prediction time per sample, as the study's "
+            "Table 1, plus the real-time stepper's one-row latency."
+        ),
+        example=EVALUATE_EXAMPLE,
+    )
+    e.add_argument("model", help="a model file from 'handtool train'")
+    _data_arguments(e)
+    e.set_defaults(sim_sessions=2, seed=1)
+    e.add_argument(
+        "--json", dest="json_out", help="also write the scores to this JSON file"
+    )
+    e.set_defaults(func=run_evaluate)
+
+    s = add_command(
+        subparsers,
+        "sweep",
+        help="the l x n architecture grid of the DFNN and LSTM, on sessions",
+        description=(
+            "Train the networks for every hidden-layer count l and unit count n, "
+            "score each on held-out sessions (GroupKFold), and report the normalised "
+            "MSE and prediction time per sample (batch and real-time step) per cell. "
+            "--n-jobs runs fits in parallel; --scheduler runs them on a dask cluster."
+        ),
+        example=SWEEP_EXAMPLE,
+    )
+    _data_arguments(s)
+    s.add_argument(
+        "--models",
+        nargs="+",
+        default=["dfnn", "lstm"],
+        choices=("dfnn", "lstm"),
+        help="networks to sweep",
+    )
+    s.add_argument(
+        "--layers",
+        type=int,
+        nargs="+",
+        default=[1, 2, 3, 4],
+        help="hidden layers l (default 1 2 3 4)",
+    )
+    s.add_argument(
+        "--units",
+        type=int,
+        nargs="+",
+        default=[10, 20, 40, 80],
+        help="units n (default 10 20 40 80)",
+    )
+    s.add_argument(
+        "--epochs", type=int, default=60, help="training epochs (default 60)"
+    )
+    s.add_argument(
+        "--cv",
+        type=int,
+        default=3,
+        help="GroupKFold folds over the sessions (default 3)",
+    )
+    s.add_argument(
+        "--n-jobs",
+        type=int,
+        default=None,
+        help="parallel fits (-1: every core / worker)",
+    )
+    s.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="dask scheduler, e.g. tcp://10.0.0.5:8786 ('local': a local cluster)",
+    )
+    s.add_argument(
+        "-o", "--output", default="sweep.json", help="results file (default sweep.json)"
+    )
+    s.add_argument("--figure", help="also draw the sweep figure to this PNG")
+    s.set_defaults(func=run_sweep)
+
+
+# ---------------------------------------------------------------- data
+def get_data(args: argparse.Namespace, data: str | None = None) -> Any:
+    """The data set named by --data (or the config), else simulated sessions."""
+    path = data or getattr(args, "data", None)
+    if path:
+        return load_dataset(path)
+    from ..datasets import make_hand_tool_dataset
+
+    status(
+        f"no --data: simulating {args.sim_sessions} sessions of {args.sim_seconds:g} s (seed {args.seed})"
+    )
+    return make_hand_tool_dataset(
+        n_sessions=args.sim_sessions,
+        duration_s=args.sim_seconds,
+        random_state=args.seed,
+    )
+
+
+def _config_file(path: str | None) -> dict[str, Any]:
+    if not path:
+        return {}
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as err:
+        raise FileNotFoundError(f"--config {path!r}: {err.strerror or err}.") from None
+    try:
+        data = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ValueError(
+            f"--config {path!r} is not valid {'JSON' if p.suffix == '.json' else 'TOML'}: {err}"
+        ) from None
+    known = {
+        "model",
+        "data",
+        "output",
+        "select",
+        "pca",
+        "params",
+        "encode_angles",
+        "test_sessions",
+    }
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(
+            f"--config {path!r} has unknown keys {unknown!r}; known: {sorted(known)!r}."
+        )
+    return data
+
+
+def _param(item: str) -> tuple[str, Any]:
+    key, sep, value = item.partition("=")
+    if not sep or not key:
+        raise ValueError(
+            f"--param {item!r}: write KEY=VALUE, e.g. --param dropout=0.1."
+        )
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
+def _is_sequence(model: Any) -> bool:
+    from ..report._models import is_sequence_model
+
+    return is_sequence_model(model)
+
+
+@contextlib.contextmanager
+def _one_thread() -> Iterator[None]:
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+# ---------------------------------------------------------------- train
+def run_train(args: argparse.Namespace) -> int:
+    from ..estimators import make_study_pipeline
+    from ..report import study_arrays
+    from ..report._models import fit_model
+
+    conf = _config_file(args.config)
+    name = args.model or conf.get("model", "dfnn")
+    params = dict(conf.get("params", {}))
+    for flag, key in (
+        ("layers", "n_layers"),
+        ("units", "n_units"),
+        ("epochs", "max_epochs"),
+        ("lr", "lr"),
+        ("batch_size", "batch_size"),
+    ):
+        value = getattr(args, flag)
+        if value is not None:
+            params[key] = value
+    params.update(dict(_param(p) for p in args.param))
+    if args.verbose and name in ("dfnn", "lstm"):
+        params.setdefault("verbose", 1)
+    select = args.select if args.select is not None else conf.get("select")
+    pca = args.pca if args.pca is not None else conf.get("pca")
+    output = args.output or conf.get("output", "model.joblib")
+    n_test = args.test_sessions or int(conf.get("test_sessions", 0))
+    data = get_data(args, conf.get("data"))
+    X, feature_names = study_arrays(data)
+    model = make_study_pipeline(
+        name,
+        select=select,
+        pca=pca,
+        encode_angles=conf.get("encode_angles"),
+        random_state=args.seed,
+        **params,
+    )
+    sessions = np.unique(data.groups)
+    if n_test and n_test >= len(sessions):
+        raise ValueError(
+            f"--test-sessions {n_test} leaves nothing to train on; the data have {len(sessions)} sessions."
+        )
+    test = (
+        np.isin(data.groups, sessions[len(sessions) - n_test :])
+        if n_test
+        else np.zeros(len(X), bool)
+    )
+    Xtr, ytr, gtr = X[~test], data.y[~test], data.groups[~test]
+    status(
+        f"training {name} on {len(Xtr):,} rows of {len(np.unique(gtr))} sessions ({', '.join(f'{k}={v}' for k, v in params.items()) or 'defaults'})"
+    )
+    start = time.perf_counter()
+    with _one_thread():
+        fit_model(model, Xtr, ytr, gtr)
+    fit_s = time.perf_counter() - start
+    status(f"trained in {fit_s:.1f} s")
+    if n_test:
+        print(
+            _table(
+                model,
+                X[test],
+                data.y[test],
+                data.groups[test],
+                data.target_names,
+                (Xtr, ytr, gtr),
+            )
+        )
+    meta = {
+        "estimator": name,
+        "params": params,
+        "select": select,
+        "pca": pca,
+        "input": "joint_angles",
+        "feature_names": list(feature_names),
+        "target_names": list(data.target_names),
+        "train_sessions": [data.session_names[g] for g in np.unique(gtr)],
+        "train_rows": len(Xtr),
+        "fit_s": fit_s,
+        "data": str(conf.get("data") or args.data or "simulator"),
+        "sequence_model": _is_sequence(model),
+    }
+    path = save_model(model, output, meta)
+    print(path)
+    return 0
+
+
+def _table(
+    model: Any,
+    X: Any,
+    y: Any,
+    groups: Any,
+    names: Any,
+    train: tuple[Any, Any, Any] | None = None,
+) -> str:
+    """Table 1 of one model on (X, y), optionally with the train r2."""
+    from ..metrics import regression_report
+    from ..report._models import predict_model, timed_predict
+
+    pred, per_row = timed_predict(model, X, groups)
+    kwargs: dict[str, Any] = {}
+    if train is not None:
+        Xtr, ytr, gtr = train
+        kwargs = {"y_train": ytr, "y_train_pred": predict_model(model, Xtr, gtr)}
+    return str(
+        regression_report(
+            y, pred, target_names=list(names), predict_time=per_row / 1e6, **kwargs
+        )
+    )
+
+
+# ------------------------------------------------------------- evaluate
+def run_evaluate(args: argparse.Namespace) -> int:
+    from ..report import study_arrays
+    from ..report._models import score, step_time_us, timed_predict
+
+    model, meta = load_model(args.model)
+    data = get_data(args)
+    X, _ = study_arrays(data)
+    status(
+        f"evaluating {meta.get('estimator', 'model')} on {len(X):,} rows of {data.n_sessions} sessions"
+    )
+    from ..metrics import regression_report
+
+    pred, per_row = timed_predict(model, X, data.groups)
+    print(
+        regression_report(
+            data.y,
+            pred,
+            target_names=list(data.target_names),
+            predict_time=per_row / 1e6,
+        )
+    )
+    step = step_time_us(model, X)
+    print(
+        f"batch predict {per_row:.1f} us per sample; real-time step {step:.1f} us per sample"
+    )
+    if args.json_out:
+        from ._common import write_json
+
+        result = {**score(data.y, pred), "predict_us": per_row, "step_us": step}
+        write_json(
+            args.json_out,
+            {
+                "model": str(args.model),
+                "target_names": list(data.target_names),
+                **result,
+            },
+        )
+    return 0
+
+
+# ---------------------------------------------------------------- sweep
+@contextlib.contextmanager
+def dask_backend(address: str | None) -> Iterator[Any]:
+    """Run joblib's parallel work on a dask cluster (``None``: do nothing)."""
+    if not address:
+        yield None
+        return
+    try:
+        import joblib
+        from dask.distributed import Client, LocalCluster
+    except ImportError as err:
+        raise ImportError(
+            "--scheduler needs dask.distributed; install handtool[dask] (pip install 'handtool[dask]')."
+        ) from err
+    with contextlib.ExitStack() as stack:
+        if address == "local":
+            cluster = stack.enter_context(
+                LocalCluster(
+                    n_workers=1,
+                    threads_per_worker=2,
+                    processes=False,
+                    dashboard_address=None,
+                )
+            )
+            client = stack.enter_context(Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(Client(address, timeout="10s"))
+            except OSError as err:
+                raise OSError(
+                    f"--scheduler {address!r}: cannot reach the dask scheduler ({err}). Is it "
+                    "running ('dask scheduler'), and is the address tcp://HOST:PORT?"
+                ) from None
+        status(f"dask: {client}")
+        stack.enter_context(joblib.parallel_config(backend="dask"))
+        yield client
+
+
+def run_sweep(args: argparse.Namespace) -> int:
+    from ..report import StudyConfig, study_arrays, sweep_architectures
+
+    data = get_data(args)
+    X, _ = study_arrays(data)
+    config = StudyConfig(
+        layers=args.layers,
+        units=args.units,
+        max_epochs=args.epochs,
+        n_jobs=args.n_jobs,
+        random_state=args.seed,
+    )
+    results: dict[str, Any] = {
+        "data": str(args.data or "simulator"),
+        "cv": args.cv,
+        "epochs": args.epochs,
+    }
+    bar = progress(
+        total=len(args.models) * len(config.layers), desc="sweep", unit="grid row"
+    )
+    try:
+        with dask_backend(args.scheduler), _one_thread():
+            for name in args.models:
+                results[name] = sweep_architectures(
+                    X,
+                    data.y,
+                    data.groups,
+                    model=name,
+                    config=config,
+                    cv=args.cv,
+                    bar=bar,
+                )
+    finally:
+        bar.close()
+    for name in args.models:
+        s = results[name]
+        print(f"{name}: normalised MSE (rows l, columns n) / step time per sample")
+        print("  l\\n " + "".join(f"{u:>18}" for u in s["units"]))
+        for i, layers in enumerate(s["layers"]):
+            print(
+                f"  {layers:<4}"
+                + "".join(
+                    f"{s['nmse'][i][j]:>9.3f} /{s['step_us'][i][j]:>5.1f}us"
+                    for j in range(len(s["units"]))
+                )
+            )
+        print(f"  best: l={s['best'][0]} n={s['best'][1]}")
+    from ._common import write_json
+
+    write_json(args.output, results)
+    if args.figure:
+        from ..report._figures import sweep_figure
+
+        both = {k: results[k] for k in args.models}
+        if len(both) == 2:
+            sweep_figure(both, Path(args.figure))
+        else:
+            status("--figure draws DFNN and LSTM side by side; sweep both to draw it")
+    print(Path(args.output))
+    return 0

@@ -1,0 +1,194 @@
+"""StudyConfig: what the reproduction study computes, and how big it is."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from numbers import Integral, Real
+from typing import Any
+
+__all__ = ["BASELINES", "StudyConfig"]
+
+#: The baselines of Table 1, as :func:`handtool.estimators.make_baseline` names them.
+BASELINES = ("tree", "svr", "linear", "mlp")
+
+
+def _ints(name: str, value: Any) -> tuple[int, ...]:
+    try:
+        items = tuple(value)
+    except TypeError:
+        items = ()
+    if not items or not all(
+        isinstance(v, Integral) and not isinstance(v, bool) and v >= 1 for v in items
+    ):
+        raise ValueError(
+            f"{name} must be a non-empty sequence of positive integers, got {value!r}."
+        )
+    return tuple(sorted({int(v) for v in items}))
+
+
+@dataclass(frozen=True, kw_only=True)
+class StudyConfig:
+    """Sizes and choices of the reproduction study (:func:`run_study`).
+
+    The default is the full study; :meth:`quick` is a small version for
+    tests and a first look (seconds instead of minutes), :meth:`demo` the
+    size ``handtool demo`` uses.
+
+    Parameters
+    ----------
+    layers : sequence of int, default=(1, 2, 3, 4)
+        Hidden layers ``l`` of the architecture sweep.
+    units : sequence of int, default=(10, 20, 40, 80)
+        Units per layer ``n`` of the sweep.
+    max_epochs : int, default=60
+        Training epochs of every network (DFNN, LSTM).
+    dfnn_params, lstm_params : dict, default={}
+        Other constructor parameters of the networks (``lr``,
+        ``batch_size``, ``sequence_length``...), for every fit.
+    baselines : sequence of str, default=("tree", "svr", "linear", "mlp")
+        The other models of Table 1.
+    baseline_params : dict of str to dict, default={}
+        Constructor parameters per baseline, e.g. ``{"tree": {"max_depth": 12}}``.
+        The tree defaults to ``min_samples_leaf=5``.
+    svr_max_rows : int or None, default=4000
+        SVR's fit is quadratic in the rows: it is trained on at most this
+        many training rows (evenly spaced); ``None`` for all.
+    n_test_sessions : int, default=2
+        Sessions held out for testing (when the caller does not name them).
+    n_validation_sessions : int, default=1
+        Training sessions held out to choose the architecture in the sweep.
+    n_select : int, default=5
+        Joints kept for the reduced-input networks (the study's five).
+    n_components : int, default=5
+        Principal components for the PCA networks.
+    importance_repeats : int, default=5
+        Shuffles per joint of the permutation importance.
+    stretch_s : float, default=20.0
+        Seconds of a held-out session shown as predicted against measured.
+    random_split : float, default=0.2
+        Test fraction of the study's random split.
+    random_state : int, default=0
+        Seeds every model and split.
+    n_jobs : int or None, default=None
+        Parallel fits in the sweep (joblib; ``-1``: every core). Under
+        ``joblib.parallel_config(backend="dask")`` they run on a dask cluster.
+
+    Examples
+    --------
+    >>> StudyConfig.quick().layers
+    (1, 2)
+    >>> StudyConfig(units=[40, 10]).units
+    (10, 40)
+    >>> StudyConfig(max_epochs=0)
+    Traceback (most recent call last):
+    ...
+    ValueError: max_epochs must be an int >= 1, got 0.
+    """
+
+    layers: tuple[int, ...] = (1, 2, 3, 4)
+    units: tuple[int, ...] = (10, 20, 40, 80)
+    max_epochs: int = 60
+    dfnn_params: dict[str, Any] = field(default_factory=dict)
+    lstm_params: dict[str, Any] = field(default_factory=dict)
+    baselines: tuple[str, ...] = BASELINES
+    baseline_params: dict[str, dict[str, Any]] = field(default_factory=dict)
+    svr_max_rows: int | None = 4000
+    n_test_sessions: int = 2
+    n_validation_sessions: int = 1
+    n_select: int = 5
+    n_components: int = 5
+    importance_repeats: int = 5
+    stretch_s: float = 20.0
+    random_split: float = 0.2
+    random_state: int = 0
+    n_jobs: int | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "layers", _ints("layers", self.layers))
+        object.__setattr__(self, "units", _ints("units", self.units))
+        for name in (
+            "max_epochs",
+            "n_test_sessions",
+            "n_validation_sessions",
+            "n_select",
+            "n_components",
+            "importance_repeats",
+        ):
+            value = getattr(self, name)
+            if not isinstance(value, Integral) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}.")
+        if self.svr_max_rows is not None and not (
+            isinstance(self.svr_max_rows, Integral) and self.svr_max_rows >= 10
+        ):
+            raise ValueError(
+                f"svr_max_rows must be None or an int >= 10, got {self.svr_max_rows!r}."
+            )
+        if not (isinstance(self.stretch_s, Real) and self.stretch_s > 0):
+            raise ValueError(f"stretch_s must be a number > 0, got {self.stretch_s!r}.")
+        if not (isinstance(self.random_split, Real) and 0 < self.random_split < 1):
+            raise ValueError(
+                f"random_split must be a fraction in (0, 1), got {self.random_split!r}."
+            )
+        from ..estimators._pipeline import ESTIMATORS
+
+        baselines = tuple(self.baselines)
+        unknown = [b for b in baselines if b not in ESTIMATORS or b in ("dfnn", "lstm")]
+        if unknown:
+            raise ValueError(
+                f"baselines {unknown!r} are not known; choose from {list(BASELINES)!r}."
+            )
+        object.__setattr__(self, "baselines", baselines)
+        for name in ("dfnn_params", "lstm_params", "baseline_params"):
+            object.__setattr__(self, name, dict(getattr(self, name)))
+
+    @classmethod
+    def quick(cls, **changes: Any) -> StudyConfig:
+        """A small study: a 2 x 2 grid, 4 epochs, small baselines (seconds).
+
+        Examples
+        --------
+        >>> StudyConfig.quick(max_epochs=2).max_epochs
+        2
+        """
+        base = {
+            "layers": (1, 2),
+            "units": (8, 16),
+            "max_epochs": 4,
+            "lstm_params": {"sequence_length": 32, "burn_in": 8},
+            "baseline_params": {"mlp": {"max_iter": 20}},
+            "svr_max_rows": 400,
+            "importance_repeats": 2,
+            "stretch_s": 8.0,
+            "n_test_sessions": 1,
+        }
+        return cls(**{**base, **changes})
+
+    @classmethod
+    def demo(cls, **changes: Any) -> StudyConfig:
+        """The size ``handtool demo`` uses: a 2 x 3 grid, 30 epochs (minutes).
+
+        Examples
+        --------
+        >>> StudyConfig.demo().units
+        (10, 20, 40)
+        """
+        base = {
+            "layers": (1, 2),
+            "units": (10, 20, 40),
+            "max_epochs": 30,
+            "dfnn_params": {"batch_size": 64, "lr": 3e-3},
+            "lstm_params": {"lr": 3e-3},
+            "baseline_params": {"mlp": {"max_iter": 60}},
+            "svr_max_rows": 2000,
+            "importance_repeats": 3,
+        }
+        return cls(**{**base, **changes})
+
+    def replace(self, **changes: Any) -> StudyConfig:
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain data, for the report's results file."""
+        return dataclasses.asdict(self)

@@ -1,0 +1,143 @@
+"""Building, fitting, timing and scoring the study's models (private helpers)."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from sklearn.compose import TransformedTargetRegressor
+from sklearn.pipeline import Pipeline
+
+from ..estimators import LSTMRegressor, make_study_pipeline
+from ..metrics import normalized_mse, r2_per_output, rmse_per_output
+from ._config import StudyConfig
+
+__all__ = [
+    "build_model",
+    "fit_model",
+    "is_sequence_model",
+    "predict_model",
+    "score",
+    "step_time_us",
+]
+
+#: Display names of the models, as Table 1 prints them.
+LABELS = {
+    "dfnn": "DFNN",
+    "lstm": "LSTM",
+    "tree": "tree",
+    "svr": "SVR",
+    "linear": "linear",
+    "mlp": "sklearn MLP",
+}
+
+
+def final_estimator(model: Any) -> Any:
+    """The regressor at the end of a TransformedTargetRegressor / Pipeline."""
+    while True:
+        if isinstance(model, TransformedTargetRegressor):
+            model = getattr(model, "regressor_", model.regressor)
+        elif isinstance(model, Pipeline):
+            model = model.steps[-1][1]
+        else:
+            return model
+
+
+def is_sequence_model(model: Any) -> bool:
+    """Whether the model reads rows as time-ordered sessions (needs groups)."""
+    return isinstance(final_estimator(model), LSTMRegressor)
+
+
+def network_params(
+    name: str, config: StudyConfig, layers: int | None, units: int | None
+) -> dict[str, Any]:
+    """Constructor parameters of a DFNN or LSTM for this study."""
+    params: dict[str, Any] = {"max_epochs": config.max_epochs}
+    params.update(config.dfnn_params if name == "dfnn" else config.lstm_params)
+    if layers is not None:
+        params["n_layers"] = int(layers)
+    if units is not None:
+        params["n_units"] = int(units)
+    return params
+
+
+def build_model(
+    name: str,
+    config: StudyConfig,
+    *,
+    layers: int | None = None,
+    units: int | None = None,
+    pca: int | None = None,
+) -> TransformedTargetRegressor:
+    """The study pipeline of one model (scaled inputs and targets)."""
+    if name in ("dfnn", "lstm"):
+        params = network_params(name, config, layers, units)
+    else:
+        params = dict(config.baseline_params.get(name, {}))
+        if name == "tree":
+            params.setdefault("min_samples_leaf", 5)
+    random_state = None if name in ("linear", "svr") else config.random_state
+    return make_study_pipeline(name, pca=pca, random_state=random_state, **params)
+
+
+def fit_model(
+    model: Any,
+    X: NDArray[np.float64],
+    y: NDArray[np.float64],
+    groups: NDArray[np.int64] | None,
+    *,
+    max_rows: int | None = None,
+) -> Any:
+    """Fit, handing session ids to a sequence model; ``max_rows`` subsamples evenly."""
+    if max_rows is not None and len(X) > max_rows and not is_sequence_model(model):
+        keep = np.linspace(0, len(X) - 1, max_rows).round().astype(np.int64)
+        X, y = X[keep], y[keep]
+        groups = None if groups is None else groups[keep]
+    if is_sequence_model(model):
+        return model.fit(X, y, model__groups=groups)
+    return model.fit(X, y)
+
+
+def predict_model(
+    model: Any, X: NDArray[np.float64], groups: NDArray[np.int64] | None
+) -> NDArray[np.float64]:
+    """Predict; a sequence model restarts its state at each session."""
+    if is_sequence_model(model):
+        return np.asarray(model.predict(X, groups=groups), dtype=np.float64)
+    return np.asarray(model.predict(X), dtype=np.float64)
+
+
+def timed_predict(
+    model: Any, X: NDArray[np.float64], groups: NDArray[np.int64] | None
+) -> tuple[NDArray[np.float64], float]:
+    """Predictions and the batch prediction time per row, microseconds."""
+    start = time.perf_counter()
+    pred = predict_model(model, X, groups)
+    return pred, 1e6 * (time.perf_counter() - start) / max(len(X), 1)
+
+
+def step_time_us(model: Any, X: NDArray[np.float64], n_steps: int = 200) -> float:
+    """Median one-row latency of the model's real-time stepper, microseconds."""
+    from ..streaming import make_stepper
+
+    stepper = make_stepper(model)
+    rows = np.ascontiguousarray(X[: n_steps + 20], dtype=np.float64)
+    times = []
+    clock = time.perf_counter_ns
+    for i, row in enumerate(rows):
+        t0 = clock()
+        stepper.step(row)
+        if i >= 20:
+            times.append(clock() - t0)
+    return float(np.median(times)) / 1e3 if times else float("nan")
+
+
+def score(y_true: NDArray[np.float64], y_pred: NDArray[np.float64]) -> dict[str, Any]:
+    """Per-output RMSE and r2 (wrap-aware), and the mean normalised MSE."""
+    return {
+        "rmse": [float(v) for v in rmse_per_output(y_true, y_pred)],
+        "r2": [float(v) for v in r2_per_output(y_true, y_pred)],
+        "nmse": float(normalized_mse(y_true, y_pred)),
+    }

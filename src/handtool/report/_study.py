@@ -1,0 +1,524 @@
+"""run_study: the study's analyses on one data set, as plain results."""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..datasets import Dataset
+from ..hand import default_hand_model
+from ._config import StudyConfig
+from ._models import (
+    LABELS,
+    build_model,
+    fit_model,
+    predict_model,
+    score,
+    step_time_us,
+    timed_predict,
+)
+from ._sweep import sweep_architectures
+
+__all__ = ["StudyResults", "run_study", "study_arrays"]
+
+
+@dataclass
+class StudyResults:
+    """Everything :func:`run_study` found, as plain data (and the fitted models).
+
+    Attributes
+    ----------
+    config : StudyConfig
+    data : dict
+        Rows, sessions, which sessions trained / validated / tested, source.
+    sweep : dict
+        Per network (``"dfnn"``, ``"lstm"``): ``layers``, ``units`` and
+        (layers x units) grids ``nmse`` (validation), ``predict_us``
+        (batch prediction per row), ``step_us`` (real-time step) and
+        ``fit_s``; ``best`` is the (l, n) of the lowest validation error.
+    table : dict
+        Table 1: per model, per-output ``rmse`` and ``r2_test``, ``r2_train``,
+        ``nmse``, ``predict_us``, ``step_us``, ``fit_s`` (held-out sessions).
+    table_text : str
+        Table 1 as :func:`handtool.metrics.regression_report` prints it.
+    noise_floor : dict or None
+        RMSE of the measured targets against the simulator's truth, where
+        the data set has it: no model can do better on average.
+    importance : dict
+        ``feature_names``, ``target_names``, the (outputs x joints) matrices
+        ``mdi`` and ``permutation``, and each method's ``top`` joints.
+    reduced : dict
+        Per input variant (``"all joints"``, ``"top joints"``,
+        ``"principal components"``), per network, the held-out scores.
+    stretch : dict
+        A stretch of one held-out session: ``t``, ``measured``, ``truth``
+        (or None) and each network's prediction.
+    splits : dict
+        Per model, scores on the study's random split (``"random"``) and on
+        held-out sessions (``"session"``).
+    timings : dict of str to float
+        Seconds spent in each part.
+    models : dict
+        The fitted Table 1 models (not saved by :func:`write_report`).
+    """
+
+    config: StudyConfig
+    data: dict[str, Any] = field(default_factory=dict)
+    sweep: dict[str, Any] = field(default_factory=dict)
+    table: dict[str, Any] = field(default_factory=dict)
+    table_text: str = ""
+    noise_floor: dict[str, Any] | None = None
+    importance: dict[str, Any] = field(default_factory=dict)
+    reduced: dict[str, Any] = field(default_factory=dict)
+    stretch: dict[str, Any] = field(default_factory=dict)
+    splits: dict[str, Any] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+    models: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    def to_json(self) -> str:
+        """The results (less the fitted models) as JSON text."""
+        data = {
+            "config": self.config.as_dict(),
+            "data": self.data,
+            "sweep": self.sweep,
+            "table": self.table,
+            "noise_floor": self.noise_floor,
+            "importance": self.importance,
+            "reduced": self.reduced,
+            "stretch": self.stretch,
+            "splits": self.splits,
+            "timings": self.timings,
+        }
+        return json.dumps(data, indent=1, default=_plain)
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not JSON-serialisable")
+
+
+# ----------------------------------------------------------------- inputs
+def study_arrays(dataset: Dataset) -> tuple[NDArray[np.float64], tuple[str, ...]]:
+    """X as the 15 joint angles, whatever the data set holds.
+
+    A quaternion data set (48 columns) is turned into joint angles with
+    :class:`handtool.preprocessing.JointAngles`, per session with the
+    session's static pose when ``meta["static_pose"]`` has one.
+    """
+    model = default_hand_model()
+    n_cols = dataset.X.shape[1]
+    if n_cols == model.n_joints:
+        return dataset.X, dataset.feature_names
+    if n_cols != 4 * model.n_sensors:
+        raise ValueError(
+            f"the data set has {n_cols} feature columns; the study needs the "
+            f"{model.n_joints} joint angles or the {4 * model.n_sensors} IMU quaternion "
+            "columns (w, x, y, z per sensor)."
+        )
+    from ..preprocessing import JointAngles
+
+    poses = dataset.meta.get("static_pose")
+    poses = None if poses is None else np.asarray(poses, dtype=np.float64)
+    X = np.empty((len(dataset), model.n_joints))
+    for g in np.unique(dataset.groups):
+        rows = dataset.groups == g
+        pose = None if poses is None else poses[g]
+        X[rows] = JointAngles(static_pose=pose).fit_transform(dataset.X[rows])
+    return X, model.joint_names
+
+
+def _pick_sessions(
+    dataset: Dataset, test_sessions: Sequence[int | str] | None, n_test: int
+) -> NDArray[np.int64]:
+    present = np.unique(dataset.groups)
+    names = dataset.session_names
+    if test_sessions is None:
+        if len(present) < n_test + 2:
+            raise ValueError(
+                f"the data set has {len(present)} session(s); the study needs at least "
+                f"{n_test + 2}: {n_test} to test, one to choose the architecture on, "
+                "and one to train on. Record or simulate more sessions, or lower "
+                "n_test_sessions."
+            )
+        return present[-n_test:]
+    chosen = []
+    for s in test_sessions:
+        if isinstance(s, str):
+            if s not in names:
+                raise ValueError(
+                    f"test session {s!r} is not in the data set; sessions: {list(names)!r}."
+                )
+            chosen.append(names.index(s))
+        else:
+            chosen.append(int(s))
+    chosen_arr = np.array(sorted(set(chosen)), dtype=np.int64)
+    missing = np.setdiff1d(chosen_arr, present)
+    if missing.size:
+        raise ValueError(
+            f"test sessions {missing.tolist()!r} have no rows in the data set."
+        )
+    if len(present) - len(chosen_arr) < 2:
+        raise ValueError(
+            f"test_sessions={list(test_sessions)!r} leaves {len(present) - len(chosen_arr)} "
+            "session(s) to train on; the study needs at least 2 (one to choose the "
+            "architecture on)."
+        )
+    return chosen_arr
+
+
+# -------------------------------------------------------------- the study
+def _quiet_convergence(func: Callable[..., Any]) -> Callable[..., Any]:
+    """Silence scikit-learn's ConvergenceWarning: the config sets the iterations."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        from sklearn.exceptions import ConvergenceWarning
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", category=ConvergenceWarning)
+            return func(*args, **kwargs)
+
+    return wrapper
+
+
+@_quiet_convergence
+def run_study(
+    dataset: Dataset,
+    *,
+    config: StudyConfig | None = None,
+    test_sessions: Sequence[int | str] | None = None,
+    progress: bool = True,
+    log: Callable[[str], object] | None = None,
+) -> StudyResults:
+    """Run the study's analyses on a data set.
+
+    1. **Architecture sweep**: DFNN and LSTM over ``layers`` x ``units``,
+       trained on the training sessions less the validation ones and scored
+       on those (normalised MSE, batch prediction and one-row step time).
+    2. **Table 1**: DFNN and LSTM at their best (l, n) and the baselines,
+       trained on every training session, scored on the held-out ones.
+    3. **Joint importance** per output: the study's tree MDI, and
+       permutation importance on held-out sessions.
+    4. **Reduced inputs**: the networks retrained on the ``n_select`` most
+       important joints (by permutation) and on ``n_components`` principal
+       components.
+    5. **A held-out stretch**: predicted against measured.
+    6. **Random against session splits**: the models scored on the study's
+       random 80/20 split of the rows and on held-out sessions.
+
+    Parameters
+    ----------
+    dataset : Dataset
+        15 joint angles or 48 quaternion columns, targets roll, pitch, yaw,
+        jaw; at least ``n_test_sessions + 2`` sessions.
+    config : StudyConfig, default=StudyConfig()
+    test_sessions : sequence of int or str, optional
+        Held-out sessions (group indices or names); default the last
+        ``config.n_test_sessions``.
+    progress : bool, default=True
+        Show a progress bar on stderr (where it is a terminal).
+    log : callable, optional
+        Called with a line of text at each step (default: written above the
+        progress bars when ``progress``).
+
+    Returns
+    -------
+    StudyResults
+
+    Notes
+    -----
+    scikit-learn's ``ConvergenceWarning`` (the MLP baseline stopping at its
+    iteration limit) is silenced: the config sets the iterations on purpose.
+
+    Examples
+    --------
+    >>> from handtool.datasets import make_hand_tool_dataset
+    >>> data = make_hand_tool_dataset(n_sessions=3, duration_s=12.0, random_state=0)
+    >>> config = StudyConfig.quick(layers=[1], units=[4], baselines=["linear"])
+    >>> results = run_study(data, config=config, progress=False)
+    >>> sorted(results.table)
+    ['DFNN', 'LSTM', 'linear']
+    >>> len(results.importance["top"]["permutation"])
+    5
+    """
+    from sklearn.model_selection import train_test_split
+    from tqdm.auto import tqdm
+
+    from ..metrics import regression_report, rmse_per_output
+    from ..preprocessing import JointImportanceSelector
+
+    config = StudyConfig() if config is None else config
+    if not isinstance(dataset, Dataset):
+        raise ValueError(
+            f"dataset must be a handtool.datasets.Dataset, got {type(dataset).__name__}."
+        )
+    if dataset.y.shape[1] != 4:
+        raise ValueError(
+            f"the study needs 4 targets (roll, pitch, yaw, jaw); the data set has "
+            f"{list(dataset.target_names)!r}."
+        )
+    results = StudyResults(config=config)
+    X, feature_names = study_arrays(dataset)
+    y, groups = dataset.y, dataset.groups
+    test_g = _pick_sessions(dataset, test_sessions, config.n_test_sessions)
+    test = np.isin(groups, test_g)
+    train_g = np.setdiff1d(np.unique(groups), test_g)
+    val_g = train_g[-config.n_validation_sessions :]
+    if len(val_g) >= len(train_g):
+        val_g = train_g[-1:]
+    Xtr, ytr, gtr = X[~test], y[~test], groups[~test]
+    Xte, yte, gte = X[test], y[test], groups[test]
+    names = dataset.session_names
+    results.data = {
+        "rows": len(dataset),
+        "train_rows": int((~test).sum()),
+        "test_rows": int(test.sum()),
+        "sessions": dataset.n_sessions,
+        "session_names": list(names),
+        "train_sessions": [names[g] for g in train_g],
+        "validation_sessions": [names[g] for g in val_g],
+        "test_sessions": [names[g] for g in test_g],
+        "feature_names": list(feature_names),
+        "target_names": list(dataset.target_names),
+        "rate": dataset.meta.get("rate"),
+        "source": dataset.meta.get("source", "unknown"),
+        "representation": "quaternions -> joint angles"
+        if dataset.X.shape[1] != len(feature_names)
+        else "joint angles",
+    }
+    rs = config.random_state
+    n_sweep = 2 * len(config.layers)
+    n_base = len(config.baselines)
+    steps = n_sweep + (2 + n_base) + 2 + 4 + (1 + n_base) + 1
+    # disable=None: a bar only where stderr is a terminal
+    bar = tqdm(
+        total=steps,
+        desc="study",
+        disable=None if progress else True,
+        file=sys.stderr,
+        unit="fit",
+    )
+
+    def _write(line: str) -> None:
+        tqdm.write(line, file=sys.stderr)
+
+    say = log if log is not None else (_write if progress else (lambda _line: None))
+    clock = time.perf_counter
+
+    def section(title: str) -> float:
+        say(title)
+        return clock()
+
+    try:
+        # 1. architecture sweep ------------------------------------------
+        t0 = section(
+            f"sweep: DFNN and LSTM over l={list(config.layers)} x n={list(config.units)}, "
+            f"validated on session(s) {results.data['validation_sessions']}"
+        )
+        val = np.isin(gtr, val_g)
+        split = [(np.flatnonzero(~val), np.flatnonzero(val))]
+        for name in ("dfnn", "lstm"):
+            results.sweep[name] = sweep_architectures(
+                Xtr, ytr, gtr, model=name, config=config, cv=split, bar=bar
+            )
+        results.sweep["best"] = {k: results.sweep[k]["best"] for k in ("dfnn", "lstm")}
+        results.timings["sweep"] = clock() - t0
+
+        # 2. Table 1 -----------------------------------------------------
+        t0 = section(
+            "Table 1: best DFNN "
+            f"l={results.sweep['best']['dfnn'][0]} n={results.sweep['best']['dfnn'][1]}, best LSTM "
+            f"l={results.sweep['best']['lstm'][0]} n={results.sweep['best']['lstm'][1]}, and "
+            f"baselines {list(config.baselines)}, tested on {results.data['test_sessions']}"
+        )
+        preds, train_preds, times = {}, {}, {}
+        for name in ("dfnn", "lstm", *config.baselines):
+            bar.set_postfix_str(f"Table 1: {LABELS[name]}")
+            if name in ("dfnn", "lstm"):
+                layers, units = results.sweep["best"][name]
+                model = build_model(name, config, layers=layers, units=units)
+            else:
+                model = build_model(name, config)
+            f0 = clock()
+            max_rows = config.svr_max_rows if name == "svr" else None
+            fit_model(model, Xtr, ytr, gtr, max_rows=max_rows)
+            fit_s = clock() - f0
+            label = LABELS[name]
+            pred, per_row = timed_predict(model, Xte, gte)
+            preds[label], train_preds[label] = pred, predict_model(model, Xtr, gtr)
+            times[label] = per_row / 1e6
+            s_test, s_train = score(yte, pred), score(ytr, train_preds[label])
+            results.table[label] = {
+                "rmse": s_test["rmse"],
+                "r2_test": s_test["r2"],
+                "r2_train": s_train["r2"],
+                "nmse": s_test["nmse"],
+                "predict_us": per_row,
+                "step_us": step_time_us(model, Xte),
+                "fit_s": fit_s,
+                "fit_rows": min(len(Xtr), max_rows or len(Xtr)),
+            }
+            results.models[label] = model
+            bar.update(1)
+        results.table_text = str(
+            regression_report(
+                yte,
+                preds,
+                target_names=list(dataset.target_names),
+                y_train=ytr,
+                y_train_pred=train_preds,
+                predict_time=times,
+            )
+        )
+        if dataset.y_true is not None:
+            floor = rmse_per_output(dataset.y_true[test], yte)
+            results.noise_floor = {"rmse": [float(v) for v in floor]}
+        results.timings["table"] = clock() - t0
+
+        # 3. importance --------------------------------------------------
+        t0 = section("joint importance: tree MDI, and permutation on held-out sessions")
+        bar.set_postfix_str("importance")
+        mdi = JointImportanceSelector(
+            method="mdi", k=config.n_select, random_state=rs
+        ).fit(Xtr, ytr)
+        bar.update(1)
+        perm = JointImportanceSelector(
+            method="permutation",
+            k=config.n_select,
+            n_repeats=config.importance_repeats,
+            random_state=rs,
+        ).fit(Xtr, ytr, groups=gtr)
+        bar.update(1)
+        results.importance = {
+            "feature_names": list(feature_names),
+            "target_names": list(dataset.target_names),
+            "mdi": np.asarray(mdi.importances_).tolist(),
+            "permutation": np.asarray(perm.importances_).tolist(),
+            "top": {
+                "mdi": [feature_names[i] for i in mdi.ranking_[: config.n_select]],
+                "permutation": [
+                    feature_names[i] for i in perm.ranking_[: config.n_select]
+                ],
+            },
+        }
+        results.timings["importance"] = clock() - t0
+
+        # 4. reduced inputs ----------------------------------------------
+        top = [int(i) for i in perm.ranking_[: config.n_select]]
+        t0 = section(
+            f"reduced inputs: the {config.n_select} most important joints "
+            f"{results.importance['top']['permutation']} and {config.n_components} principal components"
+        )
+        results.reduced = {
+            "all joints": {},
+            "top joints": {},
+            "principal components": {},
+        }
+        for name in ("dfnn", "lstm"):
+            label = LABELS[name]
+            row = results.table[label]
+            results.reduced["all joints"][label] = {
+                "rmse": row["rmse"],
+                "r2": row["r2_test"],
+                "nmse": row["nmse"],
+            }
+            layers, units = results.sweep["best"][name]
+            for variant, cols, pca in (
+                ("top joints", top, None),
+                ("principal components", None, min(config.n_components, X.shape[1])),
+            ):
+                bar.set_postfix_str(f"{label} on {variant}")
+                model = build_model(name, config, layers=layers, units=units, pca=pca)
+                A_tr = Xtr if cols is None else Xtr[:, cols]
+                A_te = Xte if cols is None else Xte[:, cols]
+                fit_model(model, A_tr, ytr, gtr)
+                results.reduced[variant][label] = score(
+                    yte, predict_model(model, A_te, gte)
+                )
+                bar.update(1)
+        results.reduced["inputs"] = {
+            "all joints": list(feature_names),
+            "top joints": results.importance["top"]["permutation"],
+            "principal components": f"{config.n_components} components of the {X.shape[1]} standardised joints",
+        }
+        results.timings["reduced"] = clock() - t0
+
+        # 5. a held-out stretch ------------------------------------------
+        g0 = int(test_g[0])
+        rows = np.flatnonzero(groups == g0)
+        t_s = dataset.t[rows]
+        start = t_s[0] + min(3.0, 0.1 * (t_s[-1] - t_s[0]))
+        window = rows[(t_s >= start) & (t_s < start + config.stretch_s)]
+        session_pred = {
+            label: predict_model(results.models[label], X[rows], groups[rows])
+            for label in ("DFNN", "LSTM")
+        }
+        pick = np.isin(rows, window)
+        results.stretch = {
+            "session": names[g0],
+            "t": dataset.t[window].tolist(),
+            "measured": y[window].tolist(),
+            "truth": None
+            if dataset.y_true is None
+            else dataset.y_true[window].tolist(),
+            "pred": {k: v[pick].tolist() for k, v in session_pred.items()},
+            "target_names": list(dataset.target_names),
+        }
+
+        # 6. random 80/20 against held-out sessions ----------------------
+        t0 = section(
+            f"splits: random {100 - round(100 * config.random_split)}/{round(100 * config.random_split)} "
+            "of the rows against held-out sessions"
+        )
+        idx_tr, idx_te = train_test_split(
+            np.arange(len(X)),
+            test_size=config.random_split,
+            shuffle=True,
+            random_state=rs,
+        )
+        for name in ("dfnn", *config.baselines):
+            label = LABELS[name]
+            bar.set_postfix_str(f"random split: {label}")
+            if name == "dfnn":
+                layers, units = results.sweep["best"]["dfnn"]
+                model = build_model(name, config, layers=layers, units=units)
+            else:
+                model = build_model(name, config)
+            max_rows = config.svr_max_rows if name == "svr" else None
+            fit_model(model, X[idx_tr], y[idx_tr], None, max_rows=max_rows)
+            rnd = score(y[idx_te], predict_model(model, X[idx_te], None))
+            row = results.table[label]
+            results.splits[label] = {
+                "random": rnd,
+                "session": {
+                    "rmse": row["rmse"],
+                    "r2": row["r2_test"],
+                    "nmse": row["nmse"],
+                },
+            }
+            bar.update(1)
+        results.splits["LSTM"] = {
+            "random": None,
+            "session": {
+                k: results.table["LSTM"][k2]
+                for k, k2 in (("rmse", "rmse"), ("r2", "r2_test"), ("nmse", "nmse"))
+            },
+            "note": "a sequence model needs whole sessions; a random split of rows has none",
+        }
+        results.timings["splits"] = clock() - t0
+        bar.update(1)
+    finally:
+        bar.close()
+    return results
