@@ -15,6 +15,7 @@ Run with ``python -m benchmarks simulator``.
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -25,12 +26,22 @@ TARGET_S = 5.0
 
 
 def _best(fn, repeat: int) -> float:
-    best = np.inf
+    return _best2(fn, repeat)[0]
+
+
+def _best2(fn, repeat: int) -> tuple[float, float]:
+    """Best wall time and best CPU time (s) of ``repeat`` calls.
+
+    On a shared machine the wall time on one core includes waiting for other
+    processes; the CPU time of this process does not.
+    """
+    wall = cpu = np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+        wall = min(wall, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
+    return wall, cpu
 
 
 def main() -> None:
@@ -40,34 +51,45 @@ def main() -> None:
     from handtool.hand import default_hand_model
 
     simulate_session(duration_s=10.0, random_state=0)  # warm imports and caches
-    hour = _best(lambda: simulate_session(duration_s=3600.0, random_state=0), repeat=3)
+    hour, hour_cpu = _best2(
+        lambda: simulate_session(duration_s=3600.0, random_state=0), repeat=3
+    )
     session = simulate_session(duration_s=3600.0, random_state=0)
     sizes = {k: len(v) for k, v in session.streams.items()}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     _ = session.truth.targets
-    truth = time.perf_counter() - t0
-    dataset = _best(lambda: make_hand_tool_dataset(random_state=0), repeat=3)
+    truth, truth_cpu = time.perf_counter() - t0, time.process_time() - c0
+    dataset, dataset_cpu = _best2(
+        lambda: make_hand_tool_dataset(random_state=0), repeat=3
+    )
     rows = [
         {
             "what": "simulate_session, 1 h, all streams",
             "seconds": f"{hour:.2f}",
+            "cpu s": f"{hour_cpu:.2f}",
             "vs target": f"{hour / TARGET_S:.2f} x 5 s",
             "vs real time": f"{3600.0 / hour:.0f}x faster",
         },
         {
             "what": "  its truth on the 100 Hz grid (lazy)",
             "seconds": f"{truth:.2f}",
+            "cpu s": f"{truth_cpu:.2f}",
             "vs target": "",
             "vs real time": f"{3600.0 / truth:.0f}x faster",
         },
         {
             "what": "make_hand_tool_dataset() default",
             "seconds": f"{dataset:.3f}",
+            "cpu s": f"{dataset_cpu:.3f}",
             "vs target": "",
             "vs real time": "",
         },
     ]
-    print_table(rows, ["what", "seconds", "vs target", "vs real time"])
+    print_table(rows, ["what", "seconds", "cpu s", "vs target", "vs real time"])
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(
+        f"  (best of 3; load average {load:.1f}: wall time includes waiting for other processes)"
+    )
     print(
         "  samples: "
         + ", ".join(f"{k} {v:,}" for k, v in sizes.items())
