@@ -121,6 +121,20 @@ def test_clock_splits_at_a_device_restart_and_at_a_lasting_jump():
     assert not ok1[1500] and ok1.sum() >= len(one) - 40
 
 
+def test_a_lasting_step_in_transport_delay_is_not_taken_for_drift():
+    # frames held one scheduler tick (6 ms) longer from 70 % of the take on:
+    # a transport change, not the clock running slow
+    s, true = _clock_stream(2000, drift_ppm=150.0, offset_s=10.0, jitter_ms=0.2, seed=6)
+    host = s.host_ns.copy()
+    host[1400:] += 6_000_000
+    stepped = Stream(name="imu", host_ns=host, counter=s.counter, fields=s.fields)
+    model = fit_clock(stepped)
+    assert model.n_resets == 0
+    assert model.drift_ppm == pytest.approx(150.0, abs=5.0)
+    t, _ = model.times(stepped)
+    assert np.ptp(t - true) < 0.2e6  # one straight line through the true instants
+
+
 def test_counter_clock_polaris_and_duplicates():
     rng = np.random.default_rng(4)
     frames = np.arange(5000) + 77
@@ -495,7 +509,9 @@ def test_session_lag_and_clock_are_recovered(aligned):
     assert abs(al.lag.lag_s - truth.lag_s) < 1e-3, al.report()
     assert al.lag_applied_s == al.lag.lag_s
     # the synthetic board clock runs 42 ppm slow, the camera's 15 ppm fast
-    assert al.clocks["imu"].drift_ppm == pytest.approx(-42, abs=3)  # 60 s of 1 ms jitter
+    assert al.clocks["imu"].drift_ppm == pytest.approx(
+        -42, abs=3
+    )  # 60 s of 1 ms jitter
     assert al.clocks["polaris"].drift_ppm == pytest.approx(15, abs=5)
     assert al.clocks["hx711"] is al.clocks["imu"]  # same board clock
     assert al.rate == 30.0

@@ -9,9 +9,11 @@ the device does. :func:`fit_clock` fits ``host = offset + slope * device``
 robustly in every stretch between restarts, so each sample gets a time on the
 host clock with the device's precision instead of the transport's jitter.
 
-The fit works on windows of samples: in each window the median of
-``host - device`` follows the clock, whatever bursts of late deliveries do;
-a Theil-Sen line through the windows gives the drift. The offset is the mean
+The fit works on windows of samples: in each window a low quantile of
+``host - device`` (the fast deliveries) follows the clock, whatever bursts
+of late deliveries do; a Theil-Sen line through the windows gives the
+drift, from pairs of windows on the same level when the delay floor moved
+in a step during the session (a transport change, not a clock drift). The offset is the mean
 delivery delay once gross outliers (a stalled transport) are set aside, so
 that two streams whose transports have the same mean latency but different
 jitter come out on the same clock; the residual mean latency difference
@@ -38,6 +40,10 @@ __all__ = ["DEFAULT_RATES", "ClockModel", "ClockSegment", "device_time", "fit_cl
 #: number counts camera frames at 60 Hz.
 DEFAULT_RATES: dict[str, float] = {"polaris": 60.0}
 SOURCES = ("auto", "device_time_us", "counter", "host")
+#: Quantile of the delivery delays each window gives the drift fit: the fast
+#: deliveries, whose delay is the steadiest thing a transport has (frames
+#: held one USB poll or one scheduler tick longer move the median, not this).
+_ENVELOPE = 0.1
 
 
 def _estimate_period(host_ns: NDArray[np.int64], x: NDArray[np.float64]) -> float:
@@ -260,15 +266,49 @@ class ClockModel:
         )
 
 
-def _theil_sen(x: NDArray[np.float64], y: NDArray[np.float64]) -> float:
+def _theil_sen(
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    level: NDArray[np.intp] | None = None,
+) -> float:
+    """Median of pairwise slopes; only pairs on the same ``level`` when given."""
     if len(x) < 2:
         return 0.0
     i, j = np.triu_indices(len(x), 1)
     dx = x[j] - x[i]
     ok = dx > 0
+    if level is not None and (ok & (level[i] == level[j])).any():
+        ok &= level[i] == level[j]
     if not ok.any():
         return 0.0
     return float(np.median((y[j] - y[i])[ok] / dx[ok]))
+
+
+def _levels(q: NDArray[np.float64], floor_ns: float = 1e6) -> NDArray[np.intp]:
+    """Level index of each window: a new level after a lasting step.
+
+    The delay floor of a transport sometimes moves in one go and stays
+    (a USB host controller, a scheduler tick, another process): such a step
+    is not a clock drift, so the drift is taken from windows on one level.
+    The steady climb of a drift between windows is removed first.
+    """
+    n = len(q)
+    level = np.zeros(n, dtype=np.intp)
+    if n < 6:
+        return level
+    dd = np.diff(q)
+    dd = dd - np.median(dd)
+    mad = 1.4826 * np.median(np.abs(dd - np.median(dd)))
+    thr = max(floor_ns, 8.0 * mad)
+    trend = np.median(np.diff(q))
+    k = 0
+    for w in np.flatnonzero(np.abs(dd) > thr):
+        before = q[max(0, w - 2) : w + 1] - trend * np.arange(max(0, w - 2) - w, 1)
+        after = q[w + 1 : w + 4] - trend * np.arange(1, len(q[w + 1 : w + 4]) + 1)
+        if len(after) and abs(np.median(after) - np.median(before)) > thr:
+            k += 1
+            level[w + 1 :] = k
+    return level
 
 
 def _location(r: NDArray[np.float64], quantile: float | None) -> float:
@@ -300,8 +340,9 @@ def _fit_line(
             for a, b in itertools.pairwise(idx):
                 if b - a >= 5:
                     xm.append(np.median(x[a:b]))
-                    dq.append(np.median(d[a:b]))
-            s = _theil_sen(np.array(xm), np.array(dq))
+                    dq.append(np.quantile(d[a:b], _ENVELOPE))
+            dq_a = np.array(dq)
+            s = _theil_sen(np.array(xm), dq_a, _levels(dq_a))
         else:
             s = 0.0
         slope = 1.0 + s

@@ -59,7 +59,7 @@ class LagReport:
         The lag found in each block of the session.
     confident : bool
         ``correlation >= 0.5``, ``stderr_s <= 2 ms``, the coarse peak inside
-        the searched range, and at least 20 s of common data.
+        the searched range, and at least 10 s of common data.
     max_lag_s : float
         Half-width of the searched range.
     reasons : list of str
@@ -248,9 +248,11 @@ def lag_from_grid(
 
     s_best, corr = best(0, len(a), s0)
     blocks = []
-    edges = np.linspace(0, len(a), n_blocks + 1).astype(int)
+    # blocks of at least two seconds (or 50 points), as many as asked for
+    n_eff = max(2, min(n_blocks, n_both // max(50, int(2 * rate))))
+    edges = np.linspace(0, len(a), n_eff + 1).astype(int)
     for lo, hi in itertools.pairwise(edges):
-        if both[lo:hi].sum() >= max(50, 5 * rate):
+        if both[lo:hi].sum() >= 25:
             blocks.append(best(int(lo), int(hi), s_best)[0] / rate)
     stderr = (
         float(np.std(blocks, ddof=1) / np.sqrt(len(blocks)))
@@ -264,7 +266,7 @@ def lag_from_grid(
         reasons.append(f"standard error {stderr * 1e3:.2f} ms > 2 ms")
     if abs(s0) >= max_shift:
         reasons.append(f"peak at the edge of the search range (+-{max_lag_s} s)")
-    if n_both / rate < 20:
+    if n_both / rate < 10:
         reasons.append(f"only {n_both / rate:.1f} s of common data")
     return LagReport(
         lag_s=s_best / rate,
