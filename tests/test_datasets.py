@@ -603,3 +603,21 @@ def test_dataset_tasks_are_the_requested_ones():
     )
     assert ds.meta["task_names"] == ["cutting"] and set(ds.meta["rows"]["task"]) == {0}
     assert set(TASKS) == {"cutting", "suturing", "knotting"}
+
+
+def test_magnetic_jumps_hit_only_the_sensors_near_the_instrument():
+    calm = simulate_session(duration_s=20.0, random_state=6, static_pose_s=0.0)
+    jumpy = simulate_session(
+        duration_s=20.0, random_state=6, static_pose_s=0.0, magnetic_jumps_per_min=20.0
+    )
+    names = calm.hand_model.sensor_names
+    qa, qb = calm.streams["imu"]["quaternion"], jumpy.streams["imu"]["quaternion"]
+    ok = calm.streams["imu"]["valid"].all(axis=1) & jumpy.streams["imu"]["valid"].all(
+        axis=1
+    )
+    for i, name in enumerate(names):
+        diff = geodesic_angle(_rot(qa[ok, i]), _rot(qb[ok, i]))
+        if name in ("ff_distal", "th_distal", "ff_middle", "th_proximal", "mf_distal"):
+            assert diff.max() > 1.0, name
+        else:
+            assert diff.max() < 1e-6, name

@@ -104,7 +104,6 @@ class SessionModel:
             transition_s=transition_s,
         )
         self._hand = hand_model.sensor_index("hand")
-        self._forearm = hand_model.sensor_index("forearm")
         if hand_model.sensors[self._hand].parent != "forearm":
             raise ValueError(
                 f"hand_model {hand_model.name!r}: the 'hand' sensor must hang from "
@@ -185,14 +184,6 @@ class SessionModel:
         return quat.euler_quat(seq, euler)
 
     # ----------------------------------------------------------- kinematics
-    def segments(
-        self, t: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]]]:
-        """World orientations of every segment (n, n_sensors, 4) and the motion."""
-        mo = self.motion.evaluate(t)
-        seg = quat.segment_quaternions(self.hand_model, mo["joints"], mo["q_forearm"])
-        return seg, mo
-
     def tool_in_hand(
         self, t: NDArray[np.float64], slip_deg: NDArray[np.float64] | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
