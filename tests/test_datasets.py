@@ -621,3 +621,15 @@ def test_magnetic_jumps_hit_only_the_sensors_near_the_instrument():
             assert diff.max() > 1.0, name
         else:
             assert diff.max() < 1e-6, name
+
+
+def test_tool_angles_from_the_polaris_stream_match_the_truth(session):
+    pol, truth = session.streams["polaris"], session.truth
+    q_w, q_t = pol["wrist/quaternion"], pol["tool/quaternion"]
+    ok = np.isfinite(q_w).all(axis=1) & np.isfinite(q_t).all(axis=1)
+    rel = _rot(q_w[ok]).inv() * _rot(q_t[ok])
+    measured = rel.as_euler(TOOL_EULER_SEQ, degrees=True)
+    true = truth.evaluate(truth.sample_times["polaris"][ok])["tool_angles"]
+    err = angle_difference(measured, true)
+    # two markers' 0.1 deg noise, split over three angles
+    assert 0.03 < np.sqrt(np.mean(err**2)) < 0.3
