@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from .. import __version__
 from ..exceptions import HandtoolError
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "error_paragraph", "main"]
 
 _COMMAND_MODULES = (
     "_demo",
@@ -72,14 +72,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (HandtoolError, OSError, ValueError) as err:
+    except (HandtoolError, OSError, ValueError, ImportError) as err:
         if args.debug:
             raise
-        message = " ".join(str(err).split()) if "\n" not in str(err) else str(err)
-        print(
-            textwrap.fill(f"handtool {args.command}: {type(err).__name__}: ", width=100)
-            + message,
-            file=sys.stderr,
-        )
+        print(error_paragraph(args.command, err), file=sys.stderr)
         print("(run with --debug for the full traceback)", file=sys.stderr)
         return 1
+
+
+def error_paragraph(command: str, err: BaseException) -> str:
+    """An error as one readable paragraph (a multi-line message keeps its lines).
+
+    Examples
+    --------
+    >>> print(error_paragraph("train", ValueError("--epochs  0 must be  >= 1.")))
+    handtool train: ValueError: --epochs 0 must be >= 1.
+    """
+    text = str(err) or repr(err)
+    head = f"handtool {command}: {type(err).__name__}:"
+    if "\n" in text.strip():
+        first, rest = text.strip().split("\n", 1)
+        return textwrap.fill(f"{head} {first}", width=100) + "\n" + rest
+    return textwrap.fill(f"{head} {' '.join(text.split())}", width=100)

@@ -50,7 +50,12 @@ def status(message: str) -> None:
 
 
 def progress(
-    total: float | None = None, *, desc: str = "", unit: str = "it", **kwargs: Any
+    iterable: Any = None,
+    *,
+    total: float | None = None,
+    desc: str = "",
+    unit: str = "it",
+    **kwargs: Any,
 ) -> Any:
     """A tqdm bar on stderr, shown where stderr is a terminal.
 
@@ -62,7 +67,13 @@ def progress(
 
     disable = {"0": True, "1": False}.get(os.environ.get("HANDTOOL_PROGRESS", ""))
     return tqdm(
-        total=total, desc=desc, unit=unit, file=sys.stderr, disable=disable, **kwargs
+        iterable,
+        total=total,
+        desc=desc,
+        unit=unit,
+        file=sys.stderr,
+        disable=disable,
+        **kwargs,
     )
 
 

@@ -281,6 +281,18 @@ def _plain(ds: Any) -> Any:
     )
 
 
+def _fit_lstm_windows(config: Any, data: Any) -> Any:
+    """Shorten the LSTM's training windows when a session is shorter than one."""
+    length = int(config.lstm_params.get("sequence_length", 64))
+    shortest = int(np.bincount(data.groups)[np.unique(data.groups)].min())
+    if shortest >= length:
+        return config
+    length = max(4, shortest)
+    status(f"  the shortest session has {shortest} rows: LSTM windows of {length} rows")
+    params = {**config.lstm_params, "sequence_length": length, "burn_in": length // 4}
+    return config.replace(lstm_params=params)
+
+
 # ------------------------------------------------------------------- run
 def run(args: argparse.Namespace) -> int:
     import torch
@@ -303,7 +315,7 @@ def run(args: argparse.Namespace) -> int:
     rec_dir = out / "recordings"
     rec_dir.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    n_steps = 5 if real else 6
+    n_steps = 4 if real else 5 + bool(sizes["sim_sessions"])
     step = iter(range(1, n_steps + 1))
 
     def header(text: str) -> None:
@@ -371,12 +383,14 @@ def run(args: argparse.Namespace) -> int:
     config = (StudyConfig.quick if args.quick else StudyConfig.demo)(
         random_state=args.seed, n_jobs=args.n_jobs
     )
+    config = _fit_lstm_windows(config, data)
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         results = run_study(data, config=config, test_sessions=tests, log=status)
     finally:
         torch.set_num_threads(before)
+    header(f"writing the report, the figures and the fitted models to {out}/")
     for label, key in (("DFNN", "dfnn"), ("LSTM", "lstm")):
         save_model(
             results.models[label],

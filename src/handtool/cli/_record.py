@@ -45,7 +45,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--simulate",
         action="store_true",
-        help="record the emulated rig playing a simulated session",
+        help="record the emulated rig playing a simulated session (its jaw "
+        "calibration and static pose are captured through the emulated board first)",
     )
     p.add_argument(
         "--seed",
@@ -158,19 +159,30 @@ def run(args: argparse.Namespace) -> int:
     calibrations = load_calibrations(args.calibration)
     metadata = _meta(args.meta)
     if args.simulate:
+        from ..calibration import capture_static_pose
         from ..datasets import simulate_session
-        from ._rig import EmulatedRig
+        from ._rig import EmulatedRig, emulated_jaw_calibration, instrument_gauge
 
+        gauge = instrument_gauge(args.seed)
         session = simulate_session(
-            duration_s=args.duration + 5.0, random_state=args.seed
+            duration_s=args.duration + 6.0,
+            static_pose_s=2.5,
+            jaw_gauge=gauge,
+            random_state=args.seed,
         )
         metadata.setdefault("simulated", "handtool.datasets.simulate_session")
         metadata.setdefault("seed", str(args.seed))
+        if "jaw" not in calibrations:
+            status("calibrating the simulated jaw gauge through the emulated board")
+            calibrations["jaw"] = emulated_jaw_calibration(gauge, n_samples=20)
         rig = EmulatedRig(session, transport=args.transport)
         board, tracker = rig.open()
         status(
             f"emulated rig: board {rig.urls['board']}, tracker {rig.urls['tracker']}"
         )
+        if "static_pose" not in calibrations:
+            status("capturing the simulated surgeon's static pose (1.5 s)")
+            calibrations["static_pose"] = capture_static_pose(board, 150)
     else:
         if not args.board and not args.tracker:
             raise ValueError(

@@ -235,6 +235,10 @@ def run(args: argparse.Namespace) -> int:
         from ..calibration import StaticPose
 
         pose = StaticPose.load(args.pose)
+    op: Any = None
+    engage = None
+    if args.engage == "key":  # checked before any device is opened
+        engage = KeyEngage(args.engage_key, lambda: op.stop())
     with contextlib.ExitStack() as stack:
         if args.simulate:
             from ..datasets import simulate_session
@@ -260,10 +264,7 @@ def run(args: argparse.Namespace) -> int:
             )
         stepper = _stepper(model, meta, pose)
         sink = stack.enter_context(_sink(args))
-        op: Any = None
-        engage = None
-        if args.engage == "key":
-            engage = KeyEngage(args.engage_key, lambda: op.stop())
+        if engage is not None:
             stack.enter_context(engage.listening())
             status(
                 f"disengaged: press {'space' if args.engage_key == ' ' else repr(args.engage_key)} to engage, q to stop"

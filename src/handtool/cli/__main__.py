@@ -1,0 +1,5 @@
+"""``python -m handtool.cli``: the same as the ``handtool`` command."""
+
+from . import main
+
+raise SystemExit(main())

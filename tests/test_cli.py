@@ -1,0 +1,364 @@
+"""The handtool command: help, errors, and each command on the emulators."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from handtool.cli import build_parser, main
+
+
+def _commands():
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    return sorted(sub.choices)
+
+
+ALL = [
+    "align",
+    "calibrate",
+    "demo",
+    "devices",
+    "emulate",
+    "evaluate",
+    "record",
+    "reproduce",
+    "sweep",
+    "teleop",
+    "train",
+]
+
+
+@pytest.fixture(autouse=True)
+def _quiet(monkeypatch):
+    monkeypatch.setenv("HANDTOOL_PROGRESS", "0")
+
+
+def test_every_command_is_there_and_has_help_with_an_example(capsys):
+    assert _commands() == ALL
+    for argv in [[c] for c in ALL] + [["calibrate", "jaw"], ["calibrate", "pose"]]:
+        with pytest.raises(SystemExit) as exit_:
+            main([*argv, "--help"])
+        assert exit_.value.code == 0
+        out = capsys.readouterr().out
+        assert "example:" in out and "handtool " + argv[0] in out, argv
+
+
+def test_no_command_prints_help_and_fails(capsys):
+    assert main([]) == 2
+    assert "demo" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (
+            ["train", "--data", "missing.npz"],
+            ["--data 'missing.npz'", "handtool align"],
+        ),
+        (["teleop", "none.joblib", "--simulate"], ["none.joblib", "handtool train"]),
+        (
+            ["calibrate", "jaw", "--simulate", "--angles", "5", "-o", "x.json"],
+            ["--angles '5'", "at least two"],
+        ),
+        (["record", "--duration", "5", "-o", "x.mcap"], ["--board URL", "--simulate"]),
+        (["devices", "--probe", "nosuch:///dev/x"], ["nosuch"]),
+        (["demo", "--board", "imu-board:///dev/null"], ["--tracker"]),
+    ],
+)
+def test_errors_are_one_readable_paragraph(argv, words, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 1
+    err = " ".join(capsys.readouterr().err.split())
+    assert "Traceback" not in err and "--debug" in err
+    for word in words:
+        assert word in err, (word, err)
+
+
+def test_debug_shows_the_traceback(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(FileNotFoundError):
+        main(["--debug", "train", "--data", "missing.npz"])
+
+
+def test_devices_lists_plugins_and_probes_an_emulated_board(capsys):
+    from handtool.devices.imu_board import BoardEmulator
+
+    assert main(["devices"]) == 0
+    out = capsys.readouterr().out
+    assert "imu-board" in out and "polaris" in out and "serial ports" in out
+    emu = BoardEmulator(rate_hz=200.0)
+    with emu.serve_pyserial():
+        assert (
+            main(
+                [
+                    "devices",
+                    "--probe",
+                    emu.server.device_url("imu-board"),
+                    "--frames",
+                    "3",
+                ]
+            )
+            == 0
+        )
+    out = capsys.readouterr().out
+    assert "plugin:   imu-board" in out and out.count("frame counter=") == 3
+
+
+def _first_line(proc, timeout=20.0):
+    import select
+
+    ready, _, _ = select.select([proc.stdout], [], [], timeout)
+    assert ready, "the emulator printed nothing"
+    return proc.stdout.readline().strip()
+
+
+def _emulate(*args):
+    env = {**os.environ, "HANDTOOL_PROGRESS": "0"}
+    return subprocess.Popen(
+        [sys.executable, "-m", "handtool.cli", "emulate", *args, "--seconds", "10"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+
+
+def test_emulate_prints_the_address_first_and_serves_until_stopped(tmp_path):
+    from handtool.devices.imu_board import IMUBoard
+    from handtool.devices.polaris import Polaris
+
+    board = _emulate("imu-board", "--pty")
+    tracker = _emulate("polaris", "--tcp", "0", "--write-roms", str(tmp_path))
+    try:
+        path = _first_line(board)
+        address = _first_line(tracker)
+        assert path.startswith("/dev/")
+        host, port = address.rsplit(":", 1)
+        assert host == "127.0.0.1" and int(port) > 0
+        with IMUBoard(f"imu-board://{path}") as dev:
+            frame = dev.read(timeout=5.0)
+        assert frame is not None and frame.quaternions.shape == (12, 4)
+        tools = {"wrist": tmp_path / "wrist.rom", "tool": tmp_path / "tool.rom"}
+        with Polaris(f"polaris+tcp://{address}", tools=tools) as dev:
+            assert sorted(dev.read(timeout=5.0).tools) == ["tool", "wrist"]
+    finally:
+        for proc in (board, tracker):
+            proc.send_signal(signal.SIGTERM)
+    for proc in (board, tracker):
+        assert proc.wait(timeout=10) == 0
+        assert "open it as" in proc.stderr.read()
+
+
+def test_calibrate_record_align_on_the_emulators(tmp_path, capsys):
+    from handtool.calibration import JawCalibration, StaticPose
+    from handtool.datasets import Dataset
+
+    jaw, pose = tmp_path / "jaw.json", tmp_path / "pose.json"
+    assert (
+        main(["calibrate", "jaw", "--simulate", "--samples", "10", "-o", str(jaw)]) == 0
+    )
+    assert JawCalibration.load(jaw).angles == (0.0, 10.0, 20.0, 30.0)
+    assert (
+        main(["calibrate", "pose", "--simulate", "--frames", "60", "-o", str(pose)])
+        == 0
+    )
+    assert len(StaticPose.load(pose).sensor_names) == 12
+    mcap, data = tmp_path / "s.mcap", tmp_path / "data.npz"
+    argv = [
+        "record",
+        "--simulate",
+        "--duration",
+        "3",
+        "--notes",
+        "test",
+        "-o",
+        str(mcap),
+    ]
+    assert main([*argv, "--calibration", str(jaw), "--meta", "surgeon=T"]) == 0
+    assert (
+        main(
+            [
+                "align",
+                str(mcap),
+                "--skip",
+                "1",
+                "-o",
+                str(data),
+                "--csv",
+                str(tmp_path / "d.csv"),
+            ]
+        )
+        == 0
+    )
+    ds = Dataset.load(data)
+    assert ds.X.shape[1] == 15 and ds.n_sessions == 1 and len(ds) > 10
+    assert np.all((ds.y[:, 3] >= 0) & (ds.y[:, 3] <= 30.5))
+    assert (tmp_path / "d.csv").read_text().startswith("t,session,ff_j1")
+    err = capsys.readouterr().err
+    assert (
+        "capturing the simulated surgeon's static pose" in err
+    )  # the jaw came from the file
+
+
+def test_train_evaluate_sweep_and_teleop(tmp_path, capsys):
+    from mcap.reader import make_reader
+
+    model = tmp_path / "m.joblib"
+    config = tmp_path / "train.toml"
+    config.write_text(
+        f'model = "dfnn"\noutput = "{model}"\n[params]\nn_units = 6\nmax_epochs = 2\n'
+    )
+    sim = ["--sim-sessions", "3", "--sim-seconds", "5"]
+    assert (
+        main(
+            [
+                "train",
+                "--config",
+                str(config),
+                "--layers",
+                "1",
+                "--test-sessions",
+                "1",
+                *sim,
+            ]
+        )
+        == 0
+    )
+    out = capsys.readouterr().out
+    assert "r2 test" in out and str(model) in out
+    scores = tmp_path / "scores.json"
+    assert (
+        main(
+            [
+                "evaluate",
+                str(model),
+                "--sim-sessions",
+                "1",
+                "--sim-seconds",
+                "4",
+                "--json",
+                str(scores),
+            ]
+        )
+        == 0
+    )
+    assert len(json.loads(scores.read_text())["rmse"]) == 4
+    sweep = tmp_path / "sweep.json"
+    argv = [
+        "sweep",
+        "--models",
+        "dfnn",
+        "--layers",
+        "1",
+        "--units",
+        "3",
+        "6",
+        "--epochs",
+        "1",
+        "--cv",
+        "2",
+    ]
+    assert main([*argv, *sim, "-o", str(sweep)]) == 0
+    grid = json.loads(sweep.read_text())["dfnn"]
+    assert grid["units"] == [3, 6] and np.asarray(grid["nmse"]).shape == (1, 2)
+
+    commands, log = tmp_path / "c.mcap", tmp_path / "teleop.json"
+    argv = [
+        "teleop",
+        str(model),
+        "--simulate",
+        "--sink",
+        "mcap",
+        "--out",
+        str(commands),
+    ]
+    assert (
+        main(
+            [*argv, "--max-frames", "40", "--high", "180,90,180,20", "--log", str(log)]
+        )
+        == 0
+    )
+    stats = json.loads(log.read_text())
+    assert stats["frames"] == 40 and stats["commands"] >= 39
+    with open(commands, "rb") as fh:
+        sent = [
+            json.loads(m.data)
+            for _, _, m in make_reader(fh).iter_messages(topics=["/teleop/command"])
+        ]
+    assert len(sent) == stats["commands"]
+    assert all(0.0 <= c["jaw"] <= 20.0 for c in sent)  # the instrument's limit holds
+
+
+def test_teleop_engage_key_needs_a_terminal(tmp_path, monkeypatch):
+    from handtool.cli._common import save_model
+    from handtool.estimators import make_study_pipeline
+
+    rng = np.random.default_rng(0)
+    model = make_study_pipeline("linear").fit(
+        rng.normal(size=(50, 15)), rng.normal(size=(50, 4))
+    )
+    path = save_model(model, tmp_path / "lin.joblib", {"input": "joint_angles"})
+    monkeypatch.setattr(sys, "stdin", open(os.devnull))  # noqa: SIM115
+    assert (
+        main(
+            ["teleop", str(path), "--simulate", "--engage", "key", "--max-frames", "5"]
+        )
+        == 1
+    )
+
+
+def test_demo_quick_end_to_end(tmp_path, capsys):
+    argv = [
+        "demo",
+        "--quick",
+        "--sessions",
+        "2",
+        "--seconds",
+        "3",
+        "--sim-sessions",
+        "2",
+    ]
+    assert main([*argv, "--sim-seconds", "8", "-o", str(tmp_path)]) == 0
+    out = capsys.readouterr()
+    assert "Table 1: held-out recorded session(s) rec2-surgeonB" in out.out
+    for model in ("DFNN", "LSTM", "tree", "SVR", "linear", "sklearn MLP"):
+        assert model in out.out
+    assert "recorded** (rec1-surgeonA, rec2-surgeonB)" in out.out
+    assert "[6/6]" in out.err and "drops" in out.err
+    report = (tmp_path / "report.md").read_text()
+    assert "Where the data came from" in report and "## 6." in report
+    assert (tmp_path / "sweep.png").exists() and (tmp_path / "dfnn.joblib").exists()
+    assert len(list((tmp_path / "recordings").glob("*.mcap"))) == 2
+
+
+def test_reproduce_quick_on_a_data_file(tmp_path, capsys):
+    from handtool.datasets import make_hand_tool_dataset
+
+    path = make_hand_tool_dataset(n_sessions=3, duration_s=8.0, random_state=2).save(
+        tmp_path / "d"
+    )
+    argv = [
+        "reproduce",
+        "--quick",
+        "--data",
+        str(path),
+        "--layers",
+        "1",
+        "--units",
+        "4",
+        "--epochs",
+        "1",
+    ]
+    assert main([*argv, "--no-figures", "-o", str(tmp_path / "rep")]) == 0
+    assert "sklearn MLP" in capsys.readouterr().out
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert (
+        "## 2. Table 1" in text and "handtool.datasets.make_hand_tool_dataset" in text
+    )

@@ -1,0 +1,84 @@
+"""Every example runs in its simulated mode (small sizes, so the suite stays fast)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+RUNS = {
+    "record_session": (["--simulate", "--seconds", "2"], ["polaris tool", "complete"]),
+    "calibrate_jaw": (
+        ["--simulate", "--samples", "8"],
+        ["largest error against the simulated gauge: 0.0"],
+    ),
+    "compare_models": (
+        ["--simulate", "--sessions", "3", "--seconds", "6", "--epochs", "1"],
+        ["DFNNRegressor n=20", "DecisionTreeRegressor", "Ridge", "best:"],
+    ),
+    "sweep_on_dask": (
+        [
+            "--simulate",
+            "--layers",
+            "1",
+            "2",
+            "--units",
+            "4",
+            "--epochs",
+            "1",
+            "--sessions",
+            "3",
+            "--seconds",
+            "6",
+        ],
+        ["Client", "DFNN mean RMSE", "best: l="],
+    ),
+    "teleoperate": (
+        ["--simulate", "--seconds", "1.5", "--epochs", "2"],
+        ["robot:", "latency p50"],
+    ),
+}
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(
+        f"example_{name}", EXAMPLES / f"{name}.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_every_example_is_run_here():
+    scripts = {p.stem for p in EXAMPLES.glob("*.py") if not p.stem.startswith("_")}
+    assert scripts == set(RUNS)
+    for name in scripts:
+        text = (EXAMPLES / f"{name}.py").read_text()
+        assert "--simulate" in text.split('"""')[1], (
+            f"{name}'s docstring shows --simulate"
+        )
+
+
+@pytest.mark.parametrize("name", sorted(RUNS))
+def test_example_runs_simulated(name, monkeypatch, capsys, tmp_path):
+    argv, expected = RUNS[name]
+    monkeypatch.syspath_prepend(str(EXAMPLES))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", [f"{name}.py", *argv])
+    assert _load(name).main(argv) == 0
+    out = capsys.readouterr().out
+    for text in expected:
+        assert text in out, (name, text, out[-2000:])
+
+
+def test_examples_refuse_to_guess_without_devices(monkeypatch, capsys):
+    monkeypatch.syspath_prepend(str(EXAMPLES))
+    for name in RUNS:
+        with pytest.raises(SystemExit) as exit_:
+            _load(name).main([])
+        assert exit_.value.code == 2
+        assert "--simulate" in capsys.readouterr().err
