@@ -625,3 +625,40 @@ def test_disk_filling_mid_session_stops_with_a_clear_error(tmp_path):
     rec = read_session(path)
     assert len(rec.streams["imu"]) > 10
     np.testing.assert_array_equal(np.diff(rec.streams["imu"].counter), 1)
+
+
+def test_static_pose_calibration_straightens_the_skeleton(tmp_path):
+    from mcap.reader import make_reader
+
+    from handtool.calibration import fit_static_pose
+
+    # sensors strapped on at random angles, the hand held in the static pose
+    mount = Rotation.random(12, random_state=3).as_quat(scalar_first=True)
+    frames = np.repeat(mount[None], 30, axis=0)
+    pose = fit_static_pose(frames)
+    imu = Stream(
+        name="imu",
+        host_ns=np.arange(30) * 40_000_000,
+        counter=np.arange(30),
+        fields={"quaternion": frames, "valid": np.ones((30, 12), bool)},
+    )
+    path = tmp_path / "pose.mcap"
+    with Recorder(
+        StreamPlayer({"imu": imu}), path, calibrations={"static_pose": pose}
+    ) as rec:
+        deadline = time.monotonic() + 10
+        while (
+            rec.status().streams.get("imu") is None
+            or rec.status().streams["imu"].count < 30
+        ):
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+    with open(path, "rb") as f:
+        msgs = [
+            json.loads(m.data)
+            for _, c, m in make_reader(f).iter_messages(topics=["/glove/tf"])
+        ]
+    assert msgs
+    tip = _compose(msgs[-1]["transforms"], "glove/ff_tip")
+    np.testing.assert_allclose(tip, [0.425, 0.02, 0.0], atol=1e-6)  # a straight finger
+    assert read_session(path).calibration("static_pose")["sensor_names"][1] == "hand"

@@ -77,7 +77,16 @@ class AlignedSession:
     def report(self) -> str:
         """Clocks, lag and coverage in a few lines."""
         lines = [f"session {self.name!r}: {len(self)} grid points at {self.rate:g} Hz"]
-        lines += [f"  {m}" for m in self.clocks.values()]
+        for key, m in self.clocks.items():
+            shared = [k for k, v in self.clocks.items() if v is m and k != key]
+            if shared and list(self.clocks).index(shared[0]) < list(self.clocks).index(
+                key
+            ):
+                lines.append(
+                    f"  clock {key!r}: on the {shared[0]!r} clock (same device)"
+                )
+            else:
+                lines.append(f"  {m}")
         if self.lag is not None:
             lines.append(f"  lag: {self.lag}")
         lines.append(f"  lag applied: {self.lag_applied_s * 1e3:.2f} ms")

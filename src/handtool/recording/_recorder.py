@@ -16,6 +16,8 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
 
+import numpy as np
+
 from .. import __version__
 from ..devices import Device
 from ..exceptions import DeviceError, RecordingError
@@ -65,6 +67,24 @@ def session_metadata(
     if extra:
         out["handtool.user"] = {str(k): v for k, v in extra.items()}
     return out
+
+
+def _mounts_from(static_pose: Any, hand_model: HandModel | None) -> Any:
+    """Skeleton mounts that make the static pose a straight hand, or None.
+
+    With a segment = sensor * mount, ``mount = inv(static orientation)``
+    puts every segment at identity in the static pose.
+    """
+    q = getattr(static_pose, "quaternions", None)
+    if q is None and isinstance(static_pose, Mapping):
+        q = static_pose.get("quaternions")
+    if q is None:
+        return None
+    q = np.asarray(q, dtype=np.float64)
+    n = hand_model.n_sensors if hand_model is not None else 12
+    if q.shape != (n, 4):
+        return None
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
 @dataclass
@@ -164,7 +184,10 @@ class Recorder:
         (``/polaris/tf``).
     skeleton_rate : float, default=30.0
     segment_offsets_mm, mounts, glove_origin_mm, wrist_tool
-        Skeleton geometry, see :mod:`handtool.recording._foxglove`.
+        Skeleton geometry, see :mod:`handtool.recording._foxglove`. Without
+        ``mounts``, a ``"static_pose"`` calibration (a
+        :class:`~handtool.calibration.StaticPose`) sets them so that the
+        skeleton is a straight hand in the static pose.
     reconnect : bool, default=True
         When a device fails mid-session, log it and keep trying to
         reconnect (with back-off) until stopped.
@@ -217,6 +240,8 @@ class Recorder:
         self.calibrations = dict(calibrations or {})
         self.reconnect = reconnect
         self.max_backlog = int(max_backlog)
+        if mounts is None and "static_pose" in self.calibrations:
+            mounts = _mounts_from(self.calibrations["static_pose"], hand_model)
         self._writer = SessionWriter(
             self.path,
             overwrite=overwrite,
