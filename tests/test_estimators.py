@@ -129,6 +129,24 @@ def test_early_stopping_stops_and_restores_the_best(kind, data):
     )
 
 
+def test_dataframes_give_feature_names_not_forward_kwargs(data):
+    pd = pytest.importorskip("pandas")
+    X, y, groups = data
+    frame = pd.DataFrame(X, columns=["ff_j1", "ff_j2", "ff_j3", "wr_j1"])
+    for model in (DFNNRegressor(**FAST_DFNN), LSTMRegressor(**FAST_LSTM)):
+        _fit(model, frame, pd.DataFrame(y), groups)
+        assert list(model.feature_names_in_) == list(frame.columns)
+        np.testing.assert_allclose(
+            model.predict(frame), _fit(_new_like(model), X, y, groups).predict(X)
+        )
+        with pytest.raises(ValueError, match="feature names"):
+            model.predict(frame.rename(columns={"wr_j1": "wr_j2"}))
+
+
+def _new_like(model):
+    return type(model)(**model.get_params())
+
+
 # -- the LSTM: causality, sessions, routing ------------------------------------------
 
 
@@ -210,6 +228,12 @@ def test_study_pipeline_passes_groups_with_and_without_routing(data):
         np.testing.assert_allclose(
             routed.predict(X, groups=groups), expected, atol=1e-12
         )
+        # The selector asks for the session ids too (whole sessions held out).
+        selected = make_study_pipeline(
+            "dfnn", select=2, **{**FAST_DFNN, "max_epochs": 1}
+        )
+        selected.fit(X, y, groups=groups)
+        assert selected.regressor_.named_steps["select"].get_support().sum() == 2
 
 
 # -- bad input -------------------------------------------------------------------------

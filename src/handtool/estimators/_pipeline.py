@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from inspect import signature
 from numbers import Integral
 
 import sklearn
@@ -149,7 +150,10 @@ def make_study_pipeline(
     ``model.fit(X, y, groups=g)``, ``model.predict(X, groups=g)`` and
     ``GridSearchCV(model, ..., cv=GroupKFold()).fit(X, y, groups=g)`` pass
     them through. Without routing, use ``model.fit(X, y, model__groups=g)``
-    and ``model.predict(X, groups=g)``.
+    and ``model.predict(X, groups=g)``. The same holds for ``select``: with
+    routing on, the selector gets the session ids too (its permutation
+    importance then holds out whole sessions); without, pass
+    ``select__groups=g`` to ``fit``.
 
     Examples
     --------
@@ -206,6 +210,8 @@ def make_study_pipeline(
             raise TypeError(
                 f"select={select!r} must be a number of features or an sklearn selector."
             )
+        if _routing_enabled() and "groups" in signature(selector.fit).parameters:
+            selector.set_fit_request(groups=True)  # hold out whole sessions
         steps.append(("select", selector))
     if pca is not None:
         steps.append(("pca", PCA(n_components=pca, random_state=random_state)))

@@ -124,7 +124,16 @@ class BatchIterator:
 
 
 class _Net(NeuralNetRegressor):
-    """skorch's regressor, minus a per-batch ``module.train()`` walk when the mode is unchanged."""
+    """skorch's regressor with two per-batch costs taken out.
+
+    - ``module.train()`` walks every submodule on every batch; skip it when
+      the mode is already right.
+    - ``train_step`` wraps the step in an optimizer closure and notifies
+      ``on_grad_computed`` with a generator over the parameters; Adam needs
+      no closure and none of our callbacks listens to that event, so the
+      step is the plain ``zero_grad / forward / loss / backward / step``
+      (skorch's documented way to override it).
+    """
 
     def _set_training(self, training: bool = True) -> None:
         if (
@@ -133,6 +142,12 @@ class _Net(NeuralNetRegressor):
         ):
             return
         super()._set_training(training)
+
+    def train_step(self, batch, **fit_params):
+        self._zero_grad_optimizer()
+        step = self.train_step_single(batch, **fit_params)
+        self._step_optimizer(None)
+        return step
 
 
 class _StopOnNonFinite(Callback):
