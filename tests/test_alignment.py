@@ -161,7 +161,7 @@ def test_clock_errors_name_the_problem():
     )
     with pytest.raises(AlignmentError, match="legacy"):
         fit_clock(legacy, source="device_time_us")
-    assert fit_clock(legacy).source == "counter"
+    assert fit_clock(legacy).source == "host"  # legacy: no clock, host-side counter
     assert fit_clock(legacy, source="host").times(legacy)[0].tolist() == [0, 10]
 
 

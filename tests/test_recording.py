@@ -662,3 +662,40 @@ def test_static_pose_calibration_straightens_the_skeleton(tmp_path):
     tip = _compose(msgs[-1]["transforms"], "glove/ff_tip")
     np.testing.assert_allclose(tip, [0.425, 0.02, 0.0], atol=1e-6)  # a straight finger
     assert read_session(path).calibration("static_pose")["sensor_names"][1] == "hand"
+
+
+@given(
+    n=st.integers(1, 6),
+    width=st.integers(1, 3),
+    kind=st.sampled_from(["f8", "f4", "i8", "i4", "u1", "u4", "bool"]),
+    nan_at=st.lists(st.integers(0, 17), max_size=4),
+    seed=st.integers(0, 2**16),
+)
+def test_any_sample_round_trips_exactly(tmp_path_factory, n, width, kind, nan_at, seed):
+    rng = np.random.default_rng(seed)
+    if kind == "bool":
+        values = rng.random((n, width)) < 0.5
+    elif kind.startswith("f"):
+        values = (rng.normal(size=(n, width)) * 10.0 ** rng.integers(-8, 8)).astype(
+            kind
+        )
+        flat = values.reshape(-1)
+        for k in nan_at:
+            flat[k % flat.size] = np.nan
+    else:
+        info = np.iinfo(kind)
+        values = rng.integers(
+            info.min, info.max, size=(n, width), endpoint=True, dtype=kind
+        )
+    s = Stream(
+        name="custom",
+        host_ns=np.sort(rng.integers(0, 2**62, n)),
+        counter=rng.integers(-(2**40), 2**40, n),
+        fields={"v": values, "scalar": values[:, 0]},
+        units={"v": "widgets"},
+    )
+    path = tmp_path_factory.mktemp("rt") / "r.mcap"
+    write_session(path, {"dev": s}, foxglove=False, fsync=False)
+    back = read_session(path).streams["custom"]
+    _assert_same_stream(back, s)
+    assert back.units["v"] == "widgets" and back.meta["device"] == "dev"

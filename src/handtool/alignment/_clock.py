@@ -74,7 +74,9 @@ def device_time(
         clock). ``"counter"``: the counter times the nominal period.
         ``"host"``: no device clock, the receipt times themselves.
         ``"auto"`` takes the first that the stream has: a non-negative
-        ``device_time_us``, else the counter.
+        ``device_time_us``; the receipt times when the stream has a
+        ``device_time_us`` field that is negative (legacy board firmware: no
+        clock, and a host-side counter); else the counter.
     rate : float, optional
         Nominal counter rate in Hz; from :data:`DEFAULT_RATES`, the stream's
         ``meta["rate_hz"]``, or estimated from the data.
@@ -106,6 +108,10 @@ def device_time(
                 f"stream {stream.name!r} has no device clock (device_time_us < 0, "
                 "legacy firmware); use source='counter' or 'host'."
             )
+        # legacy board firmware: no clock, and its counter is the host's own
+        # count of decoded lines (a lost line does not advance it), so only
+        # the receipt times are left
+        source = "host"
     elif source == "device_time_us":
         raise AlignmentError(
             f"stream {stream.name!r} has no field 'device_time_us'; use "

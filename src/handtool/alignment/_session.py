@@ -111,11 +111,17 @@ def session_streams(session: Any) -> dict[str, Stream]:
             f"cannot find streams in a {type(session).__name__}; pass a Recording, "
             "a simulated session or a dict of handtool.timeseries.Stream."
         )
-    out = {}
+    out: dict[str, Stream] = {}
     for key, s in streams.items():
         if not isinstance(s, Stream):
             raise TypeError(f"streams[{key!r}] is a {type(s).__name__}, not a Stream.")
-        out[s.name if s.name in ("imu", "hx711", "polaris") else key] = s
+        name = s.name if s.name in ("imu", "hx711", "polaris") else key
+        if name in out:
+            raise AlignmentError(
+                f"the session has several {name!r} streams ({sorted(streams)!r}); pass "
+                "a dict with the one glove and the one tracker to align."
+            )
+        out[name] = s
     for need in ("imu", "polaris"):
         if need not in out:
             raise AlignmentError(
