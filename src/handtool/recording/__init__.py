@@ -29,9 +29,11 @@ with its bytes) and ``/<device>/log`` (errors, reconnections). Metadata:
 attachments ``hand_model.json`` and ``calibration/<name>.json``.
 """
 
+from ._convert import write_session
 from ._reader import Recording, RecoveryReport, read_session
-from ._recorder import Recorder, RecorderStatus, StreamStatus
-from ._writer import SessionWriter, write_session
+from ._recorder import Recorder
+from ._status import RecorderStatus, StreamStatus
+from ._writer import SessionWriter
 
 __all__ = [
     "Recorder",

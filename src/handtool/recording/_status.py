@@ -1,0 +1,111 @@
+"""What a recording says about itself: status lines and session metadata."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import platform
+import socket
+import sys
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from .. import __version__
+from ..hand import HandModel
+from ._schemas import FORMAT_VERSION
+
+__all__ = ["RecorderStatus", "StreamStatus", "session_metadata"]
+
+
+def session_metadata(
+    *,
+    notes: str = "",
+    hand_model: HandModel | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """The metadata records every session file starts with.
+
+    Examples
+    --------
+    >>> meta = session_metadata(notes="suturing, surgeon A")
+    >>> meta["handtool.session"]["notes"], meta["handtool.session"]["format_version"]
+    ('suturing, surgeon A', '1')
+    """
+    now = time.time_ns()
+    session: dict[str, Any] = {
+        "format_version": FORMAT_VERSION,
+        "handtool_version": __version__,
+        "started_wall_time": _dt.datetime.fromtimestamp(now / 1e9, _dt.UTC).isoformat(),
+        "started_unix_ns": str(now),
+        "started_monotonic_ns": str(time.monotonic_ns()),
+        "clock": "log_time and publish_time are host time.monotonic_ns() at receipt",
+        "hostname": socket.gethostname(),
+        "platform": platform.platform(),
+        "python": sys.version.split()[0],
+        "notes": notes,
+    }
+    out: dict[str, dict[str, Any]] = {"handtool.session": session}
+    if hand_model is not None:
+        out["handtool.hand_model"] = {
+            "name": hand_model.name,
+            "sensors": " ".join(hand_model.sensor_names),
+            "joints": " ".join(hand_model.joint_names),
+        }
+    if extra:
+        out["handtool.user"] = {str(k): v for k, v in extra.items()}
+    return out
+
+
+@dataclass
+class StreamStatus:
+    """Samples recorded so far on one stream and their recent rate."""
+
+    count: int = 0
+    rate_hz: float = 0.0
+
+
+@dataclass
+class RecorderStatus:
+    """A snapshot of a recording, for a live status line.
+
+    ``str(status)`` is the one-line form the CLI prints.
+    """
+
+    elapsed_s: float = 0.0
+    running: bool = False
+    streams: dict[str, StreamStatus] = field(default_factory=dict)
+    devices: dict[str, dict[str, int]] = field(default_factory=dict)
+    backlog: int = 0
+    dropped: int = 0
+    messages: int = 0
+    bytes_written: int = 0
+    error: str | None = None
+
+    @property
+    def device_dropped(self) -> int:
+        """Frames the devices know they lost (counter gaps), all devices."""
+        return sum(d.get("dropped", 0) for d in self.devices.values())
+
+    @property
+    def corrupt(self) -> int:
+        """Rejected pieces of input, all devices."""
+        return sum(d.get("corrupt", 0) for d in self.devices.values())
+
+    def __str__(self) -> str:
+        h, rem = divmod(int(self.elapsed_s), 3600)
+        m, s = divmod(rem, 60)
+        parts = [("REC" if self.running else "STOPPED") + f" {h:02d}:{m:02d}:{s:02d}"]
+        for name, st in self.streams.items():
+            parts.append(f"{name} {st.count:,} @{st.rate_hz:.1f} Hz")
+        reconnects = sum(d.get("reconnects", 0) for d in self.devices.values())
+        parts.append(
+            f"drops {self.device_dropped + self.dropped:,}  corrupt {self.corrupt:,}"
+            + (f"  reconnects {reconnects}" if reconnects else "")
+        )
+        parts.append(f"{self.bytes_written / 1e6:.1f} MB")
+        if self.backlog > 1000:
+            parts.append(f"backlog {self.backlog:,}")
+        if self.error:
+            parts.append(f"ERROR {self.error}")
+        return " | ".join(parts)
