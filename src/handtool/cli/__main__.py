@@ -1,5 +1,6 @@
 """``python -m handtool.cli``: the same as the ``handtool`` command."""
 
-from . import main
+if __name__ == "__main__":
+    from . import main
 
-raise SystemExit(main())
+    raise SystemExit(main())
