@@ -5,9 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -75,14 +73,6 @@ def progress(
         disable=disable,
         **kwargs,
     )
-
-
-@contextmanager
-def timed(label: str) -> Iterator[None]:
-    """Print ``label ... done in N s`` around a block."""
-    start = time.perf_counter()
-    yield
-    status(f"{label}: done in {time.perf_counter() - start:.1f} s")
 
 
 # ---------------------------------------------------------------- files

@@ -306,6 +306,11 @@ def run(args: argparse.Namespace) -> int:
     if tty:
         print(file=sys.stderr)
     status(f"stopped: {stats.status_line()}; flags {stats.flags or 'none'}")
+    refused = getattr(sink, "refused", 0)
+    if refused:
+        status(
+            f"{refused} datagrams were refused: nothing listened on {args.host}:{args.port}"
+        )
     if args.log:
         status(f"session log: {Path(args.log)}")
     return 0
