@@ -57,7 +57,8 @@ def drain(board, sink, limit=5000):
 
 @pytest.fixture(scope="module")
 def streams():
-    imu, hx = demo_streams(400, rate_hz=1000.0, hx711_rate_hz=800.0, seed=3)
+    # 2 s at 1000 Hz: long enough that a late client still reads 150 frames.
+    imu, hx = demo_streams(2000, rate_hz=1000.0, hx711_rate_hz=800.0, seed=3)
     valid = imu["valid"].copy()
     valid[50:60, 4] = False  # sensor 4 drops out for a while
     return imu.with_fields({"valid": valid}), hx
@@ -150,8 +151,9 @@ def test_emulator_frames_match_the_streams(streams, transport, dialect):
     with emu.serve(transport), IMUBoard(emu.server.device_url("imu-board")) as board:
         frames = read_n(board, 150)
         info = board.info()
+        stats = board.stats.as_dict()  # before close() reports the line it cuts
     assert len(frames) == 150
-    assert board.stats.corrupt == 0 and board.stats.dropped == 0
+    assert stats["corrupt"] == 0 and stats["dropped"] == 0
     q = np.stack([f.quaternions for f in frames])
     valid = np.stack([f.valid for f in frames])
     if dialect == "v1":
@@ -164,9 +166,12 @@ def test_emulator_frames_match_the_streams(streams, transport, dialect):
         tol = 2e-4  # Q14
     else:
         # Legacy frames carry no sequence: align on the first frame's values.
-        ref = imu["quaternion"][:, 0]
-        first = q[0, 0]
-        j0 = int(np.argmin(np.abs(np.abs(ref @ first) - 1)))
+        # Legacy frames carry no sequence: find the first frame in the stream
+        # by all 12 sensors at once (one sensor's motion repeats itself).
+        match = np.nansum(
+            np.abs(np.einsum("jsc,sc->js", imu["quaternion"], q[0])), axis=1
+        )
+        j0 = int(np.argmax(match))
         j = j0 + np.arange(len(frames))
         assert info.firmware.startswith("legacy firmware")
         tol = 3e-4  # 1e-4 scale
@@ -200,7 +205,10 @@ def test_emulator_faults_are_counted_never_hidden(streams):
     emu.set_missing([2])
     with emu.serve_pyserial(), IMUBoard(emu.server.device_url("imu-board")) as board:
         frames = read_n(board, 400)
-    assert len(frames) == 400
+        assert len(frames) == 400
+        emu.disconnect(hold=True)  # stop the stream, then take every frame parsed
+        with pytest.raises(DeviceError):
+            drain(board, frames)
     counters = np.array([f.counter for f in frames])
     assert np.all(np.diff(counters) >= 1)
     # Every frame the emulator sent is either delivered or counted as dropped.
@@ -278,7 +286,8 @@ def test_emulator_plays_a_simulated_session(dialect):
     emu = BoardEmulator(imu=imu, hx711=hx, dialect=dialect, rate_hz=2000.0, loop=False)
     with emu.serve_pyserial(), IMUBoard(emu.server.device_url("imu-board")) as board:
         frames = read_n(board, 300)
-    assert len(frames) == 300 and board.stats.corrupt == 0
+        corrupt = board.stats.corrupt  # before close() reports the line it cuts
+    assert len(frames) == 300 and corrupt == 0
     valid = np.stack([f.valid for f in frames])
     q = np.stack([f.quaternions for f in frames])
     if dialect == "v1":
