@@ -67,8 +67,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "-o",
         "--output",
-        default="demo",
-        help="folder for the recordings, models and report (default demo/)",
+        default="out/demo",
+        help="folder for the recordings, models and report (default out/demo/)",
     )
     p.add_argument(
         "--quick",

@@ -39,7 +39,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="a data set file (.npz from 'handtool align'); default: the simulator",
     )
     p.add_argument(
-        "-o", "--output", default="report", help="output folder (default report/)"
+        "-o",
+        "--output",
+        default="out/report",
+        help="output folder (default out/report/)",
     )
     p.add_argument(
         "--quick",
