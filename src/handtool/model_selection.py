@@ -199,6 +199,14 @@ class StepTimeScorer:
         Rows timed.
     warmup : int, default=20
         Rows stepped before timing.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sklearn.linear_model import Ridge
+    >>> X, y = np.random.default_rng(0).normal(size=(100, 3)), np.zeros(100)
+    >>> bool(StepTimeScorer(n_steps=50)(Ridge().fit(X, y), X) < 0)
+    True
     """
 
     def __init__(self, n_steps=200, warmup=20):
@@ -281,6 +289,21 @@ def search_table(search) -> dict[str, np.ndarray]:
     -------
     table : dict of str to ndarray
         One entry per candidate in each column.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sklearn.linear_model import Ridge
+    >>> from sklearn.model_selection import GridSearchCV
+    >>> from sklearn.pipeline import make_pipeline
+    >>> X = np.random.default_rng(0).normal(size=(60, 3)); y = X @ [1.0, 2.0, 0.0]
+    >>> search = GridSearchCV(
+    ...     make_pipeline(Ridge()), {"ridge__alpha": [0.1, 10.0]}, cv=3,
+    ...     scoring={"rmse": "neg_root_mean_squared_error"}, refit="rmse",
+    ... ).fit(X, y)
+    >>> table = search_table(search)
+    >>> table["alpha"].tolist(), bool(table["rmse"][0] < table["rmse"][1])
+    ([0.1, 10.0], True)
     """
     results = search.cv_results_
     table: dict[str, np.ndarray] = {}

@@ -116,6 +116,19 @@ def load_weights(path: str | os.PathLike, *, device: str = "cpu"):
     -------
     estimator : DFNNRegressor or LSTMRegressor
         Fitted, predicting exactly as the saved one did.
+
+    Examples
+    --------
+    >>> import numpy as np, tempfile, os
+    >>> from handtool.estimators import LSTMRegressor, load_weights, save_weights
+    >>> X = np.random.default_rng(0).normal(size=(40, 2)); y = X[:, 0]
+    >>> model = LSTMRegressor(n_units=4, sequence_length=10, burn_in=2,
+    ...                       max_epochs=1, random_state=0).fit(X, y)
+    >>> path = os.path.join(tempfile.mkdtemp(), "lstm.pt")
+    >>> save_weights(model, path)
+    >>> loaded = load_weights(path, device="cpu")
+    >>> loaded.n_units, bool(np.array_equal(loaded.predict(X), model.predict(X)))
+    (4, True)
     """
     blob = torch.load(path, map_location="cpu", weights_only=True)
     if not isinstance(blob, dict) or blob.get("format") != _FORMAT:
@@ -175,6 +188,19 @@ def export_onnx(estimator, path: str | os.PathLike, *, check: bool = True) -> st
     Returns
     -------
     path : str
+
+    Examples
+    --------
+    >>> import numpy as np, tempfile, os
+    >>> import onnxruntime
+    >>> from handtool.estimators import DFNNRegressor, export_onnx
+    >>> X = np.random.default_rng(0).normal(size=(50, 3)); y = X.sum(axis=1)
+    >>> model = DFNNRegressor(max_epochs=1, random_state=0).fit(X, y)
+    >>> path = export_onnx(model, os.path.join(tempfile.mkdtemp(), "dfnn.onnx"))
+    >>> session = onnxruntime.InferenceSession(path, providers=["CPUExecutionProvider"])
+    >>> (out,) = session.run(None, {"X": X[:2].astype(np.float32)})
+    >>> bool(np.allclose(out.ravel(), model.predict(X[:2]), atol=1e-4))
+    True
     """
     _check_torch_estimator(estimator, "export_onnx")
     try:

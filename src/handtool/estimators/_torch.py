@@ -36,7 +36,13 @@ from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval
 from skorch import NeuralNetRegressor
-from skorch.callbacks import Callback, EarlyStopping
+from skorch.callbacks import (
+    Callback,
+    EarlyStopping,
+    EpochTimer,
+    PassthroughScoring,
+    PrintLog,
+)
 from skorch.dataset import Dataset
 from skorch.helper import predefined_split
 
@@ -124,10 +130,12 @@ class BatchIterator:
 
 
 class _Net(NeuralNetRegressor):
-    """skorch's regressor with two per-batch costs taken out.
+    """skorch's regressor with three per-batch costs taken out.
 
     - ``module.train()`` walks every submodule on every batch; skip it when
       the mode is already right.
+    - skorch's default callbacks (epoch timer, print log) run on every batch
+      even when nothing is printed; keep the ones that are read.
     - ``train_step`` wraps the step in an optimizer closure and notifies
       ``on_grad_computed`` with a generator over the parameters; Adam needs
       no closure and none of our callbacks listens to that event, so the
@@ -142,6 +150,22 @@ class _Net(NeuralNetRegressor):
         ):
             return
         super()._set_training(training)
+
+    def get_default_callbacks(self):
+        # Only what is read: the losses, and the epoch table when verbose.
+        # Every callback is called three times per batch.
+        callbacks = [
+            ("train_loss", PassthroughScoring(name="train_loss", on_train=True))
+        ]
+        if self.train_split is not None:
+            callbacks.append(("valid_loss", PassthroughScoring(name="valid_loss")))
+        if self.verbose:
+            callbacks = [
+                ("epoch_timer", EpochTimer()),
+                *callbacks,
+                ("print_log", PrintLog()),
+            ]
+        return callbacks
 
     def train_step(self, batch, **fit_params):
         self._zero_grad_optimizer()

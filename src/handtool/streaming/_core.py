@@ -138,6 +138,21 @@ class Stepper:
     stages : list of tuple
         ``(name, estimator, kind, stepper)`` per stage; kind is ``"own"``
         (the estimator's ``_make_stepper``), ``"built-in"`` or ``"fallback"``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sklearn.decomposition import PCA
+    >>> from sklearn.pipeline import make_pipeline
+    >>> from sklearn.svm import SVR
+    >>> from handtool.streaming import make_stepper
+    >>> rng = np.random.default_rng(0)
+    >>> X, y = rng.normal(size=(60, 4)), rng.normal(size=60)
+    >>> stepper = make_stepper(make_pipeline(PCA(2), SVR()).fit(X, y))
+    >>> stepper.slow_stages
+    ['svr']
+    >>> stepper.run(X[:3]).shape
+    (3, 1)
     """
 
     def __init__(self, stages, *, n_features_in, check_input=True):
@@ -171,12 +186,13 @@ class Stepper:
 
         Parameters
         ----------
-        row : ndarray of shape (n_features_in_,)
-            One sample, float64 (other dtypes are converted).
+        row : ndarray of shape (n_features,)
+            One sample of ``n_features_in_`` values, float64 (other dtypes are
+            converted).
 
         Returns
         -------
-        y : ndarray of shape (n_outputs_,)
+        y : ndarray of shape (n_outputs,)
             An internal buffer, overwritten by the next call: copy it to keep it.
         """
         if self._check:
@@ -209,7 +225,7 @@ class Stepper:
 
         Parameters
         ----------
-        X : array-like of shape (n_samples, n_features_in_)
+        X : array-like of shape (n_samples, n_features)
         groups : array-like of shape (n_samples,), default=None
             Session ids; ``None`` is one session.
 
