@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import signal
 
 _CHUNK = 1 << 16
 
@@ -110,6 +109,8 @@ def lowpass_noise(
     cutoff_hz : float or array of shape (channels,)
         -3 dB frequency per channel (each channel may differ).
     """
+    from scipy import signal  # half a second to import: only when simulating
+
     cut = np.broadcast_to(np.asarray(cutoff_hz, dtype=np.float64), (channels,))
     out = np.empty((n, channels))
     # Channels with the same cutoff share one filter call.
