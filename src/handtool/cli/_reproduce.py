@@ -28,9 +28,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "predicted against measured over a held-out stretch; and the study's "
             "random 80/20 split against session-held-out scores. On the simulator by "
             "default (six 56 s sessions, about 10,000 rows, as in the study), or on a "
-            "data set file. The full run trains about 50 networks and takes some 10 "
-            "to 20 minutes on a two-core laptop (less with --n-jobs -1 or a dask "
-            "cluster); --quick takes well under a minute."
+            "data set file. The full run trains about 50 networks, most of them in "
+            "the 4 x 4 sweep, and takes 5 to 10 minutes on a two-core laptop (less "
+            "with --n-jobs -1 or a dask cluster); --quick takes well under a minute."
         ),
         example=EXAMPLE,
     )
