@@ -166,7 +166,7 @@ class EmulatorServer:
         :meth:`reconnect`. A pty is closed and replaced by a new one (a new
         path, or the same ``link``).
         """
-        with self._wlock:
+        with self.emulator.lock, self._wlock:  # lock order: emulator, then writes
             self._held = hold
             self._heap.clear()
             self._drop_client()
@@ -174,7 +174,7 @@ class EmulatorServer:
 
     def reconnect(self) -> None:
         """End a held disconnect: clients may connect again."""
-        with self._wlock:
+        with self.emulator.lock, self._wlock:
             self._held = False
             self._replug()
         self._wake()
@@ -232,6 +232,9 @@ class EmulatorServer:
 
     # ----------------------------------------------------------- loop
     def _set_clients(self, n: int) -> None:
+        # Runs the connect hooks, which take the emulator's lock: a caller that
+        # holds _wlock must have taken the emulator's lock first (the order the
+        # emulator's own sends use), or the two threads deadlock.
         before, self._clients = self._clients, n
         emu = self.emulator
         if before == 0 and n > 0:
@@ -442,7 +445,7 @@ class PtyServer(EmulatorServer):
             self.emulator._call(self.emulator.on_settings, now, before)
 
     def _count_opens(self, delta: int) -> None:
-        with self._wlock:
+        with self.emulator.lock, self._wlock:
             self._opens = max(0, self._opens + delta)
             if self._opens == 0 and self._clients:
                 # The last client closed: the OS would drop what it did not
@@ -533,7 +536,7 @@ class TcpServer(EmulatorServer):
                 else:
                     conn.setblocking(False)
                     conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                    with self._wlock:
+                    with self.emulator.lock, self._wlock:
                         self.client = conn
                         self._set_clients(1)
         client = self.client
@@ -552,5 +555,5 @@ class TcpServer(EmulatorServer):
             if data:
                 self._deliver(data)
             else:
-                with self._wlock:
+                with self.emulator.lock, self._wlock:
                     self._drop_client()

@@ -76,7 +76,7 @@ class PyserialServer(EmulatorServer):
 
     # called by the handler in handtool.devices._pyserial
     def attach(self, port: Any) -> None:
-        with self._wlock:
+        with self.emulator.lock, self._wlock:  # lock order: emulator, then writes
             if self._stop.is_set() or self._held:
                 raise serial.SerialException(
                     f"emulator 'handtool://{self.name}' is unplugged; call reconnect() on it."
@@ -89,7 +89,7 @@ class PyserialServer(EmulatorServer):
             self._set_clients(1)
 
     def detach(self, port: Any) -> None:
-        with self._wlock:
+        with self.emulator.lock, self._wlock:
             if self.port is port:
                 self.port = None
                 self._set_clients(0)
