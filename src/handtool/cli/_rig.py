@@ -71,11 +71,11 @@ def synthetic_tools() -> dict[str, bytes]:
 class EmulatedRig:
     """A simulated session played by the board and Polaris emulators.
 
-    :meth:`open` serves the Polaris emulator and opens the real
-    :class:`~handtool.devices.polaris.Polaris` driver on it (its playback
-    starts at TSTART), then serves the board emulator and opens the real
-    :class:`~handtool.devices.imu_board.IMUBoard` (its playback starts when
-    served), so both streams start together, as a real session would.
+    :meth:`open` serves both emulators, opens the real
+    :class:`~handtool.devices.polaris.Polaris` driver (the tracker's
+    playback starts at its TSTART), restarts the board emulator's playback
+    at once and opens the real :class:`~handtool.devices.imu_board.IMUBoard`,
+    so both streams start together, as in a real session.
 
     Parameters
     ----------
@@ -114,6 +114,12 @@ class EmulatedRig:
         from ..devices.polaris import Polaris, PolarisEmulator
 
         try:
+            streams = self.session.streams
+            emu_b = BoardEmulator(
+                imu=streams["imu"], hx711=streams.get("hx711"), loop=self.loop
+            )
+            board_server = _serve(emu_b, self.transport)
+            self._stack.enter_context(board_server)
             if self.tracker:
                 emu = PolarisEmulator.from_session(self.session, loop=self.loop)
                 server = _serve(emu, self.transport)
@@ -124,14 +130,9 @@ class EmulatedRig:
                     init_delay=0.0,
                 )
                 self._stack.callback(self.polaris.close)
-                self.polaris.open()
-            streams = self.session.streams
-            emu_b = BoardEmulator(
-                imu=streams["imu"], hx711=streams.get("hx711"), loop=self.loop
-            )
-            server = _serve(emu_b, self.transport)
-            self._stack.enter_context(server)
-            self.board = IMUBoard(server.device_url("imu-board"))
+                self.polaris.open()  # the tracker's playback starts at TSTART
+                emu_b.restart()  # and the board's now, from the session's start
+            self.board = IMUBoard(board_server.device_url("imu-board"))
             self._stack.callback(self.board.close)
             self.board.open()
         except BaseException:
