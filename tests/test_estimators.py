@@ -8,6 +8,8 @@ import joblib
 import numpy as np
 import pytest
 import torch
+from hypothesis import given
+from hypothesis import strategies as st
 from sklearn.exceptions import NotFittedError
 from sklearn.utils.validation import check_is_fitted
 
@@ -17,6 +19,7 @@ from handtool.estimators import (
     make_baseline,
     make_study_pipeline,
 )
+from handtool.estimators._sequences import session_indices, training_windows
 
 torch.set_num_threads(1)
 
@@ -234,6 +237,49 @@ def test_study_pipeline_passes_groups_with_and_without_routing(data):
         )
         selected.fit(X, y, groups=groups)
         assert selected.regressor_.named_steps["select"].get_support().sum() == 2
+
+
+@given(
+    lengths=st.lists(st.integers(5, 60), min_size=1, max_size=4),
+    length=st.integers(1, 5),
+    burn_in=st.integers(0, 4),
+    interleave=st.booleans(),
+)
+def test_training_windows_score_every_row_once(lengths, length, burn_in, interleave):
+    burn_in = min(burn_in, length - 1)
+    groups = np.repeat(np.arange(len(lengths)), lengths)
+    if interleave:  # session ids need not be contiguous, only time-ordered
+        groups = groups[np.argsort(np.arange(len(groups)) % 3, kind="stable")]
+    n = len(groups)
+    sessions = session_indices(groups, n, owner="test")
+    assert sorted(np.concatenate(sessions).tolist()) == list(range(n))
+    for rows in sessions:
+        assert np.all(np.diff(rows) > 0) and len(set(groups[rows])) == 1
+    X = np.arange(n, dtype=float)[:, None]
+    Xw, yw = training_windows(X, X.copy(), sessions, length, burn_in)
+    assert Xw.shape == (len(Xw), length, 1)
+    scored = yw[~np.isnan(yw)]
+    assert sorted(scored.tolist()) == list(range(n))  # every row once, no other
+    for window in Xw[:, :, 0].astype(int):
+        assert len(set(groups[window])) == 1  # never across a session boundary
+        assert np.all(np.diff(window) > 0)  # in time order
+
+
+def test_lstm_pipeline_with_encoded_targets_steps_like_predict(data):
+    from handtool.streaming import make_stepper
+
+    X, y, groups = data
+    y = np.c_[y[:, :2] * 30, 170 * np.tanh(y[:, 2])]
+    model = make_study_pipeline("lstm", encode_angles=[2], **FAST_LSTM)
+    model.fit(X, y, model__groups=groups)
+    stepper = make_stepper(model)
+    assert stepper.slow_stages == []
+    np.testing.assert_allclose(
+        stepper.run(X, groups=groups),
+        model.predict(X, groups=groups),
+        rtol=1e-5,
+        atol=1e-5,
+    )
 
 
 # -- bad input -------------------------------------------------------------------------

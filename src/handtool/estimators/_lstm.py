@@ -208,7 +208,7 @@ class LSTMRegressor(TorchRegressorBase):
         )
         device = self._torch_device()
         seed = self._seed()
-        train, valid = self._split(len(Xw), seed)
+        train, valid = self._split(len(Xw), seed, unit="windows")
         if valid is None:
             fit_data, valid_data = (Xw, yw), None
         else:

@@ -274,7 +274,9 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
             torch.manual_seed(seed)
             yield
 
-    def _split(self, n: int, seed: int) -> tuple[np.ndarray, np.ndarray | None]:
+    def _split(
+        self, n: int, seed: int, unit: str = "rows"
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """Shuffled train / validation indices (``validation`` of them held out)."""
         order = np.random.RandomState(seed).permutation(n)
         if self.validation is None:
@@ -282,7 +284,7 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
         n_valid = round(self.validation * n)
         if n_valid < 1 or n_valid >= n:
             raise ValueError(
-                f"validation={self.validation!r} of {n} training samples leaves "
+                f"validation={self.validation!r} of {n} training {unit} leaves "
                 f"{n_valid} for validation and {n - n_valid} for training; each "
                 "needs at least one. Use more data or validation=None."
             )
