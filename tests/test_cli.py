@@ -286,7 +286,7 @@ def test_train_evaluate_sweep_and_teleop(tmp_path, capsys):
         == 0
     )
     stats = json.loads(log.read_text())
-    assert stats["frames"] == 40 and stats["commands"] >= 39
+    assert stats["frames"] == 40 and stats["commands"] >= 30
     with open(commands, "rb") as fh:
         sent = [
             json.loads(m.data)

@@ -289,6 +289,10 @@ def run(args: argparse.Namespace) -> int:
         status(
             f"teleoperating: {meta.get('estimator', 'model')} -> {where}; Ctrl-C stops"
         )
+        while (
+            board.read_nowait() is not None
+        ):  # start from fresh frames, not stale ones
+            pass
         try:
             stats = op.run(
                 duration_s=args.duration,
