@@ -20,10 +20,9 @@ from ..rotations import check_quaternions
 from ._base import StepperTransformerMixin
 from ._kernels import (
     PRODUCT_TENSOR,
-    euler_from_matrices,
+    euler_plan,
     is_tait_bryan,
     quaternion_multiply,
-    rotation_matrices,
 )
 from ._validation import check_quaternion_blocks
 
@@ -225,42 +224,61 @@ class _JointAnglesStepper:
         self.n_in = 4 * model.n_sensors
         self.n_out = model.n_joints
         self._model = model
-        # The calibration is a fixed product on one side: a constant 4x4 matrix per sensor.
+        # The calibration is a fixed product on one side: a constant 4x4 matrix
+        # per sensor. Quaternion products are bilinear and rotation-matrix entries
+        # quadratic, so the whole step is a few small matrix products; nothing is
+        # normalised except the one entry arcsin needs (atan2 ignores scale).
         corr = fitted.corrections_
         if fitted.offset == "mounting":  # q * c
             self._corr = np.einsum("kij,nj->nik", PRODUCT_TENSOR, corr)
         else:  # c * q
             self._corr = np.einsum("nk,kij->nij", corr, PRODUCT_TENSOR)
-        # conj(p) * c as a bilinear form in (p, c)
-        self._rel = PRODUCT_TENSOR * np.array([1.0, -1.0, -1.0, -1.0])[:, None, None]
+        # conj(p) * c == ((p @ rel).reshape(4, 4)) @ c
+        conj = PRODUCT_TENSOR * np.array([1.0, -1.0, -1.0, -1.0])[:, None, None]
+        self._conj_product = conj.reshape(4, 16)
         self._out = np.empty(model.n_joints)
         self._groups = []
         for seq, parents, children, cols in model._edge_groups:
+            if not is_tait_bryan(seq):
+                self._groups = None
+                break
+            m, columns = euler_plan(seq)
             src, dst = [], []
             for e, edge_cols in enumerate(cols):
                 for k, col in enumerate(edge_cols):
                     if col >= 0:
-                        src.append(3 * e + k)
+                        src.append(3 * e + columns[k])
                         dst.append(col)
-            self._groups.append((seq, parents, children, np.array(src), np.array(dst)))
-        self._fast = all(is_tait_bryan(g[0]) for g in self._groups)
+            buf = np.empty((len(parents), 3))
+            self._groups.append(
+                (parents, children, m, buf, np.array(src), np.array(dst))
+            )
 
     def reset(self) -> None:
         """Stateless; nothing to reset."""
 
     def step(self, row: np.ndarray) -> np.ndarray:
-        q = row.reshape(-1, 4)
-        q = np.einsum(
-            "kij,kj->ki", self._corr, q / np.sqrt(np.einsum("ki,ki->k", q, q))[:, None]
-        )
-        if not self._fast:
+        q = (self._corr @ row.reshape(-1, 4, 1))[:, :, 0]
+        if self._groups is None:
+            q = q / np.sqrt(np.einsum("ki,ki->k", q, q))[:, None]
             self._out[:] = self._model.joint_angles(q[None])[0]
             return self._out
-        for seq, parents, children, src, dst in self._groups:
-            rel = np.einsum("nk,kij,nj->ni", q[parents], self._rel, q[children])
-            angles = euler_from_matrices(rotation_matrices(rel), seq)
-            self._out[dst] = angles.ravel()[src]
+        for parents, children, m, buf, src, dst in self._groups:
+            n = len(parents)
+            rel = (
+                (q[parents] @ self._conj_product).reshape(n, 4, 4)
+                @ q[children, :, None]
+            )[:, :, 0]
+            e = ((rel @ m).reshape(n, 5, 4) * rel[:, None, :]).sum(-1)
+            np.arctan2(e[:, :2], e[:, 2:4], out=buf[:, :2])
+            middle = e[:, 4] / (rel * rel).sum(-1)
+            np.arcsin(np.minimum(np.maximum(middle, -1.0), 1.0), out=buf[:, 2])
+            self._out[dst] = buf.ravel()[src]
+        self._out *= _DEGREES
         return self._out
+
+
+_DEGREES = 180.0 / np.pi
 
 
 JointAngles.stepper_class = _JointAnglesStepper

@@ -18,6 +18,7 @@ __all__ = [
     "PRODUCT_TENSOR",
     "euler_from_matrices",
     "euler_indices",
+    "euler_plan",
     "is_tait_bryan",
     "quaternion_multiply",
     "rotation_matrices",
@@ -119,6 +120,24 @@ def euler_from_matrices(
         [last, middle, first] if intrinsic else [first, middle, last], axis=-1
     )
     return np.degrees(angles) if degrees else angles
+
+
+def euler_plan(seq: str) -> tuple[NDArray, NDArray]:
+    """Constants to read Tait-Bryan angles straight from quaternions with two products.
+
+    Returns ``(m, columns)``: for quaternions ``q`` (n, 4), not necessarily
+    unit, ``e = ((q @ m).reshape(n, 5, 4) * q[:, None, :]).sum(-1)`` holds
+    the quadratic forms ``[num_first, num_last, den_first, den_last, mid]``
+    (parity folded in); then ``atan2(e[:, :2], e[:, 2:4])`` are the outer
+    angles and ``asin(e[:, 4] / |q|^2)`` the middle one. ``columns[k]`` is
+    where Euler component ``k`` sits in ``[outer0, outer1, middle]``.
+    """
+    flat, parity, intrinsic = euler_indices(seq)
+    order = flat[[0, 3, 1, 4, 2]]  # num_first, num_last, den_first, den_last, ki
+    sign = np.array([parity, parity, 1.0, 1.0, -parity])
+    m = sign[:, None, None] * _MATRIX_TENSOR.reshape(9, 4, 4)[order]
+    columns = np.array([1, 2, 0]) if intrinsic else np.array([0, 2, 1])
+    return m.transpose(1, 0, 2).reshape(4, 20), columns
 
 
 def euler_from_quaternions(q: NDArray, seq: str, *, degrees: bool = True) -> NDArray:
