@@ -19,7 +19,6 @@ from ..hand import HandModel, default_hand_model
 from ..rotations import check_quaternions
 from ._base import StepperTransformerMixin
 from ._kernels import (
-    PRODUCT_TENSOR,
     euler_plan,
     is_tait_bryan,
     quaternion_multiply,
@@ -224,24 +223,37 @@ class _JointAnglesStepper:
         self.n_in = 4 * model.n_sensors
         self.n_out = model.n_joints
         self._model = model
-        # The calibration is a fixed product on one side: a constant 4x4 matrix
-        # per sensor. Quaternion products are bilinear and rotation-matrix entries
-        # quadratic, so the whole step is a few small matrix products; nothing is
-        # normalised except the one entry arcsin needs (atan2 ignores scale).
-        corr = fitted.corrections_
-        if fitted.offset == "mounting":  # q * c
-            self._corr = np.einsum("kij,nj->nik", PRODUCT_TENSOR, corr)
-        else:  # c * q
-            self._corr = np.einsum("nk,kij->nij", corr, PRODUCT_TENSOR)
-        # conj(p) * c == ((p @ rel).reshape(4, 4)) @ c
-        conj = PRODUCT_TENSOR * np.array([1.0, -1.0, -1.0, -1.0])[:, None, None]
-        self._conj_product = conj.reshape(4, 16)
+        # A joint's rotation conj(q_p c_p) * (q_c c_c) (or with the calibration on
+        # the left) is bilinear in the two raw sensor quaternions, and rotation-
+        # matrix entries are quadratic: the step is a few small matrix products
+        # against constants, and only the entry arcsin needs is normalised
+        # (atan2 ignores scale).
         self._out = np.empty(model.n_joints)
         self._groups = []
+        mounting = fitted.offset == "mounting"
+        corr = fitted.corrections_
+        eye = np.eye(4)
         for seq, parents, children, cols in model._edge_groups:
             if not is_tait_bryan(seq):
                 self._groups = None
                 break
+            bilinear = np.empty(
+                (len(parents), 4, 4, 4)
+            )  # [edge, k (parent), i (out), j (child)]
+            for e, (p, c) in enumerate(zip(parents, children, strict=True)):
+                for k in range(4):
+                    for j in range(4):
+                        if mounting:
+                            qp, qc = (
+                                quaternion_multiply(eye[k], corr[p]),
+                                quaternion_multiply(eye[j], corr[c]),
+                            )
+                        else:
+                            qp, qc = (
+                                quaternion_multiply(corr[p], eye[k]),
+                                quaternion_multiply(corr[c], eye[j]),
+                            )
+                        bilinear[e, k, :, j] = quaternion_multiply(qp * _CONJ, qc)
             m, columns = euler_plan(seq)
             src, dst = [], []
             for e, edge_cols in enumerate(cols):
@@ -251,33 +263,49 @@ class _JointAnglesStepper:
                         dst.append(col)
             buf = np.empty((len(parents), 3))
             self._groups.append(
-                (parents, children, m, buf, np.array(src), np.array(dst))
+                (
+                    parents,
+                    children,
+                    bilinear.reshape(len(parents), 4, 16),
+                    m,
+                    buf,
+                    np.array(src),
+                    np.array(dst),
+                )
             )
+        self._corrections = corr
+        self._mounting = mounting
 
     def reset(self) -> None:
         """Stateless; nothing to reset."""
 
     def step(self, row: np.ndarray) -> np.ndarray:
-        q = (self._corr @ row.reshape(-1, 4, 1))[:, :, 0]
+        q = row.reshape(-1, 4)
         if self._groups is None:
             q = q / np.sqrt(np.einsum("ki,ki->k", q, q))[:, None]
+            c = self._corrections
+            q = (
+                quaternion_multiply(q, c)
+                if self._mounting
+                else quaternion_multiply(c, q)
+            )
             self._out[:] = self._model.joint_angles(q[None])[0]
             return self._out
-        for parents, children, m, buf, src, dst in self._groups:
+        for parents, children, bilinear, m, buf, src, dst in self._groups:
             n = len(parents)
             rel = (
-                (q[parents] @ self._conj_product).reshape(n, 4, 4)
-                @ q[children, :, None]
+                (q[parents, None, :] @ bilinear).reshape(n, 4, 4) @ q[children, :, None]
             )[:, :, 0]
             e = ((rel @ m).reshape(n, 5, 4) * rel[:, None, :]).sum(-1)
             np.arctan2(e[:, :2], e[:, 2:4], out=buf[:, :2])
-            middle = e[:, 4] / (rel * rel).sum(-1)
+            middle = e[:, 4] / np.einsum("ki,ki->k", rel, rel)
             np.arcsin(np.minimum(np.maximum(middle, -1.0), 1.0), out=buf[:, 2])
             self._out[dst] = buf.ravel()[src]
         self._out *= _DEGREES
         return self._out
 
 
+_CONJ = np.array([1.0, -1.0, -1.0, -1.0])
 _DEGREES = 180.0 / np.pi
 
 
