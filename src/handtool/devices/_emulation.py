@@ -408,6 +408,8 @@ def emulator_class(plugin: str) -> type[Emulator]:
     --------
     >>> emulator_class("polaris").__name__
     'PolarisEmulator'
+    >>> emulator_class("imu-board").__name__
+    'BoardEmulator'
     """
     import importlib
 

@@ -93,6 +93,7 @@ class IMUBoard(Device):
     """
 
     plugin: ClassVar[str] = "imu-board"
+    emulator: ClassVar[str] = "handtool.devices.imu_board:BoardEmulator"
 
     def __init__(self, url: str | DeviceURL, **options: Any) -> None:
         super().__init__(url, **options)
