@@ -180,3 +180,27 @@ def test_search_grid_names_its_columns(data):
         search, "mean_test_score", rows="n_units", cols="n_units"
     )
     assert units == [2, 4] and np.isnan(grid[0, 1]) and np.isfinite(grid[0, 0])
+
+
+def test_search_table_with_grids_of_different_parameters():
+    import warnings
+
+    from sklearn.linear_model import Ridge
+    from sklearn.model_selection import GridSearchCV
+    from sklearn.pipeline import make_pipeline
+    from sklearn.tree import DecisionTreeRegressor
+
+    from handtool.model_selection import search_table
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(60, 3))
+    grids = [
+        {"ridge": [Ridge()], "ridge__alpha": [0.1, 1.0]},
+        {"ridge": [DecisionTreeRegressor()], "ridge__max_depth": [2]},
+    ]
+    search = GridSearchCV(make_pipeline(Ridge()), grids, cv=3).fit(X, X[:, 0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        table = search_table(search)
+    assert table["alpha"].tolist() == [0.1, 1.0, None]
+    assert table["max_depth"].tolist() == [None, None, 2]

@@ -311,7 +311,11 @@ def search_table(search) -> dict[str, np.ndarray]:
     shorts = [p.rsplit("__", 1)[-1] for p in params]
     for full, short in zip(params, shorts, strict=True):
         name = short if shorts.count(short) == 1 else full
-        table[name] = np.asarray(list(results[f"param_{full}"]))
+        # A parameter that only some candidates have is masked elsewhere: None.
+        column = np.ma.MaskedArray(results[f"param_{full}"])
+        mask = np.ma.getmaskarray(column)
+        data = np.asarray(column.data.tolist(), dtype=object if mask.any() else None)
+        table[name] = np.where(mask, None, data) if mask.any() else data
     table["fit_s"] = np.asarray(results["mean_fit_time"])
     table["score_s"] = np.asarray(results["mean_score_time"])
     for key, value in results.items():
