@@ -161,6 +161,23 @@ def test_several_sessions_combine_and_round_trip(tmp_path, sim):
     assert ds.to_csv(tmp_path / "ds.csv").read_text().count("\n") == len(ds) + 1
 
 
+def test_each_session_gets_its_own_static_pose(sim):
+    other = simulate_session(duration_s=30.0, random_state=4, imu_noise_deg=0.3)
+    sessions, jaws = [sim, other], [_jaw(sim), _jaw(other)]
+    poses = [sim.truth.static_pose, other.truth.static_pose]
+    both = build_dataset(
+        sessions, jaw_calibration=jaws, representation="angles", static_pose=poses
+    )
+    assert both.n_sessions == 2  # unnamed sessions stay apart
+    for i, s in enumerate(sessions):
+        alone = build_dataset(
+            s, jaw_calibration=jaws[i], representation="angles", static_pose=poses[i]
+        )
+        np.testing.assert_allclose(both.X[both.groups == i], alone.X)
+    with pytest.raises(ValueError, match="1 entries for 2 sessions"):
+        build_dataset(sessions, jaw_calibration=jaws, static_pose=poses[:1])
+
+
 def test_recorded_session_file_gives_the_same_dataset(tmp_path):
     sim = simulate_session(duration_s=20.0, random_state=5, imu_noise_deg=0.3)
     path = tmp_path / "s.mcap"

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping, Sequence
+from numbers import Real
 from pathlib import Path
 from typing import Any
 
@@ -286,8 +288,10 @@ def build_dataset(
     jaw_calibration : JawCalibration, dict, callable or sequence of them, optional
         One for all sessions or one per session; by default each
         recording's own (``calibrations={"jaw": ...}`` when recording).
-    static_pose : StaticPose, dict, array or sequence of them, optional
-        For ``"angles"``; by default each recording's own, if any.
+    static_pose : StaticPose, dict, array or list of them, optional
+        For ``"angles"``; by default each recording's own, if any. A list (or
+        tuple) of poses gives one per session; a single pose or array (also
+        an (n_frames, 48) array, averaged) serves every session.
     names : sequence of str, optional
         Session names (the recording file names otherwise).
     rate : float, default=30.0
@@ -334,18 +338,22 @@ def build_dataset(
     k = len(sessions)
 
     def per_session(value: Any, what: str) -> list[Any]:
-        one_pose = what == "static_pose" and np.ndim(value) == 1
-        if isinstance(value, list | tuple) and not one_pose:
-            if len(value) != k:
-                raise ValueError(f"{what} has {len(value)} entries for {k} sessions.")
-            return list(value)
-        return [value] * k
+        if not isinstance(value, list | tuple):
+            return [value] * k
+        # A list of numbers is one (48,) pose; a list of anything else (poses,
+        # dicts, arrays) has one entry per session. An array is one pose for all.
+        if what == "static_pose" and all(isinstance(v, Real) for v in value):
+            return [value] * k
+        if len(value) != k:
+            raise ValueError(f"{what} has {len(value)} entries for {k} sessions.")
+        return list(value)
 
     jaws = per_session(jaw_calibration, "jaw_calibration")
     poses = per_session(static_pose, "static_pose")
     if names is not None and len(names) != k:
         raise ValueError(f"names has {len(names)} entries for {k} sessions.")
     parts = []
+    seen: set[str] = set()
     for i, raw in enumerate(sessions):
         session = _load(raw)
         jaw = jaws[i] if jaws[i] is not None else _from_session(session, "jaw")
@@ -354,12 +362,16 @@ def build_dataset(
         )
         _jaw_function(jaw, where)  # fail before the work, not after
         if isinstance(session, AlignedSession):
-            aligned = session
+            aligned = dataclasses.replace(session)  # renamed below, not the caller's
         else:
             name = None if names is None else names[i]
             aligned = align_session(session, rate=rate, name=name, **align_options)
         if names is not None:
             aligned.name = names[i]
+        elif aligned.name in seen:
+            # Sessions are told apart by name; two unnamed ones must not merge.
+            aligned.name = f"{aligned.name}-{i}"
+        seen.add(aligned.name)
         pose = (
             poses[i] if poses[i] is not None else _from_session(session, "static_pose")
         )
