@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import os
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -156,6 +157,65 @@ def test_tcp_binds_loopback_and_takes_one_client_at_a_time():
         third.sendall(b"again\r")
         assert third.recv(10) == b"AGAIN\r"
         third.close()
+
+
+def _reset_connection(sock):
+    """Close a socket with an RST (SO_LINGER 0), as a crashed client does."""
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+    sock.close()
+
+
+def test_tcp_serving_survives_a_client_reset_with_output_pending():
+    emu = Upper()
+    with emu.serve_tcp() as address:
+        host, port_no = address.rsplit(":", 1)
+        client = socket.create_connection((host, int(port_no)), timeout=1)
+        client.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        assert wait_until(lambda: emu.server.connected)
+        # Fill the socket until the server holds a backlog it must flush
+        # from the serving thread, and queue split and delayed messages too.
+        for _ in range(400):
+            emu.send_raw(b"x" * 65536)
+            if emu.counters["discarded"]:
+                break
+        assert emu.counters["discarded"] > 0
+        emu.faults.split_next(parts=4, gap=0.03)
+        emu.send(b"split message\r")
+        emu.send_raw(b"delayed\r", delay=0.05)
+        time.sleep(0.1)  # the serving thread now waits to write
+        _reset_connection(client)
+        assert wait_until(lambda: not emu.server.connected)
+        time.sleep(0.15)  # the delayed pieces come due with nobody there
+        again = socket.create_connection((host, int(port_no)), timeout=1)
+        assert wait_until(lambda: emu.server.connected)
+        again.sendall(b"still here\r")
+        assert again.recv(20) == b"STILL HERE\r"
+        again.close()
+    assert emu.counters["errors"] == 0
+
+
+def _open_fds():
+    return len(os.listdir("/proc/self/fd"))
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc")
+def test_a_server_that_fails_to_start_leaks_no_descriptors(tmp_path):
+    with Upper().serve_tcp() as busy, Upper().serve_pyserial(name="taken-name"):
+        port_no = int(busy.rsplit(":", 1)[1])
+        before = _open_fds()
+        for _ in range(10):
+            emu = Upper()
+            with pytest.raises(OSError, match="in use"):
+                emu.serve_tcp(port_no)
+            assert emu.server is None
+        link = tmp_path / "no-such-dir" / "ttyEMU"
+        for _ in range(5):
+            with pytest.raises(FileNotFoundError):
+                Upper().serve_pty(link=link)
+        for _ in range(5):
+            with pytest.raises(ValueError, match="already serves"):
+                Upper().serve_pyserial(name="taken-name")
+        assert _open_fds() == before
 
 
 def test_fault_injection_over_a_real_stream(served):

@@ -8,8 +8,23 @@ to an emulator.
 Writing an emulator
 -------------------
 Subclass :class:`Emulator` and override the hooks you need. Every hook runs
-with the emulator's lock held (``self.lock``), from the serving thread, so an
-emulator needs no locking of its own::
+with the emulator's lock held (``self.lock``), so an emulator needs no
+locking of its own. Which thread runs a hook depends on the transport:
+
+- pty and TCP: the server's serving thread runs every hook the client
+  causes (bytes, opens and closes, settings);
+- pyserial (in process): :meth:`~Emulator.on_bytes`,
+  :meth:`~Emulator.on_connect`, :meth:`~Emulator.on_disconnect`,
+  :meth:`~Emulator.on_settings` and :meth:`~Emulator.on_break` run
+  synchronously in the client's thread, inside its ``write()``, ``open()``,
+  ``close()``, settings change or break (so a reply that ``on_bytes`` sends
+  without delay can be read as soon as ``write()`` returns);
+- on every transport, :meth:`~Emulator.on_tick` and delayed output run in
+  the serving thread, and the :meth:`~Emulator.on_disconnect` caused by
+  :meth:`EmulatorServer.disconnect` or :meth:`EmulatorServer.stop` runs in
+  the thread that calls it.
+
+::
 
     class EchoEmulator(Emulator):
         name = "echo"
@@ -89,7 +104,6 @@ import os
 import random
 import signal
 import sys
-import termios
 import threading
 import traceback
 from collections.abc import Callable
@@ -119,17 +133,6 @@ __all__ = [
 _HANDLER_PACKAGE = "handtool.devices._pyserial"
 if _HANDLER_PACKAGE not in serial.protocol_handler_packages:
     serial.protocol_handler_packages.append(_HANDLER_PACKAGE)
-
-_BAUDS = {
-    getattr(termios, f"B{b}"): b
-    for b in (
-        *(50, 75, 110, 134, 150, 200, 300, 600, 1200, 1800, 2400, 4800, 9600),
-        *(19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600),
-        *(1000000, 1152000, 1500000, 2000000, 2500000, 3000000, 3500000, 4000000),
-    )
-    if hasattr(termios, f"B{b}")
-}
-_CSIZE = {termios.CS5: 5, termios.CS6: 6, termios.CS7: 7, termios.CS8: 8}
 
 
 class Faults:

@@ -138,7 +138,18 @@ class EmulatorServer:
         return f"{plugin}{sep}{self.address}"
 
     def start(self) -> Self:
-        self._open()
+        """Open the transport and start the serving thread; returns ``self``.
+
+        If the transport cannot be opened (a busy port, a taken name), every
+        descriptor made so far is closed again and the error is raised.
+        """
+        try:
+            self._open()
+        except BaseException:
+            with contextlib.suppress(Exception):
+                self._close()
+            self._close_wake_pipe()
+            raise
         self.emulator.server = self
         self._thread.start()
         return self
@@ -153,9 +164,7 @@ class EmulatorServer:
             self._thread.join(5)
         self._set_clients(0)
         self._close()
-        for fd in (self._wake_r, self._wake_w):
-            with contextlib.suppress(OSError):
-                os.close(fd)
+        self._close_wake_pipe()
         if self.emulator.server is self:
             self.emulator.server = None
 
@@ -253,6 +262,11 @@ class EmulatorServer:
         with contextlib.suppress(OSError):
             os.write(self._wake_w, b"x")
 
+    def _close_wake_pipe(self) -> None:
+        for fd in (self._wake_r, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
     def _run(self) -> None:
         emu = self.emulator
         interval = emu.tick_interval
@@ -306,6 +320,12 @@ class _FdWriter:
                 del self.pending[:n]
         except (BlockingIOError, InterruptedError):
             pass
+        except OSError:
+            # The client went away (reset, broken pipe, pty hung up): what it
+            # did not take is lost, as on a real line. The serving loop sees
+            # the descriptor's end on its next read and drops the client.
+            self.emulator.counters["discarded"] += len(self.pending)
+            self.pending.clear()
         excess = len(self.pending) - _MAX_PENDING
         if excess > 0:
             del self.pending[:excess]
@@ -375,6 +395,15 @@ class PtyServer(EmulatorServer):
 
     def _open(self) -> None:
         self.master, self.slave = os.openpty()
+        try:
+            self._setup_pty()
+        except BaseException:
+            self._close()
+            raise
+        if self._watch.fd < 0:
+            self._set_clients(1)
+
+    def _setup_pty(self) -> None:
         tty.setraw(self.slave)
         attrs = termios.tcgetattr(self.slave)
         attrs[4] = attrs[5] = termios.B9600
@@ -388,11 +417,14 @@ class PtyServer(EmulatorServer):
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(tmp)
             os.symlink(self.slave_path, tmp)
-            os.replace(tmp, self.link)
+            try:
+                os.replace(tmp, self.link)
+            except OSError:
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
+                raise
         self.address = self.link or self.slave_path
         self.emulator.settings = SerialSettings.from_termios(attrs)
-        if self._watch.fd < 0:
-            self._set_clients(1)
 
     def _close(self) -> None:
         if self._watch is not None:
