@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import itertools
+import threading
 import time
+import traceback
 import warnings
 
 import numpy as np
@@ -200,6 +202,13 @@ def test_error_reply_raises_with_code_then_polling_goes_on(tools):
             dev.read()
         assert info.value.code == "F1"
         assert dev.read() is not None
+        emu.inject_error("F1", command="BX", n=50)
+        with pytest.raises(ProtocolError):
+            dev.read()
+        t0 = time.monotonic()
+        with pytest.raises(ProtocolError):
+            dev.read()  # the repeat waits about a frame: no busy polling
+        assert time.monotonic() - t0 >= 0.5 / 60
 
 
 def test_error_during_open_names_the_command(tools):
@@ -287,8 +296,17 @@ def test_unplug_mid_stream_then_reconnect(transport, tools, tmp_path):
 
         with pytest.raises(DeviceError, match="reconnect"):
             read_until_lost()
-        with pytest.raises(DeviceError, match="lost"):
-            dev.read()  # stays lost until asked
+        errors = []
+        for _ in range(3):
+            with pytest.raises(DeviceError, match="lost") as info:
+                dev.read()  # stays lost until asked
+            errors.append(info.value)
+        # A new error each time, chained to the first: no traceback that
+        # grows with every call.
+        assert len({id(e) for e in errors}) == 3
+        assert len({id(e.__cause__) for e in errors}) == 1
+        depths = {len(traceback.extract_tb(e.__traceback__)) for e in errors}
+        assert len(depths) == 1
         assert len(kept) >= 3 and dev.stats.received == len(kept)
         emu.reconnect()
         dev.reconnect()
@@ -414,6 +432,64 @@ def test_constructor_checks(tools, tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         dev.close()
+
+
+def test_options_are_checked_and_named(tools):
+    url = "polaris:///dev/ttyUSB0"
+    assert Polaris(url + "?reply_options=0801", tools=tools).reply_options == 0x0801
+    assert Polaris(url + "?reply_options=0x1801", tools=tools).reply_options == 0x1801
+    assert Polaris(url, tools=tools, reply_options="0801").reply_options == 0x0801
+    assert Polaris(url, tools=tools, reply_options=0x0001).reply_options == 1
+    # A keyword wins over the URL, as for every option.
+    dev = Polaris(url + "?reply_options=0001", tools=tools, reply_options=0x0801)
+    assert dev.reply_options == 0x0801
+    with pytest.raises(ValueError, match="0x1801"):
+        Polaris(url + "?reply_options=1801&poll=tx", tools=tools)
+    with pytest.raises(ValueError, match="reply_options='zz'.*hex"):
+        Polaris(url + "?reply_options=zz", tools=tools)
+    for bad in (0, -2):
+        with pytest.raises(ValueError, match=f"max_timeouts={bad}"):
+            Polaris(url, tools=tools, max_timeouts=bad)
+    for bad in (1.5, "three", True):
+        with pytest.raises(ValueError, match=f"max_timeouts .*{bad!r}"):
+            Polaris(url, tools=tools, max_timeouts=bad)
+    with pytest.raises(ValueError, match="max_timeouts .*'abc'"):
+        Polaris(url + "?max_timeouts=abc", tools=tools)
+    for bad in (-0.1, "long", float("nan")):
+        with pytest.raises(ValueError, match="break_duration must be a number >= 0"):
+            Polaris(url, tools=tools, break_duration=bad)
+    for bad in (0, "fast"):
+        with pytest.raises(ValueError, match=f"frame_rate .*{bad!r}"):
+            Polaris(url, tools=tools, frame_rate=bad)
+    assert Polaris(url, tools=tools, break_duration=0, max_timeouts=1).max_timeouts == 1
+
+
+@pytest.mark.parametrize("transport", ["pty", "tcp", "pyserial"])
+def test_closing_from_another_thread_ends_iteration(transport, tools):
+    emu = make_emulator()
+    with emu.serve(transport):
+        dev = handtool.devices.open(
+            emu.server.device_url("polaris"), tools=tools, **FAST
+        )
+        frames, errors = [], []
+
+        def consume():
+            try:
+                frames.extend(dev)
+            except Exception as err:  # the failure this test is about
+                errors.append(err)
+
+        reader = threading.Thread(target=consume, daemon=True)
+        reader.start()
+        deadline = time.monotonic() + 5
+        while len(frames) < 3 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        dev.close()
+        reader.join(5)
+        assert not reader.is_alive()
+        assert errors == [] and len(frames) >= 3
+        assert not dev.is_open
+        assert emu.commands[-1].startswith("TSTOP")  # closed in order
 
 
 @pytest.mark.parametrize("seed", [0, 1])

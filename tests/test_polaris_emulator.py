@@ -218,6 +218,28 @@ def test_comm_switches_after_the_okay_and_strict_baud(client):
     assert c("VER", "0").startswith(b"Polaris")
 
 
+@pytest.mark.parametrize(
+    ("params", "reply"),
+    [
+        ("00000", b"OKAY"),  # 8N1, no handshake
+        ("00100", b"OKAY"),  # odd parity
+        ("00200", b"OKAY"),  # even parity
+        ("01011", b"OKAY"),  # 7 data bits, 2 stop bits, handshake
+        ("02000", b"ERROR23"),  # data bits digit 2
+        ("00300", b"ERROR23"),  # parity digit 3
+        ("00020", b"ERROR23"),  # stop bits digit 2
+        ("00002", b"ERROR23"),  # handshake digit 2
+        ("0000", b"ERROR23"),  # too short
+    ],
+)
+def test_comm_checks_each_format_digit(client, params, reply):
+    c, emu = client
+    c("INIT")
+    assert c("COMM", params) == reply  # baud digit 0: the rate stays 9600
+    assert emu.baud == 9600
+    assert c("VER", "0").startswith(b"Polaris")
+
+
 def test_comm_over_a_pty_is_seen_through_termios():
     emu = PolarisEmulator()
     with emu.serve_pty() as path:

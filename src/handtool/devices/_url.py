@@ -35,6 +35,9 @@ class DeviceURL:
         like one.
     raw : str
         The URL as given.
+    query : dict of str to str
+        The query parameters as written, before conversion, for options a
+        driver reads its own way (``reply_options=0801`` is hexadecimal).
 
     Examples
     --------
@@ -45,6 +48,9 @@ class DeviceURL:
     '127.0.0.1:8765'
     >>> parse_device_url("polaris+pyserial://socket://127.0.0.1:9000").target
     'socket://127.0.0.1:9000'
+    >>> u = parse_device_url("polaris:///dev/ttyUSB0?reply_options=0801")
+    >>> u.options["reply_options"], u.query["reply_options"]
+    (801, '0801')
     """
 
     plugin: str
@@ -52,6 +58,7 @@ class DeviceURL:
     target: str
     options: dict[str, Any] = field(default_factory=dict)
     raw: str = ""
+    query: dict[str, str] = field(default_factory=dict)
 
     @property
     def host_port(self) -> tuple[str, int]:
@@ -116,8 +123,9 @@ def parse_device_url(url: str) -> DeviceURL:
         )
     if transport == "pyserial":
         return DeviceURL(plugin, transport, rest, {}, url)
-    target, _, query = rest.partition("?")
-    options = {k: _convert(v) for k, v in parse_qsl(query, keep_blank_values=True)}
+    target, _, text = rest.partition("?")
+    query = dict(parse_qsl(text, keep_blank_values=True))
+    options = {k: _convert(v) for k, v in query.items()}
     if not target:
         raise ValueError(f"device URL {url!r} names no port or address after '://'.")
-    return DeviceURL(plugin, transport, target, options, url)
+    return DeviceURL(plugin, transport, target, options, url, query)

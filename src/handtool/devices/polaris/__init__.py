@@ -10,6 +10,7 @@ the emulator and ``python -m handtool.devices.polaris --pty`` to serve one.
 """
 
 from ._codec import (
+    COMM_CODES,
     ToolRecord,
     TrackingReply,
     encode_bx,
@@ -21,7 +22,7 @@ from ._codec import (
     parse_tx,
 )
 from ._crc import crc16, crc16_hex
-from ._driver import COMM_CODES, TX_FIRMWARE, Polaris, PolarisFrame, ToolPose
+from ._driver import TX_FIRMWARE, Polaris, PolarisFrame, ToolPose
 from ._emulator import PolarisEmulator, default_poses
 from ._errors import ERROR_CODES, WARNING_CODES, PolarisWarning, error_from_reply
 from ._reader import Reply, ReplyReader

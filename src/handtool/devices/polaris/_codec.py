@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import re
 import struct
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -23,6 +23,7 @@ from ._reader import Reply, ReplyReader
 
 __all__ = [
     "BX_START",
+    "COMM_CODES",
     "OPT_OUT_OF_VOLUME",
     "OPT_PASSIVE_STRAYS",
     "OPT_TRANSFORMS",
@@ -39,6 +40,9 @@ __all__ = [
     "parse_tx",
 ]
 
+#: Baud rate -> its digit in ``COMM:<baud><data><parity><stop><handshake>``.
+COMM_CODES = {9600: "0", 14400: "1", 19200: "2", 38400: "3", 57600: "4", 115200: "5"}
+COMM_CODES |= {921600: "6", 1228739: "7", 230400: "A"}
 #: First two bytes of a binary (BX) reply: 0xA5C4 little-endian.
 BX_START = b"\xc4\xa5"
 #: Reply options of TX/BX handled here.
@@ -467,8 +471,3 @@ def hex_chunks(rom: bytes, size: int = 64) -> Iterable[tuple[int, str]]:
     padded = bytes(rom) + bytes(-len(rom) % size)
     for addr in range(0, len(padded), size):
         yield addr, padded[addr : addr + size].hex().upper()
-
-
-def records_by_handle(records: Sequence[ToolRecord]) -> dict[int, ToolRecord]:
-    """Map handle -> record (the last one wins if a handle repeats)."""
-    return {r.handle: r for r in records}

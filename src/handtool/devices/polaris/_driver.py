@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import numbers
 import os
+import threading
 import time
 import warnings
 from collections.abc import Mapping
@@ -16,6 +18,7 @@ from .._base import Device, DeviceInfo, Frame
 from .._transport import PORT_CHECKLIST, open_transport
 from .._url import DeviceURL
 from ._codec import (
+    COMM_CODES,
     Reply,
     ReplyReader,
     check_options,
@@ -30,11 +33,8 @@ from ._errors import PolarisWarning, error_from_reply, warning_from_reply
 from ._frame import PolarisFrame, ToolPose, _parse_tools
 from ._rom import load_rom
 
-__all__ = ["COMM_CODES", "TX_FIRMWARE", "Polaris", "PolarisFrame", "ToolPose"]
+__all__ = ["TX_FIRMWARE", "Polaris", "PolarisFrame", "ToolPose"]
 
-#: Baud rate -> COMM digit.
-COMM_CODES = {9600: "0", 14400: "1", 19200: "2", 38400: "3", 57600: "4", 115200: "5"}
-COMM_CODES |= {921600: "6", 1228739: "7", 230400: "A"}
 #: Firmware (``Freeze Tag``) known to misreport BX with three or more tools;
 #: polled with TX whatever the tool count, to be safe.
 TX_FIRMWARE = frozenset(
@@ -97,9 +97,11 @@ class Polaris(Device):
         38400, 57600, 115200, 230400, 921600 or 1228739.
     poll : {"auto", "bx", "tx"}, default="auto"
         ``"auto"``: BX unless the firmware is in :data:`TX_FIRMWARE`.
-    reply_options : int, default=0x0801
+    reply_options : int or str, default=0x0801
         TX/BX reply options: 0x0001 transforms, 0x0800 also out-of-volume
-        transforms, 0x1000 passive strays (BX only).
+        transforms, 0x1000 passive strays (BX only). A string is read as
+        hexadecimal, as on the wire, and so is the URL option:
+        ``?reply_options=0801`` (or ``0x0801``) is 0x0801.
     reset : {"auto", True, False}, default="auto"
         Serial break before INIT: ``True`` always, ``"auto"`` only when INIT
         fails (a device left at another baud rate), ``False`` never.
@@ -118,10 +120,18 @@ class Polaris(Device):
     comm_delay, init_delay : float, default=0.1
         Pauses after COMM (before switching the host's baud) and after INIT.
     break_duration : float, default=0.25
+        Seconds of the serial break that resets the device (>= 0).
     frame_rate : float, default=60.0
         The camera's rate, to pace polling.
     max_timeouts : int, default=3
-        Polls in a row without a reply before the device counts as lost.
+        Polls in a row without a reply before the device counts as lost
+        (at least 1).
+
+    Notes
+    -----
+    Read from one thread. :meth:`close` may be called from another one:
+    it waits for a read in progress (at most a few tens of milliseconds),
+    a read after it returns ``None`` and iterating over the device ends.
 
     Examples
     --------
@@ -185,9 +195,17 @@ class Polaris(Device):
                 f"poll must be 'auto', 'bx' or 'tx', got {opts['poll']!r}."
             )
         options = opts["reply_options"]
-        if isinstance(options, str):  # from a URL: "0x0801"
-            with contextlib.suppress(ValueError):
-                options = int(options, 0)
+        if "reply_options" not in given and "reply_options" in self.url.query:
+            options = self.url.query["reply_options"]  # the text, not 801
+        if isinstance(options, str):  # hexadecimal, as on the wire: "0801"
+            try:
+                options = int(options, 16)
+            except ValueError:
+                raise ValueError(
+                    f"reply_options={opts['reply_options']!r} is not a hexadecimal "
+                    "option word; give four hex digits as on the wire, e.g. "
+                    "reply_options=0801 in a URL or reply_options=0x0801."
+                ) from None
         self.reply_options = check_options(options, binary=self.poll != "tx")
         self.reset = opts["reset"]
         if self.reset not in ("auto", True, False):
@@ -218,11 +236,22 @@ class Polaris(Device):
                     f"{key} must be a number of seconds >= 0, got {value!r}."
                 )
             setattr(self, key, float(value))
-        self.break_duration = float(opts["break_duration"])
-        self.frame_rate = float(opts["frame_rate"])
-        if not self.frame_rate > 0:
-            raise ValueError(f"frame_rate must be > 0 Hz, got {opts['frame_rate']!r}.")
-        self.max_timeouts = int(opts["max_timeouts"])
+        self.break_duration = _number(opts["break_duration"], "break_duration", 0.0)
+        self.frame_rate = _number(opts["frame_rate"], "frame_rate", 0.0, strict=True)
+        max_timeouts = opts["max_timeouts"]
+        if not isinstance(max_timeouts, numbers.Integral) or isinstance(
+            max_timeouts, bool
+        ):
+            raise ValueError(
+                f"max_timeouts must be a whole number of polls >= 1, got "
+                f"{max_timeouts!r}."
+            )
+        if max_timeouts < 1:
+            raise ValueError(
+                f"max_timeouts={max_timeouts!r} must be at least 1 (the number of "
+                "polls in a row without a reply before the device counts as lost)."
+            )
+        self.max_timeouts = int(max_timeouts)
         self._roms = {
             name: load_rom(src, tool=name) for name, src in self.tools.items()
         }
@@ -237,6 +266,9 @@ class Polaris(Device):
         self.firmware = ""
         self.mode = ""
         self.warnings: list[PolarisWarning] = []
+        # Held while reading and while closing, so close() from another
+        # thread never pulls the port from under a read.
+        self._io_lock = threading.RLock()
         self._reset_session()
 
     def _reset_session(self) -> None:
@@ -356,17 +388,18 @@ class Polaris(Device):
             self._record_corrupt(reply.payload, "reply before RESET after a break")
 
     def _disconnect(self) -> None:
-        if self._port is None:
-            return
-        try:
-            if self._tracking and self._lost is None:
-                self._sent_at = None
-                self._command("TSTOP", timeout=min(self.reply_timeout, 0.5))
-        except (DeviceError, OSError):
-            pass
-        finally:
-            self._tracking = False
-            self._close_port()
+        with self._io_lock:
+            if self._port is None:
+                return
+            try:
+                if self._tracking and self._lost is None:
+                    self._sent_at = None
+                    self._command("TSTOP", timeout=min(self.reply_timeout, 0.5))
+            except (DeviceError, OSError):
+                pass
+            finally:
+                self._tracking = False
+                self._close_port()
 
     def _close_port(self) -> None:
         port, self._port = self._port, None
@@ -376,13 +409,27 @@ class Polaris(Device):
 
     # ------------------------------------------------------------------ io
     def _lose(self, err: BaseException) -> DeviceError:
+        """Mark the connection lost (once); the error to raise now."""
         if self._lost is None:
             self._lost = DeviceError(
                 f"lost the connection to the Polaris at {self.url.target!r} ({err}). Frames "
                 "read so far are kept; call reconnect() once it is back.\n"
                 + PORT_CHECKLIST
             )
-        return self._lost
+            return self._lost
+        return self._still_lost()
+
+    def _still_lost(self) -> DeviceError:
+        """A fresh error for a connection lost earlier, chained to the first.
+
+        (Raising the stored exception again would grow its traceback with
+        every call.)
+        """
+        lost = self._lost
+        assert lost is not None
+        err = DeviceError(str(lost))
+        err.__cause__ = lost
+        return err
 
     def _write(self, data: bytes) -> None:
         try:
@@ -438,7 +485,7 @@ class Polaris(Device):
     ) -> Reply:
         """Send one command and return its (non-error) reply."""
         if self._lost is not None:
-            raise self._lost
+            raise self._still_lost()
         text = f"{name}:{params}"
         self._drain_stale(text)
         self._write(encode_command(name, params, crc=self.crc))
@@ -463,11 +510,19 @@ class Polaris(Device):
 
     # -------------------------------------------------------------- frames
     def _read_frame(self, timeout: float | None) -> Frame | None:
+        with self._io_lock:
+            return self._poll_frame(timeout)
+
+    def _poll_frame(self, timeout: float | None) -> Frame | None:
+        if not self._is_open:  # closed, from another thread
+            return None
         if self._lost is not None:
-            raise self._lost
+            raise self._still_lost()
         deadline = None if timeout is None else time.monotonic() + timeout
         period = 1.0 / self.frame_rate
         while True:
+            if not self._is_open:  # close() is waiting for this read
+                return None
             now = time.monotonic()
             if self._sent_at is None:
                 wait = self._next_poll - now
@@ -524,7 +579,9 @@ class Polaris(Device):
         self._sent_at = None
         self._timeouts += 1
         if self._timeouts >= self.max_timeouts:
-            raise self._lose(f"{self._timeouts} polls in a row without a reply")
+            raise self._lose(
+                TimeoutError(f"{self._timeouts} polls in a row without a reply")
+            )
 
     def _frame_from(self, reply: Reply, period: float) -> PolarisFrame | None:
         host_ns = time.monotonic_ns()
@@ -532,6 +589,9 @@ class Polaris(Device):
         if not reply.binary:
             err = error_from_reply(payload, self._poll_text)
             if err is not None:
+                # The device is there and answered: poll again a frame later
+                # (an ERROR repeated at once would only come back faster).
+                self._next_poll = time.monotonic() + period
                 raise err
         if reply.binary != (self.mode == "bx"):
             self._record_corrupt(
@@ -573,3 +633,14 @@ class Polaris(Device):
     def last_frame_number(self) -> int | None:
         """The NDI frame number of the last frame returned this session."""
         return self._last_frame
+
+
+def _number(value: Any, name: str, low: float, *, strict: bool = False) -> float:
+    """``value`` as a float ``>= low`` (``> low`` if strict), or a ValueError."""
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    ok = ok and (value > low if strict else value >= low)
+    if not ok:  # also False for NaN
+        raise ValueError(
+            f"{name} must be a number {'>' if strict else '>='} {low:g}, got {value!r}."
+        )
+    return float(value)

@@ -13,6 +13,7 @@ import numpy as np
 from ...timeseries import Stream
 from .._emulation import Emulator
 from ._codec import (
+    COMM_CODES,
     OPT_OUT_OF_VOLUME,
     OPT_PASSIVE_STRAYS,
     OPT_TRANSFORMS,
@@ -25,11 +26,10 @@ from ._crc import crc16, crc16_hex
 from ._poses import _Bodies, default_poses
 from ._rom import MAX_ROM_BYTES, rom_name
 
-__all__ = ["BAUD_CODES", "PolarisEmulator", "default_poses"]
+__all__ = ["PolarisEmulator", "default_poses"]
 
 #: COMM baud digit -> bits per second.
-BAUD_CODES = {"0": 9600, "1": 14400, "2": 19200, "3": 38400, "4": 57600, "5": 115200}
-BAUD_CODES |= {"6": 921600, "7": 1228739, "A": 230400}
+_BAUD_OF_CODE = {code: baud for baud, code in COMM_CODES.items()}
 #: Port status bits.
 OCCUPIED, INITIALISED, ENABLED = 0x01, 0x10, 0x20
 _PRE_INIT = {"INIT", "VER", "COMM", "RESET", "BEEP", "APIREV"}
@@ -390,16 +390,18 @@ class PolarisEmulator(Emulator):
         self._reply("\n".join(lines))
 
     def _cmd_comm(self, params: str) -> None:
+        # <baud><data bits 0/1><parity 0/1/2><stop bits 0/1><handshake 0/1>
         if (
             len(params) != 5
-            or params[0] not in BAUD_CODES
-            or any(c not in "01" for c in params[1:3] + params[4])
+            or params[0] not in _BAUD_OF_CODE
+            or params[1] not in "01"
+            or params[2] not in "012"
+            or params[3] not in "01"
+            or params[4] not in "01"
         ):
             raise _Error("23")
-        if params[2] not in "012" or params[3] not in "01":
-            raise _Error("23")
         self._reply("OKAY")  # at the old rate
-        self.baud = BAUD_CODES[params[0]]
+        self.baud = _BAUD_OF_CODE[params[0]]
 
     def _cmd_phsr(self, params: str) -> None:
         mode = params or "00"
