@@ -46,7 +46,7 @@ def _best2(fn, repeat: int) -> tuple[float, float]:
 
 def main() -> None:
     pin_one_core()
-    from handtool.datasets import _quat as quat
+    from handtool.datasets import _kinematics as kin
     from handtool.datasets import make_hand_tool_dataset, simulate_session
     from handtool.hand import default_hand_model
 
@@ -99,13 +99,13 @@ def main() -> None:
     model = default_hand_model()
     n = 20_000
     angles = np.random.default_rng(0).uniform(-40.0, 40.0, (n, model.n_joints))
-    ours = _best(lambda: quat.segment_quaternions(model, angles), repeat=5)
+    ours = _best(lambda: kin.segment_quaternions(model, angles), repeat=5)
     scipy_fk = _best(lambda: model.segment_quaternions(angles), repeat=3)
     print()
     print_table(
         [
             {
-                "forward kinematics": "numpy kernels (_quat)",
+                "forward kinematics": "numpy kernels (_quaternion)",
                 "us/sample": f"{ours / n * 1e6:.2f}",
                 "ratio": "1.00",
             },

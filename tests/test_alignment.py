@@ -24,7 +24,6 @@ from handtool.alignment import (
     resample_linear,
     resample_orientation,
 )
-from handtool.alignment._quat import qangle, qexp, qlog, qmul, qslerp
 from handtool.exceptions import AlignmentError
 from handtool.hand import default_hand_model
 from handtool.timeseries import Stream
@@ -34,27 +33,6 @@ MODEL = default_hand_model()
 
 def _rot(q: np.ndarray) -> Rotation:
     return Rotation.from_quat(q, scalar_first=True)
-
-
-# ------------------------------------------------------------- quaternions
-def test_quaternion_kernels_match_scipy():
-    rng = np.random.default_rng(0)
-    a = Rotation.random(200, random_state=1)
-    b = Rotation.random(200, random_state=2)
-    qa, qb = a.as_quat(scalar_first=True), b.as_quat(scalar_first=True)
-    qb[::3] *= -1  # the other sign of the same rotation
-    np.testing.assert_allclose(
-        _rot(qmul(qa, qb)).as_matrix(), (a * b).as_matrix(), atol=1e-12
-    )
-    np.testing.assert_allclose(qlog(qb), b.as_rotvec(), atol=1e-12)
-    rv = rng.normal(size=(50, 3)) * [[1e-10], [1.0], [3.0]][0]
-    np.testing.assert_allclose(_rot(qexp(rv)).as_rotvec(), rv, atol=1e-12)
-    np.testing.assert_allclose(qangle(qa, qb), (a.inv() * b).magnitude(), atol=1e-12)
-    frac = rng.uniform(size=200)
-    for k in range(0, 200, 37):
-        ref = Slerp([0.0, 1.0], Rotation.concatenate([a[k], b[k]]))(frac[k])
-        got = _rot(qslerp(qa[k], qb[k], frac[k]))
-        assert (ref.inv() * got).magnitude() < 1e-9
 
 
 # ------------------------------------------------------------------ clocks

@@ -9,67 +9,18 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
+from handtool._quaternion import qconj, qmul
 from handtool.datasets import Dataset, DeviceClock, JawGauge
-from handtool.datasets import _quat as quat
+from handtool.datasets import _kinematics as kin
 from handtool.datasets._signals import UniformSpline, lowpass_noise, soft_clip
 from handtool.hand import default_hand_model
 
-finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
-quats = arrays(np.float64, (5, 4), elements=st.floats(-1.0, 1.0)).filter(
-    lambda q: np.all(np.linalg.norm(q, axis=1) > 0.1)
-)
 
-
-def _scipy(q):
-    return Rotation.from_quat(q, scalar_first=True)
-
-
-def _unit(q):
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
-def _same_rotation(a, b, tol=1e-9):
-    return np.all(np.abs(np.abs(np.sum(_unit(a) * _unit(b), axis=-1)) - 1.0) < tol)
-
-
-@given(quats, quats)
-def test_qmul_matches_scipy(p, q):
-    p, q = _unit(p), _unit(q)
-    ref = (_scipy(p) * _scipy(q)).as_quat(scalar_first=True)
-    assert _same_rotation(quat.qmul(p, q), ref)
-
-
-@given(quats, arrays(np.float64, (5, 3), elements=finite))
-def test_qrotate_matches_scipy(q, v):
-    q = _unit(q)
-    assert np.allclose(
-        quat.qrotate(q, v), _scipy(q).apply(v), atol=1e-9 * (1 + np.abs(v).max())
-    )
-
-
-@given(arrays(np.float64, (6, 3), elements=st.floats(-3.0, 3.0)))
-def test_qexp_qlog_match_scipy(v):
-    q = quat.qexp(v)
-    assert _same_rotation(q, Rotation.from_rotvec(v).as_quat(scalar_first=True))
-    back = quat.qlog(q)
-    assert _same_rotation(quat.qexp(back), q)
-    assert np.all(np.linalg.norm(back, axis=1) <= np.pi + 1e-9)
-
-
-@given(quats)
-def test_matrix_to_quat_matches_scipy(q):
-    m = _scipy(_unit(q)).as_matrix()
-    assert _same_rotation(quat.matrix_to_quat(m), _unit(q))
-    assert np.all(quat.matrix_to_quat(m)[:, 0] >= 0)
-
-
-@given(
-    st.sampled_from(["xyz", "zyx", "XYZ", "YZX", "zxz", "ZYZ", "xzy"]),
-    arrays(np.float64, (4, 3), elements=st.floats(-3.0, 3.0)),
-)
-def test_euler_quat_matches_scipy(seq, angles):
-    ref = Rotation.from_euler(seq, angles).as_quat(scalar_first=True)
-    assert _same_rotation(quat.euler_quat(seq, angles), ref)
+def _angle_between(a, b):
+    """Largest rotation angle (rad) between two stacks of (w, x, y, z) quaternions."""
+    ra = Rotation.from_quat(a.reshape(-1, 4), scalar_first=True)
+    rb = Rotation.from_quat(b.reshape(-1, 4), scalar_first=True)
+    return (ra.inv() * rb).magnitude().max()
 
 
 def test_forward_kinematics_matches_the_hand_model():
@@ -78,24 +29,15 @@ def test_forward_kinematics_matches_the_hand_model():
     angles = rng.uniform(-60.0, 60.0, (50, model.n_joints))
     root = Rotation.random(50, rng=rng)
     ref = model.segment_quaternions(angles, root)
-    mine = quat.segment_quaternions(model, angles, root.as_quat(scalar_first=True))
-    assert _same_rotation(mine, ref)
-    assert _same_rotation(
-        quat.segment_quaternions(model, angles), model.segment_quaternions(angles)
-    )
-
-
-def test_qfrom_frame_builds_the_frame():
-    x = np.array([[1.0, 1.0, 0.0], [0.0, 0.0, -2.0]])
-    z = np.array([[0.0, 0.0, 5.0], [1.0, 0.0, 0.0]])
-    m = _scipy(quat.qfrom_frame(x, z)).as_matrix()
-    assert np.allclose(m[:, :, 0], x / np.linalg.norm(x, axis=1, keepdims=True))
-    assert np.allclose(m[:, :, 2], z / np.linalg.norm(z, axis=1, keepdims=True))
+    mine = kin.segment_quaternions(model, angles, root.as_quat(scalar_first=True))
+    assert _angle_between(mine, ref) < 1e-9
+    plain = kin.segment_quaternions(model, angles)
+    assert _angle_between(plain, model.segment_quaternions(angles)) < 1e-9
 
 
 def test_euler_of_keeps_nan_rows():
     q = np.array([[1.0, 0.0, 0.0, 0.0], [np.nan] * 4])
-    out = quat.euler_of(q, "xyz")
+    out = kin.euler_of(q, "xyz")
     assert np.allclose(out[0], 0.0) and np.isnan(out[1]).all()
 
 
@@ -135,7 +77,7 @@ def test_imu_error_is_about_the_asked_size_and_mostly_shared():
     angle = np.degrees(2.0 * np.arccos(np.clip(np.abs(e[..., 0]), 0.0, 1.0)))
     assert np.sqrt(np.mean(angle**2)) == pytest.approx(1.0, rel=0.15)
     # relative to another sensor, the shared part cancels
-    rel = quat.qmul(quat.qconj(e[:, 0]), e[:, 1])
+    rel = qmul(qconj(e[:, 0]), e[:, 1])
     rel_angle = np.degrees(2.0 * np.arccos(np.clip(np.abs(rel[:, 0]), 0.0, 1.0)))
     assert np.sqrt(np.mean(rel_angle**2)) == pytest.approx(np.sqrt(2 * 0.3), rel=0.15)
 

@@ -31,8 +31,8 @@ from scipy.ndimage import gaussian_filter1d
 from scipy.optimize import minimize_scalar
 from scipy.signal import correlate
 
+from .._quaternion import qconj, qlog, qmul
 from ..exceptions import AlignmentError
-from ._quat import qconj, qlog, qmul
 from ._resample import gaussian_sigma, make_grid, resample_orientation
 
 __all__ = ["LagReport", "angular_velocity", "estimate_lag"]

@@ -18,8 +18,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._quaternion import qexp, qmul, qslerp
 from ..exceptions import AlignmentError
-from ._quat import qexp, qmul, qslerp
 
 __all__ = ["gaussian_sigma", "make_grid", "resample_linear", "resample_orientation"]
 

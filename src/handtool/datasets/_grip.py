@@ -23,8 +23,16 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .._quaternion import (
+    Components,
+    qaxis,
+    qconj,
+    qfrom_frame,
+    qmul,
+    qrotate,
+    rotate_components,
+)
 from ..hand import HandModel, default_hand_model
-from . import _quat as quat
 from ._signals import smoothstep
 from ._surgeon import Surgeon
 
@@ -112,14 +120,14 @@ def check_model(model: HandModel) -> None:
 def contacts(
     model: HandModel,
     grip: Grip,
-    seg: list[quat.Components | None],
+    seg: list[Components | None],
     *,
     middle: bool = True,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
     """Index pad, thumb pad and middle-finger support points (n, 3), hand frame.
 
     ``seg`` are the segment orientations relative to the hand, as per-sensor
-    component arrays (:func:`handtool.datasets._quat.segment_components`).
+    component arrays (:func:`handtool.datasets._kinematics.segment_components`).
     With ``middle=False`` the middle finger's point is not computed (None).
     """
     ix = _index(model)
@@ -136,7 +144,7 @@ def contacts(
         for name, vec in zip(
             names, ((lens[0], 0.0, 0.0), (lens[1], 0.0, 0.0), tip), strict=True
         ):
-            rx, ry, rz = quat.rotate_const(seg[ix[name]], vec)  # type: ignore[arg-type]
+            rx, ry, rz = rotate_components(seg[ix[name]], vec)  # type: ignore[arg-type]
             px, py, pz = px + rx, py + ry, pz + rz
         return np.stack([px, py, pz], axis=-1)
 
@@ -184,10 +192,10 @@ def grip_state(
     shaft = origin - grip.web
     # The shaft never points radially in this grip, so the hand's radial
     # axis is a safe reference for the tool's y axis (z = x cross y).
-    q0 = quat.qfrom_frame(shaft, np.cross(shaft, [0.0, 1.0, 0.0]))
+    q0 = qfrom_frame(shaft, np.cross(shaft, [0.0, 1.0, 0.0]))
     line = ff - th
     # Components of the thumb->index line on the shaft frame's y and z axes.
-    local = quat.qrotate(quat.qconj(q0), line)
+    local = qrotate(qconj(q0), line)
     phi = np.arctan2(-local[:, 1], local[:, 2])
     aperture = np.linalg.norm(line, axis=1)
     return q0, origin, phi, aperture
@@ -213,7 +221,7 @@ def tool_in_hand(
     # The handles cannot turn indefinitely in the grip: the roll saturates
     # smoothly (about +-45 degrees of line rotation) before a regrasp.
     roll = grip.roll_gain * _ROLL_LIMIT * np.tanh(dphi / _ROLL_LIMIT) + slip_rad
-    q = quat.qmul(q0, quat.qaxis("x", roll))
+    q = qmul(q0, qaxis("x", roll))
     return q, origin
 
 

@@ -9,9 +9,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .._quaternion import qcanonical, qconj, qexp, qmul
 from ..hand import HandModel, default_hand_model
-from . import _quat as quat
 from ._dataset import TARGET_NAMES, Dataset
+from ._kinematics import euler_of, segment_quaternions
 from ._model import TOOL_EULER_SEQ, SessionModel
 from ._params import _check_tasks, _draw_gauge
 from ._random import as_generator, children
@@ -241,31 +242,31 @@ def _session_rows(
     # IMU errors, as in the device streams (world frame, mostly shared).
     r_error, r_cal = rng["imu"].spawn(2)
     error = IMUError(r_error, ns, duration_s, imu_noise_deg)
-    seg = quat.qmul(error(t), kin["segments"])
+    seg = qmul(error(t), kin["segments"])
     sd = error.sd
     # A static-pose calibration averages a couple of seconds of slow error:
     # a small residual rotation per sensor stays (the hand's is the reference).
-    residual = quat.qexp(sd[1] / np.sqrt(2.0) * r_cal.standard_normal((ns, 3)))
+    residual = qexp(sd[1] / np.sqrt(2.0) * r_cal.standard_normal((ns, 3)))
     residual[model._hand] = (1.0, 0.0, 0.0, 0.0)
-    calibrated_q = quat.qcanonical(quat.qmul(seg, residual[None]))
-    static0 = quat.segment_quaternions(
+    calibrated_q = qcanonical(qmul(seg, residual[None]))
+    static0 = segment_quaternions(
         hand_model, np.zeros((1, hand_model.n_joints)), model.motion.q_flat[None]
     )[0]
-    static_pose = quat.qcanonical(quat.qmul(static0, model.imu_mounting)).reshape(-1)
+    static_pose = qcanonical(qmul(static0, model.imu_mounting)).reshape(-1)
     if representation == "angles":
         X = hand_model.joint_angles(calibrated_q)
     elif calibrated:
         X = calibrated_q.reshape(n, 4 * ns)
     else:
-        X = quat.qcanonical(quat.qmul(seg, model.imu_mounting[None])).reshape(n, 4 * ns)
+        X = qcanonical(qmul(seg, model.imu_mounting[None])).reshape(n, 4 * ns)
 
     # Targets as the tracker and the calibrated gauge would measure them.
     p = rng["polaris"]
     sd_rot = np.radians(rotation_noise_deg) / np.sqrt(3.0)
-    noise_w = quat.qexp(p.normal(0.0, sd_rot, (n, 3)))
-    noise_t = quat.qexp(p.normal(0.0, sd_rot, (n, 3)))
-    rel = quat.qmul(quat.qmul(quat.qconj(noise_w), kin["rel_q"]), noise_t)
-    angles = quat.euler_of(rel, TOOL_EULER_SEQ)
+    noise_w = qexp(p.normal(0.0, sd_rot, (n, 3)))
+    noise_t = qexp(p.normal(0.0, sd_rot, (n, 3)))
+    rel = qmul(qmul(qconj(noise_w), kin["rel_q"]), noise_t)
+    angles = euler_of(rel, TOOL_EULER_SEQ)
     gauge = _draw_gauge(rng["gauge"])
     counts = np.round(
         gauge.counts(kin["jaw"]) + gauge.noise_counts * rng["hx711"].standard_normal(n)

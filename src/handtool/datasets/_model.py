@@ -15,9 +15,20 @@ import zlib
 import numpy as np
 from numpy.typing import NDArray
 
+from .._quaternion import (
+    Components,
+    qaxis,
+    qcanonical,
+    qconj,
+    qexp,
+    qfrom_euler,
+    qfrom_matrix,
+    qmul,
+    qrotate,
+)
 from ..hand import HandModel
 from . import _grip as gr
-from . import _quat as quat
+from ._kinematics import euler_of, segment_components, segment_quaternions
 from ._motion import Motion
 from ._signals import chunks
 from ._surgeon import TASKS, Surgeon
@@ -42,7 +53,7 @@ def _random_rotations(
     rng: np.random.Generator, n: int, rms_deg: float
 ) -> NDArray[np.float64]:
     """Small random rotations with ``rms_deg`` RMS angle."""
-    return quat.qexp(rng.normal(0.0, np.radians(rms_deg) / np.sqrt(3.0), (n, 3)))
+    return qexp(rng.normal(0.0, np.radians(rms_deg) / np.sqrt(3.0), (n, 3)))
 
 
 def camera_pose() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -56,7 +67,7 @@ def camera_pose() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     x = np.cross([0.0, 0.0, 1.0], z)
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
-    return quat.matrix_to_quat(np.stack([x, y, z], axis=-1)), _CAMERA_MM.copy()
+    return qfrom_matrix(np.stack([x, y, z], axis=-1)), _CAMERA_MM.copy()
 
 
 class SessionModel:
@@ -116,10 +127,10 @@ class SessionModel:
         r = rng["mounting"]
         mount = _random_rotations(r, hand_model.n_sensors, mounting_deg)
         mount[self._hand] = (1.0, 0.0, 0.0, 0.0)
-        self.imu_mounting = quat.qcanonical(mount)
-        tilt = quat.qaxis("y", np.radians(_WRIST_MARKER_TILT_DEG))
-        self.wrist_marker_rotation = quat.qcanonical(
-            quat.qmul(tilt, _random_rotations(r, 1, wrist_marker_deg)[0])
+        self.imu_mounting = qcanonical(mount)
+        tilt = qaxis("y", np.radians(_WRIST_MARKER_TILT_DEG))
+        self.wrist_marker_rotation = qcanonical(
+            qmul(tilt, _random_rotations(r, 1, wrist_marker_deg)[0])
         )
         self.wrist_marker_offset_mm = _WRIST_MARKER_MM + r.normal(0.0, 3.0, 3)
         self.tool_marker_offset_mm = _TOOL_MARKER_MM.copy()
@@ -162,9 +173,7 @@ class SessionModel:
             }
         )
 
-    def _segments_in_hand(
-        self, joints: NDArray[np.float64]
-    ) -> list[quat.Components | None]:
+    def _segments_in_hand(self, joints: NDArray[np.float64]) -> list[Components | None]:
         """Segment orientations in the hand frame, as component arrays.
 
         With the wrist joints zeroed, the hand's frame is the forearm's, the
@@ -172,7 +181,7 @@ class SessionModel:
         """
         joints = joints.copy()
         joints[:, self._wrist_cols] = 0.0
-        return quat.segment_components(self.hand_model, joints)
+        return segment_components(self.hand_model, joints)
 
     def _hand_in_forearm(self, joints: NDArray[np.float64]) -> NDArray[np.float64]:
         """The hand's orientation in the forearm frame: the wrist joints alone."""
@@ -181,7 +190,7 @@ class SessionModel:
         for k, col in enumerate(cols):
             if col >= 0:
                 euler[:, k] = np.radians(joints[:, col])
-        return quat.euler_quat(seq, euler)
+        return qfrom_euler(seq, euler)
 
     # ----------------------------------------------------------- kinematics
     def tool_in_hand(
@@ -265,7 +274,7 @@ class SessionModel:
         mo = self.motion.evaluate(t)
         out: dict[str, NDArray] = dict(mo)
         if segments:
-            out["segments"] = quat.segment_quaternions(
+            out["segments"] = segment_quaternions(
                 self.hand_model, mo["joints"], mo["q_forearm"]
             )
         q_tool, origin = self.tool_in_hand(t, mo["slip_deg"])
@@ -279,30 +288,30 @@ class SessionModel:
         if jaw:
             out["jaw"] = self._jaw(t)
         if angles:
-            out["tool_angles"] = quat.euler_of(poses["rel_q"], TOOL_EULER_SEQ)
+            out["tool_angles"] = euler_of(poses["rel_q"], TOOL_EULER_SEQ)
         return out
 
     def poses(self, q_f, p_f, q_hand, q_tool, origin) -> dict[str, NDArray[np.float64]]:
         """Marker poses in the camera frame and the tool relative to the wrist."""
         q_wm = self.wrist_marker_rotation
-        tool_in_hand_p = origin + quat.qrotate(q_tool, self.tool_marker_offset_mm)
+        tool_in_hand_p = origin + qrotate(q_tool, self.tool_marker_offset_mm)
         # Forearm frame.
-        rel_f_q = quat.qmul(q_hand, q_tool)
-        rel_f_p = quat.qrotate(q_hand, tool_in_hand_p)
+        rel_f_q = qmul(q_hand, q_tool)
+        rel_f_p = qrotate(q_hand, tool_in_hand_p)
         # World frame.
-        wrist_q_w = quat.qmul(q_f, q_wm)
-        wrist_p_w = p_f + quat.qrotate(q_f, self.wrist_marker_offset_mm)
-        tool_q_w = quat.qmul(q_f, rel_f_q)
-        tool_p_w = p_f + quat.qrotate(q_f, rel_f_p)
+        wrist_q_w = qmul(q_f, q_wm)
+        wrist_p_w = p_f + qrotate(q_f, self.wrist_marker_offset_mm)
+        tool_q_w = qmul(q_f, rel_f_q)
+        tool_p_w = p_f + qrotate(q_f, rel_f_p)
         # Camera frame.
-        inv_cam = quat.qconj(self.camera_rotation)
+        inv_cam = qconj(self.camera_rotation)
         out = {
-            "wrist_q": quat.qcanonical(quat.qmul(inv_cam, wrist_q_w)),
-            "wrist_p": quat.qrotate(inv_cam, wrist_p_w - self.camera_position_mm),
-            "tool_q": quat.qcanonical(quat.qmul(inv_cam, tool_q_w)),
-            "tool_p": quat.qrotate(inv_cam, tool_p_w - self.camera_position_mm),
+            "wrist_q": qcanonical(qmul(inv_cam, wrist_q_w)),
+            "wrist_p": qrotate(inv_cam, wrist_p_w - self.camera_position_mm),
+            "tool_q": qcanonical(qmul(inv_cam, tool_q_w)),
+            "tool_p": qrotate(inv_cam, tool_p_w - self.camera_position_mm),
         }
-        inv_wm = quat.qconj(q_wm)
-        out["rel_q"] = quat.qcanonical(quat.qmul(inv_wm, rel_f_q))
-        out["rel_p"] = quat.qrotate(inv_wm, rel_f_p - self.wrist_marker_offset_mm)
+        inv_wm = qconj(q_wm)
+        out["rel_q"] = qcanonical(qmul(inv_wm, rel_f_q))
+        out["rel_p"] = qrotate(inv_wm, rel_f_p - self.wrist_marker_offset_mm)
         return out

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .._quaternion import qaxis, qconj, qexp, qlog, qmul
 from ..hand import HandModel
-from . import _quat as quat
 from ._signals import (
     UniformSpline,
     lowpass_noise,
@@ -252,17 +252,17 @@ class Motion:
                 rest[k, self._joint_col[joint]] += value
         self._rest = rest
 
-        flat = quat.qaxis("z", np.radians(_FLAT_YAW_DEG))
-        task = quat.qmul(
+        flat = qaxis("z", np.radians(_FLAT_YAW_DEG))
+        task = qmul(
             flat,
-            quat.qmul(
-                quat.qaxis("y", np.radians(_TASK_PITCH_DEG)),
-                quat.qaxis("x", np.radians(_TASK_ROLL_DEG)),
+            qmul(
+                qaxis("y", np.radians(_TASK_PITCH_DEG)),
+                qaxis("x", np.radians(_TASK_ROLL_DEG)),
             ),
         )
         self.q_flat = flat
         self.q_task = task
-        self._v_task = quat.qlog(quat.qmul(quat.qconj(flat), task))
+        self._v_task = qlog(qmul(qconj(flat), task))
 
     # ------------------------------------------------------------ timeline
     def _timeline(self, rng: np.random.Generator) -> list[tuple[float, float, int]]:
@@ -366,11 +366,11 @@ class Motion:
             return {"joints": joints}
         rot += 0.2 * self.surgeon.tremor_deg * sources[:, :1]
         if np.all(b == 1.0):  # past the pick-up: no blend from the flat pose
-            q_forearm = quat.qmul(self.q_task, quat.qexp(np.radians(rot)))
+            q_forearm = qmul(self.q_task, qexp(np.radians(rot)))
         else:
-            q_forearm = quat.qmul(
-                quat.qmul(self.q_flat, quat.qexp(b[:, None] * self._v_task)),
-                quat.qexp(b[:, None] * np.radians(rot)),
+            q_forearm = qmul(
+                qmul(self.q_flat, qexp(b[:, None] * self._v_task)),
+                qexp(b[:, None] * np.radians(rot)),
             )
         p_forearm = (1.0 - b)[:, None] * _FLAT_POSITION_MM + b[:, None] * pos
         slip = s[:, _C_SLIP] * self.surgeon.slip_deg

@@ -12,9 +12,23 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .._quaternion import (
+    Components,
+    axis_mul_components,
+    mul_components,
+    qaxis,
+    qcanonical,
+    qexp,
+    qmul,
+)
 from ..timeseries import Stream
-from . import _quat as quat
 from ._hardware import HX711_MAX, HX711_MIN, DeviceClock, JawGauge
+from ._kinematics import (
+    segment_components,
+    segment_quaternions,
+    small_rotation,
+    stack_components,
+)
 from ._model import SessionModel
 from ._signals import UniformSpline, chunks, lowpass_noise, n_control_points
 
@@ -80,7 +94,7 @@ class IMUError:
             )
         self.spline = UniformSpline(coef, _IMU_KNOT_S)
 
-    def components(self, t: NDArray[np.float64]) -> list[quat.Components]:
+    def components(self, t: NDArray[np.float64]) -> list[Components]:
         """Error rotations per sensor as (w, x, y, z) component arrays."""
         n, ns = t.shape[0], self.n_sensors
         slow = self.spline(t).T  # (3 + 3 ns, n)
@@ -89,12 +103,12 @@ class IMUError:
         out = []
         for i in range(ns):
             v = slow[:3] + slow[3 + 3 * i : 6 + 3 * i] + white[i]
-            out.append(quat.small_rotation(v[0], v[1], v[2]))
+            out.append(small_rotation(v[0], v[1], v[2]))
         return out
 
     def __call__(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
         """Error rotations (n, n_sensors, 4), w-first, to multiply on the left."""
-        return quat.stack_components(self.components(t), t.shape[0])  # type: ignore[arg-type]
+        return stack_components(self.components(t), t.shape[0])  # type: ignore[arg-type]
 
 
 def host_times(
@@ -146,7 +160,7 @@ def imu_stream(
     for lo, hi in chunks(n):
         tc = t[lo:hi]
         mo = model.motion.evaluate(tc)
-        segs = quat.segment_components(hm, mo["joints"], mo["q_forearm"])
+        segs = segment_components(hm, mo["joints"], mo["q_forearm"])
         errs = error.components(tc)
         if heading is not None:
             half = 0.5 * np.radians(heading[lo:hi])
@@ -155,10 +169,10 @@ def imu_stream(
             seg = segs[i]
             if seg is None:
                 seg = tuple(np.full(hi - lo, v) for v in identity)
-            q = quat._qmul_c(errs[i], seg)  # type: ignore[arg-type]
+            q = mul_components(errs[i], seg)  # type: ignore[arg-type]
             if heading is not None:
-                q = quat._elementary(q, "z", cos[:, i], sin[:, i], right=False)
-            q = quat.qmul_const(q, model.imu_mounting[i])  # type: ignore[arg-type]
+                q = axis_mul_components(q, "z", cos[:, i], sin[:, i], right=False)
+            q = mul_components(q, tuple(model.imu_mounting[i]))  # type: ignore[arg-type]
             sign = np.where(q[0] < 0.0, -Q14, Q14)
             for k in range(4):
                 quant[lo:hi, i, k] = np.clip(np.round(q[k] * sign), -32768, 32767)
@@ -171,14 +185,14 @@ def imu_stream(
     calib = _calibration(rng, device_s, ns, options.mode, clock.rate_hz)
     calib[~valid] = 0
     # The static pose: every joint zero, forearm resting flat.
-    static0 = quat.segment_quaternions(
+    static0 = segment_quaternions(
         hm, np.zeros((1, hm.n_joints)), model.motion.q_flat[None]
     )[0]
     t_static = 0.5 * model.motion.static_pose_s
     head0 = _heading(options, hm.sensor_names, np.array([t_static]), None)
     if head0 is not None:
-        static0 = quat.qmul(quat.qaxis("z", np.radians(head0[0])), static0)
-    static_pose = quat.qcanonical(quat.qmul(static0, model.imu_mounting))
+        static0 = qmul(qaxis("z", np.radians(head0[0])), static0)
+    static_pose = qcanonical(qmul(static0, model.imu_mounting))
 
     stream = Stream(
         name="imu",
@@ -404,7 +418,7 @@ def polaris_stream(
         q = kin[f"{tool}_q"]
         p = kin[f"{tool}_p"]
         rot = rng.normal(0.0, np.radians(rotation_noise_deg) / np.sqrt(3.0), (n, 3))
-        q = quat.qcanonical(quat.qmul(q, quat.qexp(rot)))
+        q = qcanonical(qmul(q, qexp(rot)))
         p = p + rng.normal(0.0, translation_noise_mm / np.sqrt(3.0), (n, 3))
         err = np.abs(rng.normal(0.6, 0.15, n)) * translation_noise_mm
         hidden = occlusion_mask(rng, t, per_min, occlusion_median_s) | ~np.isfinite(

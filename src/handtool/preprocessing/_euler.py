@@ -15,8 +15,8 @@ from sklearn.utils.validation import (
     validate_data,
 )
 
+from .._quaternion import euler_from_matrices, is_tait_bryan, qto_matrix
 from ._base import StepperTransformerMixin
-from ._kernels import euler_from_matrices, is_tait_bryan, rotation_matrices
 from ._validation import check_quaternion_blocks
 
 __all__ = ["QuaternionToEuler"]
@@ -152,8 +152,8 @@ class _EulerStepper:
         if not self._fast:
             return self._fitted.transform(row[None])[0]
         q = row.reshape(-1, 4)
-        # rotation_matrices is homogeneous of degree 2: divide by |q|^2 to normalise
-        m = rotation_matrices(q) / np.einsum("ki,ki->k", q, q)[:, None, None]
+        # qto_matrix is homogeneous of degree 2: divide by |q|^2 to normalise
+        m = qto_matrix(q) / np.einsum("ki,ki->k", q, q)[:, None, None]
         return euler_from_matrices(
             m, self._fitted.seq, degrees=self._fitted.degrees
         ).ravel()

@@ -15,14 +15,10 @@ from sklearn.utils.validation import (
     validate_data,
 )
 
+from .._quaternion import euler_plan, is_tait_bryan, qconj, qmul
 from ..hand import HandModel, default_hand_model
 from ..rotations import check_quaternions
 from ._base import StepperTransformerMixin
-from ._kernels import (
-    euler_plan,
-    is_tait_bryan,
-    quaternion_multiply,
-)
 from ._validation import check_quaternion_blocks
 
 __all__ = ["JointAngles"]
@@ -173,8 +169,8 @@ class JointAngles(StepperTransformerMixin, TransformerMixin, BaseEstimator):
     def _calibrated(self, q: np.ndarray) -> np.ndarray:
         corr = self.corrections_[None, :, :]
         if self.offset == "mounting":
-            return quaternion_multiply(q, corr)
-        return quaternion_multiply(corr, q)
+            return qmul(q, corr)
+        return qmul(corr, q)
 
     def transform(self, X):
         """Joint angles of each row.
@@ -245,15 +241,15 @@ class _JointAnglesStepper:
                     for j in range(4):
                         if mounting:
                             qp, qc = (
-                                quaternion_multiply(eye[k], corr[p]),
-                                quaternion_multiply(eye[j], corr[c]),
+                                qmul(eye[k], corr[p]),
+                                qmul(eye[j], corr[c]),
                             )
                         else:
                             qp, qc = (
-                                quaternion_multiply(corr[p], eye[k]),
-                                quaternion_multiply(corr[c], eye[j]),
+                                qmul(corr[p], eye[k]),
+                                qmul(corr[c], eye[j]),
                             )
-                        bilinear[e, k, :, j] = quaternion_multiply(qp * _CONJ, qc)
+                        bilinear[e, k, :, j] = qmul(qconj(qp), qc)
             m, columns = euler_plan(seq)
             src, dst = [], []
             for e, edge_cols in enumerate(cols):
@@ -284,11 +280,7 @@ class _JointAnglesStepper:
         if self._groups is None:
             q = q / np.sqrt(np.einsum("ki,ki->k", q, q))[:, None]
             c = self._corrections
-            q = (
-                quaternion_multiply(q, c)
-                if self._mounting
-                else quaternion_multiply(c, q)
-            )
+            q = qmul(q, c) if self._mounting else qmul(c, q)
             self._out[:] = self._model.joint_angles(q[None])[0]
             return self._out
         for parents, children, bilinear, m, buf, src, dst in self._groups:
@@ -305,7 +297,6 @@ class _JointAnglesStepper:
         return self._out
 
 
-_CONJ = np.array([1.0, -1.0, -1.0, -1.0])
 _DEGREES = 180.0 / np.pi
 
 

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from .._quaternion import qconj, qmul
 from ..hand import HandModel
 from ._codec import foxglove_time
 
@@ -50,25 +51,6 @@ FALLBACK_OFFSET_MM = (40.0, 0.0, 0.0)
 
 _IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
 _ZERO = {"x": 0.0, "y": 0.0, "z": 0.0}
-
-
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of (w, x, y, z) quaternion stacks."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
-
-
-def _conj(q: np.ndarray) -> np.ndarray:
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
 def _quat_dict(q: np.ndarray) -> dict[str, float]:
@@ -171,8 +153,8 @@ class GloveSkeleton:
         if not ok[self.root]:
             return None
         if self.mounts is not None:
-            q = _qmul(q, self.mounts)
-        rel = _qmul(_conj(q[self._p]), q[self._c])
+            q = qmul(q, self.mounts)
+        rel = qmul(qconj(q[self._p]), q[self._c])
         stamp = foxglove_time(host_ns)
         out = [
             _transform(stamp, "world", "glove", _vec_dict(origin_m), _IDENTITY),
