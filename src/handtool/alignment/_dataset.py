@@ -12,9 +12,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from .._quaternion import qcanonical, qconj, qmul
 from ..exceptions import AlignmentError, CalibrationError
 from ._clock import summarize
-from ._quat import qcanonical, qconj, qmul
 from ._resample import resample_linear, resample_orientation
 from ._session import AlignedSession, align_session
 
