@@ -29,12 +29,20 @@ u64 = st.integers(0, 2**64 - 1)
 hx_counts = st.integers(-(2**23), 2**23 - 1)
 
 
+#: Values the canonical-line regex takes (5 digits) but int16 does not hold.
+out_of_int16 = st.integers(32768, 99999) | st.integers(-99999, -32769)
+
+
 @st.composite
-def v1_frames(draw, n=N):
+def v1_frames(draw, n=N, *, out_of_range=False):
+    q = draw(st.lists(int16, min_size=4 * n, max_size=4 * n))
+    if out_of_range:  # one or more components beyond int16, anywhere
+        for i in draw(st.lists(st.integers(0, 4 * n - 1), min_size=1, max_size=3)):
+            q[i] = draw(out_of_int16)
     return {
         "seq": draw(u32),
         "time_us": draw(u64),
-        "q": draw(st.lists(int16, min_size=4 * n, max_size=4 * n)),
+        "q": q,
         "cal": draw(st.lists(st.integers(0, 255), min_size=n, max_size=n)),
         "hx": draw(st.none() | st.tuples(u32, hx_counts, u64)),
     }
@@ -69,17 +77,27 @@ def test_v1_round_trip(f):
     assert json.loads(body)["seq"] == f["seq"]
 
 
-@given(v1_frames())
+@given(v1_frames() | v1_frames(out_of_range=True))
 def test_parser_fast_path_agrees_with_decode_line(f):
-    """The regex fast path and the JSON decoder read canonical lines alike."""
+    """The regex fast path and the JSON decoder read canonical lines alike,
+    and reject alike what decode_line rejects (components beyond int16)."""
     line = encode_v1_frame(**f)
     # Same content, not canonical (spaces, keys reordered but "v" first):
     # only the JSON path reads it.
     obj = json.loads(line.rstrip()[:-9])
     v = obj.pop("v")
     loose = reseal(json.dumps({"v": v, **dict(reversed(list(obj.items())))}).encode())
-    fast, slow = BoardParser().feed(line), BoardParser().feed(loose)
+    p_fast, p_slow = BoardParser(), BoardParser()
+    fast, slow = p_fast.feed(line), p_slow.feed(loose)
+    in_range = all(-32768 <= c <= 32767 for c in f["q"])
+    if not in_range:
+        with pytest.raises(ProtocolError, match="outside"):
+            decode_line(line)
+        assert fast == slow == []
+        assert p_fast.corrupt == p_slow.corrupt == 1
+        return
     assert len(fast) == len(slow) == 1
+    assert p_fast.corrupt == p_slow.corrupt == 0
     a, b = fast[0], slow[0]
     np.testing.assert_array_equal(a.quaternions, b.quaternions)
     np.testing.assert_array_equal(a.valid, b.valid)
@@ -176,6 +194,10 @@ GOOD = encode_v1_frame(
         (reseal(GOOD.rstrip()[:-9].replace(b"16384,", b"40000,", 1)), "outside"),
         (reseal(GOOD.rstrip()[:-9].replace(b"[1,2,3]", b"[1,9000000,3]")), "24 bits"),
         (b'{"SC":[1],"S0":[0,0,0,10000]}', "lacks sensor 'S1'"),
+        (
+            encode_legacy_frame(1, [(0, 0, 7071, 7071)] * N).replace(b'"SC":[1],', b""),
+            "lacks 'SC'",
+        ),
         (b'{"SC":[1,2]' + GOOD[100:], "not a JSON"),
         (b'{"XX":[1]}', "unknown keys"),
         (b"\xff\xfe", "does not start"),

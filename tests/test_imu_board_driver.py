@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 import tomllib
 from pathlib import Path
@@ -140,6 +141,51 @@ def test_open_by_url_and_iterate():
                     break
         assert not board.is_open
     assert counters == list(range(counters[0], counters[0] + 5))
+
+
+def test_frames_left_at_close_count_as_dropped_and_never_come_back():
+    emu = BoardEmulator(rate_hz=1000.0)
+    with emu.serve_pyserial() as address:
+        board = IMUBoard(f"imu-board+pyserial://{address}").open()
+        assert board.read(timeout=1.0) is not None
+        while board.read_nowait() is not None:
+            pass  # caught up
+        time.sleep(0.05)  # ~50 lines arrive; the next read parses them all
+        assert board.read(timeout=1.0) is not None
+        board.close()
+        # Every frame parsed was either read or counted when close() cut it.
+        assert board.stats.dropped == board.parser.frames - board.stats.received
+        assert board.stats.dropped >= 10
+        reopened_ns = time.monotonic_ns()
+        board.open()
+        frame = board.read(timeout=1.0)
+        board.close()
+    assert frame.host_ns >= reopened_ns  # a fresh frame, not a stale one
+
+
+@pytest.mark.parametrize("transport", ["pty", "tcp", "pyserial"])
+def test_closing_from_another_thread_ends_iteration(transport):
+    emu = BoardEmulator(rate_hz=500.0)
+    with emu.serve(transport):
+        board = IMUBoard(emu.server.device_url("imu-board")).open()
+        frames, errors = [], []
+
+        def consume():
+            try:
+                frames.extend(board)
+            except Exception as err:  # the failure this test is about
+                errors.append(err)
+
+        reader = threading.Thread(target=consume, daemon=True)
+        reader.start()
+        deadline = time.monotonic() + 5
+        while len(frames) < 5 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        board.close()
+        reader.join(5)
+    assert not reader.is_alive()
+    assert errors == [] and len(frames) >= 5
+    assert board.connection_lost is None and not board.is_open
 
 
 # ------------------------------------------------------------ emulator

@@ -83,6 +83,15 @@ def test_flush_reports_a_partial_last_line():
     p.feed(v1(1)[:50])
     assert p.flush(reason="connection lost mid-line") == []
     assert "connection lost mid-line" in p.corrupt_log[-1].reason
+    assert p.blank == 0
+
+
+def test_flush_with_nothing_pending_counts_nothing():
+    p = BoardParser()
+    assert p.flush() == [] and p.flush(reason="port closed") == []
+    p.feed(v1(0))  # ends with its newline: nothing left over
+    assert p.flush() == []
+    assert (p.blank, p.corrupt, p.frames) == (0, 0, 1)
 
 
 def test_forced_dialect_rejects_the_other():
@@ -158,6 +167,22 @@ def test_out_of_range_canonical_values_are_corrupt():
     bad = v1(0, cal=[300] + [0] * (N - 1))  # the regex takes 3 digits, 300 > 255
     frames = p.feed(bad + v1(1))
     assert [f.counter for f in frames] == [1] and p.corrupt == 1
+    # The regex takes 5-digit components; int16 holds -32768..32767. One
+    # component beyond it makes the line corrupt, whatever the other three.
+    for seq, value in enumerate((40000, 32768, -32769, -99999), start=2):
+        q = list(IDENT)
+        q[4 * 5 + seq % 4] = value
+        before = p.corrupt
+        assert p.feed(v1(seq, q=q, hx=(seq, 0, 0))) == []  # canonical: fast path
+        assert p.corrupt == before + 1
+        assert "out of range" in p.corrupt_log[-1].reason
+    legacy_bad = encode_legacy_frame(5, [(0, 0, 40000, 7071)] + [(0, 0, 0, 10000)] * 11)
+    assert p.feed(legacy_bad) == [] and p.corrupt == 6
+    # The int16 limits themselves are in range: the frame comes, not valid.
+    edge = list(IDENT)
+    edge[0:8] = [-32768, 0, 0, 0, 32767, 0, 0, 0]
+    (frame,) = p.feed(v1(10, q=edge))
+    assert p.corrupt == 6 and frame.valid[:3].tolist() == [False, False, True]
 
 
 def test_frames_are_read_only():

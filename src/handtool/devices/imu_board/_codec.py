@@ -394,12 +394,12 @@ def _decode_legacy(line: bytes, n_sensors: int | None) -> DecodedLine:
             q += (0, 0, 0, 0)
         else:
             q += (w, x, y, z)
-    if len(obj) != n + 1 or any(k[0] == "C" for k in obj):
-        extra = sorted(set(obj) - {"SC", *(f"S{i}" for i in range(n))})
-        raise ProtocolError(f"legacy frame has unexpected keys {extra!r}", raw=line)
     sc = obj.get("SC")
     if sc is None:
         raise ProtocolError("legacy frame lacks 'SC' (the HX711 counts)", raw=line)
+    if len(obj) != n + 1 or any(k[0] == "C" for k in obj):
+        extra = sorted(set(obj) - {"SC", *(f"S{i}" for i in range(n))})
+        raise ProtocolError(f"legacy frame has unexpected keys {extra!r}", raw=line)
     (counts,) = _ints(sc, 1, "legacy 'SC'", _HX_MIN, _HX_MAX, line)
     return DecodedLine("frame", "legacy", q=q, hx=(-1, counts, -1), missing=missing)
 

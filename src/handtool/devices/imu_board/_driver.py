@@ -5,9 +5,10 @@ from __future__ import annotations
 import contextlib
 import io
 import select
+import threading
 import time
 from collections import deque
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
 import serial
 
@@ -50,6 +51,12 @@ class IMUBoard(Device):
     ``stats.duplicates``. When the connection is lost, the frames already
     received are still delivered, then :meth:`read` raises
     :class:`~handtool.exceptions.DeviceError` until :meth:`reconnect`.
+    Frames received but not read when the board is closed are counted in
+    ``stats.dropped``; a board opened again starts from fresh frames.
+
+    Read from one thread. :meth:`close` may be called from another one: it
+    waits for a read in progress (at most about 0.1 s), a read after it
+    returns ``None`` and iterating over the board ends.
 
     Parameters
     ----------
@@ -80,16 +87,18 @@ class IMUBoard(Device):
 
     Examples
     --------
-    Over pyserial's ``loop://`` what the driver writes comes back to it, so
-    writing board lines into the port feeds the driver:
+    The emulated board (:class:`BoardEmulator`), served in process, playing
+    the original firmware's lines:
 
-    >>> from handtool.devices.imu_board import encode_legacy_frame
-    >>> board = IMUBoard("imu-board+pyserial://loop://", request_info=False)
-    >>> with board:
-    ...     _ = board._port.write(encode_legacy_frame(-1200, [(0, 0, 0, 10000)] * 12))
-    ...     frame = board.read(timeout=1.0)
-    >>> frame.counter, frame.dialect, bool(frame.valid.any()), frame.hx711_counts
-    (0, 'legacy', False, -1200)
+    >>> from handtool.devices.imu_board import BoardEmulator
+    >>> emu = BoardEmulator(dialect="legacy")
+    >>> with emu.serve_pyserial() as address:
+    ...     with IMUBoard(f"imu-board+pyserial://{address}") as board:
+    ...         frame = board.read(timeout=1.0)
+    >>> frame.dialect, frame.quaternions.shape, bool(frame.valid.all())
+    ('legacy', (12, 4), True)
+    >>> board.info().firmware
+    'legacy firmware (reports no version)'
     """
 
     plugin: ClassVar[str] = "imu-board"
@@ -142,6 +151,10 @@ class IMUBoard(Device):
         self._fd: int | None = None
         self._queue: deque[BoardFrame] = deque()
         self._lost: BaseException | None = None
+        self._discarded = 0  # frames parsed but never read before close()
+        # Held while reading and while closing, so close() from another
+        # thread never pulls the port (or the parser) from under a read.
+        self._io_lock = threading.RLock()
 
     # ------------------------------------------------------------- counters
     @property
@@ -194,6 +207,25 @@ class IMUBoard(Device):
         )
 
     # ---------------------------------------------------------- connection
+    def open(self) -> Self:
+        """Connect; frames left from an earlier session are not delivered."""
+        if not self._is_open:
+            with self._io_lock:
+                self._discard_queue()
+        return super().open()
+
+    def close(self) -> None:
+        """Close the port; frames received but not read count as dropped."""
+        super().close()
+        with self._io_lock:
+            self._discard_queue()
+
+    def _discard_queue(self) -> None:
+        if self._queue:
+            self._discarded += len(self._queue)
+            self._queue.clear()
+            self._sync_stats()
+
     def _connect(self) -> None:
         port = open_transport(
             self.url, baudrate=self.baud, timeout=0, write_timeout=1.0
@@ -216,9 +248,11 @@ class IMUBoard(Device):
                 ) from err
 
     def _disconnect(self) -> None:
-        if self._port is not None:
-            self._queue.extend(self.parser.flush(reason="port closed mid-line"))
-        self._close_port()
+        with self._io_lock:
+            if self._port is not None:
+                self._queue.extend(self.parser.flush(reason="port closed mid-line"))
+                self._sync_stats()
+            self._close_port()
 
     def _close_port(self) -> None:
         port, self._port, self._fd = self._port, None, None
@@ -233,7 +267,7 @@ class IMUBoard(Device):
         self._sync_stats()
 
     def _sync_stats(self) -> None:
-        self.stats.dropped = self.parser.dropped
+        self.stats.dropped = self.parser.dropped + self._discarded
         self.stats.duplicates = self.parser.duplicates
 
     # -------------------------------------------------------------- frames
@@ -242,8 +276,14 @@ class IMUBoard(Device):
         return self._queue.popleft()
 
     def _read_frame(self, timeout: float | None) -> BoardFrame | None:
+        with self._io_lock:
+            return self._next_frame(timeout)
+
+    def _next_frame(self, timeout: float | None) -> BoardFrame | None:
         if self._queue:
             return self._deliver()
+        if not self._is_open:  # closed, from another thread
+            return None
         if self._lost is not None or self._port is None:
             raise DeviceError(
                 f"imu-board {self.url.target!r} is disconnected ({self._lost}); "
@@ -253,6 +293,8 @@ class IMUBoard(Device):
         deadline = None if timeout is None else time.monotonic() + timeout
         port = self._port
         while True:
+            if not self._is_open:  # close() is waiting for this read
+                return None
             wait = (
                 self.read_timeout if deadline is None else deadline - time.monotonic()
             )
@@ -279,7 +321,9 @@ class IMUBoard(Device):
         """Everything available, waiting up to ``wait`` seconds for a first byte."""
         if self._fd is not None:
             if wait > 0:
-                ready, _, _ = select.select([self._fd], [], [], min(wait, 1.0))
+                # In slices, so that a close() from another thread waits
+                # at most one of them.
+                ready, _, _ = select.select([self._fd], [], [], min(wait, 0.1))
                 if not ready:
                     return b""
             return port.read(65536)

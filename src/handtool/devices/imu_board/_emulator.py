@@ -21,8 +21,6 @@ from ._codec import (
 
 __all__ = ["BoardEmulator", "demo_streams"]
 
-_U32 = 0xFFFFFFFF
-
 
 def demo_streams(
     n_frames: int = 1000,

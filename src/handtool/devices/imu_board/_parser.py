@@ -13,7 +13,17 @@ import numpy as np
 
 from ...exceptions import ProtocolError
 from .._base import CorruptRecord
-from ._codec import LEGACY_SCALE, Q14_SCALE, DecodedLine, decode_line
+from ._codec import (
+    _HEX8,
+    _HX_MAX,
+    _HX_MIN,
+    _U32,
+    _U64,
+    LEGACY_SCALE,
+    Q14_SCALE,
+    DecodedLine,
+    decode_line,
+)
 from ._frame import BoardFrame
 
 __all__ = ["DIALECTS", "BoardParser"]
@@ -21,19 +31,17 @@ __all__ = ["DIALECTS", "BoardParser"]
 #: Accepted values of the ``dialect`` option.
 DIALECTS = ("auto", "v1", "legacy")
 
-_U32 = 0xFFFFFFFF
-_U64 = 0xFFFFFFFFFFFFFFFF
 _HALF = 1 << 31
-_HX_MIN, _HX_MAX = -(1 << 23), (1 << 23) - 1
 _MARK = b'{"'
-_HEX8 = re.compile(rb"[0-9A-Fa-f]{8}")
 _SALVAGE_HEAD = re.compile(rb'\{"SC":\[(-?[0-9]{1,8})\]')
 _SALVAGE_SENSOR = re.compile(
     rb',"S([0-9]{1,2})":\[(-?[0-9]{1,5}),(-?[0-9]{1,5}),(-?[0-9]{1,5}),(-?[0-9]{1,5})\]'
 )
 _SCALE = {"v1": Q14_SCALE, "legacy": LEGACY_SCALE}
 _TO_WXYZ = [3, 0, 1, 2]
-_INT16_NORM2 = 4 * 32767**2
+# Any component outside int16 (|c| >= 32768) makes the squared norm exceed
+# this, while good quaternions stay far below it (Q14 at 1.1: about 3.2e8).
+_INT16_NORM2 = 32767**2
 _MAX, _ALL = np.maximum.reduce, np.logical_and.reduce
 # JSON integers (no leading zeros) for the canonical-line fast path.
 _I = rb"-?(?:0|[1-9][0-9]{0,4})"
@@ -231,6 +239,8 @@ class BoardParser:
             The last line's frame, if it was complete without its newline.
         """
         buf, self._buf = self._buf, b""
+        if not buf:  # nothing pending: no line, not even a blank one
+            return []
         rows: list[_Row] = []
         self._line(buf, rows, suffix=f" ({reason})" if reason else "")
         if not rows:
@@ -481,7 +491,7 @@ class BoardParser:
                 q[swap] = sub
         n2 = np.vecdot(q, q)  # exact squared norms, int64
         bad: set[int] = set()
-        # A component outside int16 makes the squared norm exceed 4 * 32767**2;
+        # A component outside int16 makes the squared norm exceed 32767**2;
         # only then look closer. (cal bytes are range-checked when parsed.)
         if _MAX(n2, axis=None) > _INT16_NORM2:
             out = (q.min(axis=(1, 2)) < -32768) | (q.max(axis=(1, 2)) > 32767)
