@@ -258,8 +258,8 @@ def hx_stream(level, n=400, offset=0):
     )
 
 
-def static_imu(n=400):
-    true = Rotation.random(12, random_state=12)
+def static_imu(n=400, seed=12):
+    true = Rotation.random(12, random_state=seed)
     q = np.tile(true.as_quat(scalar_first=True), (n, 1, 1))
     t = 1_000_000 + np.arange(n) * 2_000
     fields = {"quaternion": q, "valid": np.ones((n, 12), bool), "device_time_us": t}
@@ -292,6 +292,27 @@ def test_calibrate_jaw_and_static_pose_from_an_emulated_board():
     assert err.max() < 0.05  # Q14 quantisation only
     assert pose.meta["firmware"] == "handtool-emulator 1.0"
     assert jaw.meta["device"].startswith("imu-board+pyserial://")
+
+
+def test_capture_static_pose_discards_frames_from_before_the_call():
+    first, _ = static_imu()
+    second, now = static_imu(seed=5)
+
+    def angle_to(pose, true):
+        rot = Rotation.from_quat(pose.quaternions, scalar_first=True)
+        return np.degrees((rot.inv() * true).magnitude()).max()
+
+    emu = BoardEmulator(imu=first, rate_hz=1000.0)
+    with emu.serve_pyserial(), IMUBoard(emu.server.device_url("imu-board")) as board:
+        assert board.read(timeout=1.0) is not None
+        time.sleep(0.1)  # ~100 frames of the earlier pose wait in the driver
+        emu.set_streams(imu=second)  # the operator now holds the static pose
+        pose = capture_static_pose(board, 50)
+        time.sleep(0.1)
+        emu.set_streams(imu=first)
+        stale = capture_static_pose(board, 50, discard_buffered=False)
+    assert angle_to(pose, now) < 0.05  # the pose held during the call
+    assert angle_to(stale, now) < 0.05  # without discarding: the frames before
 
 
 def test_capture_reports_a_silent_board():

@@ -53,6 +53,14 @@ def capture_frames(board: Any, n_frames: int, *, timeout: float = 5.0) -> list[A
     return frames
 
 
+def _discard_buffered(board: Any) -> int:
+    """Drop the frames already waiting in the driver; returns how many."""
+    n = 0
+    while board.read_nowait() is not None:
+        n += 1
+    return n
+
+
 def capture_hx711(
     board: Any, n_samples: int, *, timeout: float = 5.0, discard_buffered: bool = True
 ) -> NDArray[np.int64]:
@@ -79,8 +87,7 @@ def capture_hx711(
     if not isinstance(n_samples, int) or n_samples < 1:
         raise ValueError(f"n_samples={n_samples!r} must be a positive integer.")
     if discard_buffered:
-        while board.read_nowait() is not None:
-            pass
+        _discard_buffered(board)
     out: list[int] = []
     deadline = time.monotonic() + timeout
     while len(out) < n_samples:
@@ -154,6 +161,7 @@ def capture_static_pose(
     min_frames: int | None = None,
     max_spread_deg: float = 5.0,
     timeout: float = 5.0,
+    discard_buffered: bool = True,
 ) -> StaticPose:
     """Record the static pose from an open glove board and average it.
 
@@ -170,6 +178,9 @@ def capture_static_pose(
         Fewest valid frames per sensor; default half of ``n_frames``.
     max_spread_deg, timeout
         See :func:`fit_static_pose` and :func:`capture_frames`.
+    discard_buffered : bool, default=True
+        First drop the frames already waiting in the driver: they were
+        measured before this call (before the operator held the pose).
 
     Returns
     -------
@@ -190,6 +201,8 @@ def capture_static_pose(
     ((48,), 50, (10,))
     """
     model = hand_model or default_hand_model()
+    if discard_buffered:
+        _discard_buffered(board)
     frames = capture_frames(board, n_frames, timeout=timeout)
     info = board.info() if hasattr(board, "info") else None
     return fit_static_pose(

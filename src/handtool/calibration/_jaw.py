@@ -11,12 +11,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import PchipInterpolator
 
+from ..devices.imu_board._codec import _HX_MAX, _HX_MIN
 from ..exceptions import CalibrationError
 from ._files import _FILE_VERSION, _JAW_KIND, _check_kind, _load, _now, _save
 
 __all__ = ["JawCalibration", "fit_jaw_calibration"]
-
-_HX_MIN, _HX_MAX = -(1 << 23), (1 << 23) - 1
 
 
 @dataclass(frozen=True)

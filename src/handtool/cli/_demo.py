@@ -204,9 +204,7 @@ def _record_real(
             input(
                 f"session {k + 1}/{sizes['sessions']}: hold the static pose (hand flat, fingers together), press Enter"
             )
-            while board.read_nowait() is not None:  # frames from before the prompt
-                pass
-            pose = capture_static_pose(board)
+            pose = capture_static_pose(board)  # drops frames from before the prompt
             input("pick up the instrument; press Enter to start recording")
             path = rec_dir / f"rec{k + 1}.mcap"
             recorder = Recorder(
