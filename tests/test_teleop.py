@@ -95,7 +95,8 @@ def test_sensor_loss_and_stale_frames_hold_the_last_command():
         assert cmd.held
         assert cmd.flags == (reason,)
         assert (cmd.roll, cmd.pitch, cmd.yaw, cmd.jaw) == (1.0, 2.0, 3.0, 4.0)
-    assert op.stats.flags == {"sensor_loss": 2, "stale": 2}
+    assert good.flags == ("first",)  # the instrument's pose was not given
+    assert op.stats.flags == {"first": 1, "sensor_loss": 2, "stale": 2}
     assert op.stats.held == 3
     assert op.stats.commands == 4
 
@@ -111,7 +112,7 @@ def test_non_finite_prediction_is_never_sent():
     assert np.isfinite([cmd.roll, cmd.jaw]).all()
 
 
-def test_engage_signal_gates_motion_and_rate_limit_smooths_the_start():
+def test_engage_signal_gates_motion():
     engaged = {"on": False}
     sink = Collect()
     limits = SafetyLimits(max_rate=(100.0, 100.0, 100.0, 100.0))
@@ -123,17 +124,79 @@ def test_engage_signal_gates_motion_and_rate_limit_smooths_the_start():
         engage=lambda: engaged["on"],
     )
     t0 = time.monotonic_ns()
-    assert op.process(frame(0, t_ns=t0)) is None
+    assert op.process(frame(0, t_ns=t0)) is None  # disengaged, nothing to hold
     engaged["on"] = True
     first = op.process(frame(1, t_ns=t0))
-    second = op.process(frame(2, t_ns=t0 + 20_000_000))
-    assert op.stats.disengaged == 1
-    assert (first.roll, first.jaw) == (
-        50.0,
-        20.0,
-    )  # no previous command to limit against
-    assert second.roll == 50.0
-    assert not second.flags
+    assert (first.roll, first.jaw, first.flags) == (50.0, 20.0, ("first",))
+    engaged["on"] = False
+    off = op.process(frame(2, t_ns=t0 + 20_000_000))
+    tick = op.tick()
+    for cmd in (off, tick):
+        assert cmd.held
+        assert not cmd.engaged
+        assert (cmd.roll, cmd.jaw) == (50.0, 20.0)
+    assert off.flags == ("disengaged",)
+    assert op.stats.disengaged == 2
+
+
+def test_rate_limit_ramps_from_the_start_pose_and_after_a_hold():
+    limits = SafetyLimits(max_rate=(100.0, 100.0, 100.0, 100.0), stale_after_s=0.1)
+    stepper = Constant([50.0, 0.0, 0.0, 20.0])
+    op = Teleoperator(
+        None, stepper, Collect(), limits=limits, start=(0.0, 0.0, 0.0, 0.0)
+    )
+    t0 = time.monotonic_ns()
+    first = op.process(frame(0, t_ns=t0))
+    assert (first.roll, first.jaw) == (0.0, 0.0)  # no time has passed yet
+    second = op.process(frame(1, t_ns=t0 + 20_000_000))
+    assert (second.roll, second.jaw) == pytest.approx((2.0, 2.0))
+    assert second.flags == ("rate_limited",)
+    # two seconds of sensor loss, then the glove is back: no jump, at most
+    # max_rate * stale_after_s
+    op.process(frame(2, valid=False, t_ns=t0 + 40_000_000))
+    stepper.value = np.array([-50.0, 0.0, 0.0, 0.0])
+    back = op.process(frame(3, t_ns=t0 + 2_040_000_000))
+    assert back.roll == pytest.approx(2.0 - 10.0)
+    with pytest.raises(ValueError, match="start must be 4 finite"):
+        Teleoperator(None, stepper, Collect(), start=(0.0, np.nan, 0.0, 0.0))
+
+
+def test_narrow_limits_are_never_crossed_the_short_way():
+    limits = SafetyLimits(
+        low=(-170, -90, -180, 0), high=(170, 90, 180, 30), max_rate=(1000.0,) * 4
+    )
+    op = Teleoperator(
+        None,
+        Constant([-160.0, 0.0, 0.0, 0.0]),
+        Collect(),
+        limits=limits,
+        start=(160.0, 0, 0, 0),
+    )
+    t0 = time.monotonic_ns()
+    rolls = [op.process(frame(i, t_ns=t0 + i * 20_000_000)).roll for i in range(40)]
+    assert rolls[-1] == -160.0  # it arrives...
+    assert all(-170.0 <= r <= 170.0 for r in rolls)  # ...inside the limits
+
+
+def test_repeated_runs_count_each_call_and_log_valid_json(tmp_path):
+    class Silent:
+        stats = SimpleNamespace(dropped=0)
+
+        def read(self, timeout):
+            return None
+
+    log = tmp_path / "log.json"
+    op = Teleoperator(
+        Silent(),
+        Constant([0.0] * 4),
+        Collect(),
+        limits=SafetyLimits(stale_after_s=0.01),
+        log_path=log,
+    )
+    op.run(duration_s=0.05)
+    summary = json.loads(log.read_text())
+    assert summary["latency_p50_us"] is None  # not NaN, which strict JSON lacks
+    assert summary["commands"] == 0
 
 
 def test_udp_sink_delivers_json_datagrams_and_counts_refusals():

@@ -12,8 +12,6 @@ from ..rotations import angle_difference, wrap_degrees
 
 __all__ = ["SafetyLimits", "ToolCommand"]
 
-COMMAND_FIELDS = ("roll", "pitch", "yaw", "jaw")
-
 
 @dataclass(frozen=True, slots=True)
 class ToolCommand:
@@ -126,6 +124,10 @@ class SafetyLimits:
             raise ValueError(f"max_rate={self.max_rate!r} must be positive.")
         if not self.stale_after_s > 0:
             raise ValueError(f"stale_after_s={self.stale_after_s!r} must be positive.")
+        # Only an axis whose limits span the full circle may move across +-180.
+        arrays["wraps"] = np.array(
+            [*(arrays["high"][:3] - arrays["low"][:3] >= 360.0), False]
+        )
         object.__setattr__(self, "_arrays", arrays)
 
     def apply(
@@ -136,7 +138,9 @@ class SafetyLimits:
     ) -> tuple[NDArray[np.float64], tuple[str, ...]]:
         """Clamp ``target`` to the limits and move at most ``max_rate * dt_s`` from ``previous``.
 
-        Angles (the first three outputs) move along the shorter way round.
+        Angles (the first three outputs) move along the shorter way round
+        when their limits span the whole circle; with narrower limits the
+        path stays inside them, never through the excluded arc.
 
         Examples
         --------
@@ -147,6 +151,10 @@ class SafetyLimits:
         >>> out, flags = limits.apply(np.array([90.0, 0.0, 0.0, 10.0]), np.zeros(4), 0.02)
         >>> out.round(3).tolist(), flags
         ([7.2, 0.0, 0.0, 2.4], ('rate_limited',))
+        >>> narrow = SafetyLimits(low=(-170, -90, -180, 0), high=(170, 90, 180, 30))
+        >>> out, _ = narrow.apply(np.array([-160.0, 0, 0, 0]), np.array([160.0, 0, 0, 0]), 0.02)
+        >>> float(out[0])  # the long way round, inside the limits
+        152.8
         """
         a = self._arrays
         flags: list[str] = []
@@ -157,9 +165,9 @@ class SafetyLimits:
             flags.append("clamped")
         out = clamped
         if previous is not None:
-            step = np.empty(4)
-            step[:3] = angle_difference(out[:3], previous[:3])
-            step[3] = out[3] - previous[3]
+            step = out - previous
+            wraps = a["wraps"]
+            step[wraps] = angle_difference(out[wraps], previous[wraps])
             limit = a["max_rate"] * max(dt_s, 0.0)
             limited = np.clip(step, -limit, limit)
             if np.any(limited != step):
