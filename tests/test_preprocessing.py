@@ -285,3 +285,36 @@ def test_importance_mdi_needs_a_tree():
     X, y = _importance_data(n=50)
     with pytest.raises(ValueError, match="feature_importances_"):
         JointImportanceSelector(method="mdi", estimator=LinearRegression()).fit(X, y)
+
+
+def test_angle_encoder_forward_stepper():
+    y = np.array([[179.0, -120.0, 12.0], [3.0, 4.0, 5.0]])
+    enc = AngleEncoder(angle_columns=[0, 2]).fit(y)
+    step = enc._make_stepper()
+    for row in y:
+        np.testing.assert_allclose(step.step(row), enc.transform(row[None])[0])
+
+
+def test_joint_angles_stepper_answers_nan_for_a_bad_sensor():
+    X = glove_rows(random_angles(3))
+    stepper = JointAngles().fit(X)._make_stepper()
+    assert np.isfinite(stepper.step(X[0])).all()
+    for scale in (0.0, 0.3, 1.2):
+        bad = X[1].copy()
+        bad[20:24] *= scale
+        assert np.isnan(stepper.step(bad)).all()
+    np.testing.assert_allclose(
+        stepper.step(X[2]), JointAngles().fit(X).transform(X[2:3])[0]
+    )
+
+
+def test_failed_refit_leaves_the_previous_fit_intact():
+    X = glove_rows(random_angles(5))
+    ja = JointAngles().fit(X)
+    before = ja.transform(X)
+    with pytest.raises(ValueError, match="44 columns"):
+        ja.fit(X[:, :44])
+    with pytest.raises(ValueError, match="static_pose must have shape"):
+        ja.set_params(static_pose=np.ones(5)).fit(X)
+    assert ja.n_features_in_ == 48
+    np.testing.assert_array_equal(ja.set_params(static_pose=None).transform(X), before)

@@ -11,7 +11,7 @@ from sklearn.utils.validation import (
 )
 
 from ..rotations import wrap_degrees
-from ._base import RowStepper, StepperTransformerMixin
+from ._base import StepperTransformerMixin
 
 __all__ = ["AngleEncoder"]
 
@@ -186,6 +186,29 @@ class AngleEncoder(StepperTransformerMixin, TransformerMixin, BaseEstimator):
         return _InverseStepper(self)
 
 
+class _ForwardStepper:
+    """One-row ``transform``: angles to (sin, cos), the rest copied."""
+
+    def __init__(self, fitted: AngleEncoder):
+        self.n_in = fitted.n_features_in_
+        self.n_out = fitted._n_out
+        self._angle = fitted._is_angle.copy()
+        self._sin = fitted._out_start[fitted._is_angle]
+        self._plain_dst = fitted._out_start[~fitted._is_angle]
+        self._scale = np.pi / 180.0 if fitted.degrees else 1.0
+        self._out = np.empty(self.n_out)
+
+    def reset(self) -> None:
+        """Stateless; nothing to reset."""
+
+    def step(self, row: np.ndarray) -> np.ndarray:
+        rad = row[self._angle] * self._scale
+        self._out[self._sin] = np.sin(rad)
+        self._out[self._sin + 1] = np.cos(rad)
+        self._out[self._plain_dst] = row[~self._angle]
+        return self._out
+
+
 class _InverseStepper:
     def __init__(self, fitted: AngleEncoder):
         self.n_in = fitted._n_out
@@ -209,4 +232,4 @@ class _InverseStepper:
         return self._out
 
 
-AngleEncoder.stepper_class = RowStepper
+AngleEncoder._stepper_class = _ForwardStepper

@@ -8,14 +8,14 @@ from sklearn.utils.validation import check_is_fitted
 
 
 class StepperTransformerMixin:
-    """Declares float64 output and builds ``stepper_class(fitted)`` for ``make_stepper``.
+    """Declares float64 output and builds ``_stepper_class(fitted)`` for ``make_stepper``.
 
     ``handtool.streaming.make_stepper`` calls ``_make_stepper()`` on each
     fitted step; the stepper's ``step(row)`` returns what ``transform`` would
     return for that one row.
     """
 
-    stepper_class: ClassVar[type[Any]]
+    _stepper_class: ClassVar[type[Any]]
 
     def __sklearn_tags__(self):
         tags = super().__sklearn_tags__()
@@ -25,19 +25,4 @@ class StepperTransformerMixin:
     def _make_stepper(self):
         """A one-row transform for the real-time loop (see handtool.streaming)."""
         check_is_fitted(self)
-        return self.stepper_class(self)
-
-
-class RowStepper:
-    """Stepper that calls ``transform`` on a one-row view (for rarely stepped transformers)."""
-
-    def __init__(self, fitted: Any) -> None:
-        self._transform = fitted.transform
-        self.n_in = fitted.n_features_in_
-        self.n_out = len(fitted.get_feature_names_out())
-
-    def reset(self) -> None:
-        """Stateless; nothing to reset."""
-
-    def step(self, row):
-        return self._transform(row[None])[0]
+        return self._stepper_class(self)

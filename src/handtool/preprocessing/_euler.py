@@ -159,4 +159,4 @@ class _EulerStepper:
         ).ravel()
 
 
-QuaternionToEuler.stepper_class = _EulerStepper
+QuaternionToEuler._stepper_class = _EulerStepper

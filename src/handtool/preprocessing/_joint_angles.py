@@ -11,6 +11,7 @@ from sklearn.base import BaseEstimator, TransformerMixin, _fit_context
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import (
     _check_feature_names_in,
+    check_array,
     check_is_fitted,
     validate_data,
 )
@@ -126,17 +127,21 @@ class JointAngles(StepperTransformerMixin, TransformerMixin, BaseEstimator):
         self : JointAngles
         """
         model = self._resolve_model()
-        X = validate_data(self, X, dtype=np.float64, reset=True)
+        # Everything is checked before any fitted attribute changes, so a failed
+        # refit leaves the previous fit intact rather than half replaced.
+        checked = check_array(X, dtype=np.float64)
         width = 4 * model.n_sensors
-        if X.shape[1] != width:
+        if checked.shape[1] != width:
             raise ValueError(
-                f"X has {X.shape[1]} columns, but hand model {model.name!r} has "
+                f"X has {checked.shape[1]} columns, but hand model {model.name!r} has "
                 f"{model.n_sensors} sensors and needs {width} (w, x, y, z per sensor)."
             )
         check_quaternion_blocks(
-            X, block_names=model.sensor_names, norm_tolerance=self.norm_tolerance
+            checked, block_names=model.sensor_names, norm_tolerance=self.norm_tolerance
         )
-        self.corrections_ = self._corrections(model)
+        corrections = self._corrections(model)
+        validate_data(self, X, dtype=np.float64, reset=True)
+        self.corrections_ = corrections
         self.hand_model_ = model
         return self
 
@@ -271,12 +276,20 @@ class _JointAnglesStepper:
             )
         self._corrections = corr
         self._mounting = mounting
+        # |q|^2 within (1 +- tol)^2 of 1 <=> |q| within tol of 1
+        self._norm2_tolerance = (1.0 + fitted.norm_tolerance) ** 2 - 1.0
 
     def reset(self) -> None:
         """Stateless; nothing to reset."""
 
     def step(self, row: np.ndarray) -> np.ndarray:
         q = row.reshape(-1, 4)
+        # transform() refuses a zero or clearly non-unit quaternion; the step
+        # answers NaN instead, which a control loop treats as sensor loss.
+        norms2 = np.einsum("ki,ki->k", q, q)
+        if np.any(np.abs(norms2 - 1.0) > self._norm2_tolerance):
+            self._out[:] = np.nan
+            return self._out
         if self._groups is None:
             q = q / np.sqrt(np.einsum("ki,ki->k", q, q))[:, None]
             c = self._corrections
@@ -300,4 +313,4 @@ class _JointAnglesStepper:
 _DEGREES = 180.0 / np.pi
 
 
-JointAngles.stepper_class = _JointAnglesStepper
+JointAngles._stepper_class = _JointAnglesStepper
