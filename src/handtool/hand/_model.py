@@ -1,32 +1,8 @@
-"""The hand model: IMU sites, the kinematic tree and the joint definitions.
-
-A :class:`HandModel` says where the glove's IMUs sit, which segment hangs
-from which (the kinematic tree), and how each joint angle is read from the
-rotation between two neighbouring segments. The default model,
-:func:`default_hand_model`, is the 12-IMU glove of the original study with
-its 15 joints in the study's order (Shadow-hand names, j1 the most distal)::
-
-    ff_j1 ff_j2 ff_j3 ff_j4 mf_j1 mf_j2 mf_j3 mf_j4
-    th_j1 th_j2 th_j3 th_j4 th_j5 wr_j1 wr_j2
-
-Segment frames (after the static-pose calibration, see
-:class:`handtool.preprocessing.JointAngles`) follow one convention on every
-segment: x points distally along the segment, z out of the back of the hand
-(dorsal), y completes a right-handed frame. Flexion is a positive rotation
-about y (the fingertip moves towards the palm), abduction/deviation a
-rotation about z. Joint rotations are decomposed flexion first, abduction in
-the middle slot (intrinsic ``"YZX"``, the ISB recommendation), so gimbal
-lock only happens at +-90 degrees of abduction.
-
-A user with a different glove describes it in a TOML or JSON file and loads
-it with :meth:`HandModel.load`.
-"""
+"""HandModel, Sensor and Joint: the glove's structure and its kinematics."""
 
 from __future__ import annotations
 
-import json
 import re
-import tomllib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,9 +12,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from .exceptions import HandModelError
-
-__all__ = ["HandModel", "Joint", "Sensor", "default_hand_model"]
+from ..exceptions import HandModelError
+from ._io import model_from_dict, model_to_dict, read_model, write_model
 
 _SEQ_RE = re.compile(r"^(?:[XYZ]{3}|[xyz]{3})$")
 
@@ -129,6 +104,7 @@ class HandModel:
 
     Examples
     --------
+    >>> from handtool.hand import default_hand_model
     >>> model = default_hand_model()
     >>> model.n_sensors, model.n_joints
     (12, 15)
@@ -292,6 +268,7 @@ class HandModel:
 
         Examples
         --------
+        >>> from handtool.hand import default_hand_model
         >>> default_hand_model().sensor_index("hand")
         1
         """
@@ -307,6 +284,7 @@ class HandModel:
 
         Examples
         --------
+        >>> from handtool.hand import default_hand_model
         >>> default_hand_model().edges()[0]
         ('forearm', 'hand')
         """
@@ -334,6 +312,7 @@ class HandModel:
 
         Examples
         --------
+        >>> from handtool.hand import default_hand_model
         >>> model = default_hand_model()
         >>> angles = np.zeros((1, 15))
         >>> angles[0, model.joint_names.index("wr_j1")] = 30.0
@@ -399,6 +378,7 @@ class HandModel:
 
         Examples
         --------
+        >>> from handtool.hand import default_hand_model
         >>> default_hand_model().segment_quaternions(np.zeros((1, 15)))[0, 0]
         array([1., 0., 0., 0.])
         """
@@ -430,6 +410,7 @@ class HandModel:
 
         Examples
         --------
+        >>> from handtool.hand import default_hand_model
         >>> model = default_hand_model()
         >>> rots = model.segment_rotations(np.zeros((2, 15)))
         >>> len(rots), len(rots[0])
@@ -466,34 +447,12 @@ class HandModel:
 
         Examples
         --------
+        >>> from handtool.hand import default_hand_model
         >>> d = default_hand_model().to_dict()
         >>> sorted(d)
         ['joints', 'name', 'reference_sensor', 'sensors']
         """
-        sensors = []
-        for s in self.sensors:
-            entry: dict[str, Any] = {"name": s.name}
-            if s.parent is not None:
-                entry["parent"] = s.parent
-            if s.description:
-                entry["description"] = s.description
-            sensors.append(entry)
-        joints = []
-        for j in self.joints:
-            entry = {
-                "name": j.name,
-                "parent": j.parent,
-                "child": j.child,
-                "component": j.component,
-                "seq": j.seq,
-                "range_deg": [float(j.range_deg[0]), float(j.range_deg[1])],
-            }
-            if j.description:
-                entry["description"] = j.description
-            joints.append(entry)
-        out: dict[str, Any] = {"name": self.name, "sensors": sensors, "joints": joints}
-        out["reference_sensor"] = self.reference_sensor or ""
-        return out
+        return model_to_dict(self)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> HandModel:
@@ -501,34 +460,12 @@ class HandModel:
 
         Examples
         --------
+        >>> from handtool.hand import default_hand_model
         >>> model = default_hand_model()
         >>> HandModel.from_dict(model.to_dict()) == model
         True
         """
-        unknown = set(data) - {"name", "sensors", "joints", "reference_sensor"}
-        if unknown:
-            raise HandModelError(
-                f"unknown keys {sorted(unknown)!r} in hand model; expected "
-                "'name', 'sensors', 'joints' and optionally 'reference_sensor'."
-            )
-        try:
-            sensors = [Sensor(**dict(s)) for s in data["sensors"]]
-            joints = []
-            for j in data["joints"]:
-                j = dict(j)
-                if "range_deg" in j:
-                    j["range_deg"] = tuple(float(v) for v in j["range_deg"])
-                joints.append(Joint(**j))
-        except KeyError as err:
-            raise HandModelError(f"hand model lacks the key {err}.") from None
-        except TypeError as err:
-            raise HandModelError(f"bad entry in hand model: {err}.") from None
-        return cls(
-            sensors=tuple(sensors),
-            joints=tuple(joints),
-            reference_sensor=data.get("reference_sensor") or None,
-            name=str(data.get("name", "custom")),
-        )
+        return model_from_dict(cls, data)
 
     def save(self, path: str | Path) -> Path:
         """Write the model to ``path`` as TOML (``.toml``) or JSON.
@@ -536,19 +473,13 @@ class HandModel:
         Examples
         --------
         >>> import tempfile, pathlib
+        >>> from handtool.hand import default_hand_model
         >>> with tempfile.TemporaryDirectory() as d:
         ...     p = default_hand_model().save(pathlib.Path(d) / "glove.toml")
         ...     HandModel.load(p).joint_names[-1]
         'wr_j2'
         """
-        path = Path(path)
-        data = self.to_dict()
-        if path.suffix.lower() == ".toml":
-            text = _to_toml(data)
-        else:
-            text = json.dumps(data, indent=2) + "\n"
-        path.write_text(text, encoding="utf-8")
-        return path
+        return write_model(self, path)
 
     @classmethod
     def load(cls, path: str | Path) -> HandModel:
@@ -559,18 +490,7 @@ class HandModel:
         HandModelError
             If the file does not parse or describes an invalid model.
         """
-        path = Path(path)
-        text = path.read_text(encoding="utf-8")
-        try:
-            if path.suffix.lower() == ".toml":
-                data = tomllib.loads(text)
-            else:
-                data = json.loads(text)
-        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as err:
-            raise HandModelError(
-                f"cannot parse hand model {str(path)!r}: {err}"
-            ) from err
-        return cls.from_dict(data)
+        return read_model(cls, path)
 
 
 def _reject_duplicates(names: Iterable[str], what: str) -> None:
@@ -604,168 +524,3 @@ def _topological_order(
             f"{sensors[root].name!r}."
         )
     return tuple(order)
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)  # a JSON string is a valid TOML basic string
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def _to_toml(data: Mapping[str, Any]) -> str:
-    lines = []
-    tables = {
-        k: v
-        for k, v in data.items()
-        if isinstance(v, list) and v and isinstance(v[0], dict)
-    }
-    for k, v in data.items():
-        if k not in tables:
-            lines.append(f"{k} = {_toml_value(v)}")
-    for k, rows in tables.items():
-        for row in rows:
-            lines.append("")
-            lines.append(f"[[{k}]]")
-            lines.extend(f"{rk} = {_toml_value(rv)}" for rk, rv in row.items())
-    return "\n".join(lines) + "\n"
-
-
-def default_hand_model() -> HandModel:
-    """The study's glove: 12 IMUs and 15 joints.
-
-    Sensors (column order): forearm, hand, th_base, th_metacarpal,
-    th_proximal, th_distal, ff_proximal, ff_middle, ff_distal, mf_proximal,
-    mf_middle, mf_distal. Joints, in the study's order: ff (index) and mf
-    (middle finger) j1 DIP flexion, j2 PIP flexion, j3 MCP flexion, j4 MCP
-    abduction; th (thumb) j1 IP flexion, j2/j3 MCP flexion/abduction, j4/j5
-    CMC flexion/abduction; wr (wrist, forearm to hand) j1 flexion, j2
-    deviation.
-
-    Returns
-    -------
-    model : HandModel
-
-    Examples
-    --------
-    >>> " ".join(default_hand_model().joint_names)
-    'ff_j1 ff_j2 ff_j3 ff_j4 mf_j1 mf_j2 mf_j3 mf_j4 th_j1 th_j2 th_j3 th_j4 th_j5 wr_j1 wr_j2'
-    """
-    return _DEFAULT
-
-
-def _build_default() -> HandModel:
-    sensors = [
-        Sensor("forearm", None, "dorsal forearm, near the elbow"),
-        Sensor("hand", "forearm", "back of the hand, over the metacarpals"),
-        Sensor("th_base", "hand", "thenar eminence, over the trapezium"),
-        Sensor("th_metacarpal", "th_base", "thumb metacarpal (distal to the CMC)"),
-        Sensor(
-            "th_proximal", "th_metacarpal", "thumb proximal phalanx (distal to the MCP)"
-        ),
-        Sensor("th_distal", "th_proximal", "thumb distal phalanx"),
-        Sensor("ff_proximal", "hand", "index proximal phalanx"),
-        Sensor("ff_middle", "ff_proximal", "index middle phalanx"),
-        Sensor("ff_distal", "ff_middle", "index distal phalanx"),
-        Sensor("mf_proximal", "hand", "middle finger proximal phalanx"),
-        Sensor("mf_middle", "mf_proximal", "middle finger middle phalanx"),
-        Sensor("mf_distal", "mf_middle", "middle finger distal phalanx"),
-    ]
-    joints = []
-    for f, label in (("ff", "index"), ("mf", "middle finger")):
-        joints += [
-            Joint(
-                f"{f}_j1",
-                f"{f}_middle",
-                f"{f}_distal",
-                0,
-                "YZX",
-                (-10.0, 80.0),
-                f"{label} DIP flexion",
-            ),
-            Joint(
-                f"{f}_j2",
-                f"{f}_proximal",
-                f"{f}_middle",
-                0,
-                "YZX",
-                (-5.0, 100.0),
-                f"{label} PIP flexion",
-            ),
-            Joint(
-                f"{f}_j3",
-                "hand",
-                f"{f}_proximal",
-                0,
-                "YZX",
-                (-20.0, 90.0),
-                f"{label} MCP flexion",
-            ),
-            Joint(
-                f"{f}_j4",
-                "hand",
-                f"{f}_proximal",
-                1,
-                "YZX",
-                (-25.0, 25.0),
-                f"{label} MCP abduction",
-            ),
-        ]
-    joints += [
-        Joint(
-            "th_j1",
-            "th_proximal",
-            "th_distal",
-            0,
-            "YZX",
-            (-15.0, 80.0),
-            "thumb IP flexion",
-        ),
-        Joint(
-            "th_j2",
-            "th_metacarpal",
-            "th_proximal",
-            0,
-            "YZX",
-            (-10.0, 60.0),
-            "thumb MCP flexion",
-        ),
-        Joint(
-            "th_j3",
-            "th_metacarpal",
-            "th_proximal",
-            1,
-            "YZX",
-            (-15.0, 15.0),
-            "thumb MCP abduction",
-        ),
-        Joint(
-            "th_j4",
-            "th_base",
-            "th_metacarpal",
-            0,
-            "YZX",
-            (-20.0, 50.0),
-            "thumb CMC flexion",
-        ),
-        Joint(
-            "th_j5",
-            "th_base",
-            "th_metacarpal",
-            1,
-            "YZX",
-            (-10.0, 60.0),
-            "thumb CMC abduction",
-        ),
-        Joint("wr_j1", "forearm", "hand", 0, "YZX", (-70.0, 70.0), "wrist flexion"),
-        Joint("wr_j2", "forearm", "hand", 1, "YZX", (-30.0, 30.0), "wrist deviation"),
-    ]
-    return HandModel(sensors=tuple(sensors), joints=tuple(joints), name="study-12imu")
-
-
-_DEFAULT = _build_default()
