@@ -136,8 +136,10 @@ def to_dataset(
         canonical sign; for ``JointAngles`` in the Pipeline) or as the 15
         joint angles (degrees).
     static_pose : StaticPose, its dict or array of shape (48,), optional
-        For ``"angles"``: the static-pose reference of
-        :class:`~handtool.preprocessing.JointAngles`.
+        The session's static-pose reference of
+        :class:`~handtool.preprocessing.JointAngles`: applied for
+        ``"angles"``; for ``"quaternions"``, kept in ``meta["static_poses"]``
+        under the session's name, for the joint angles at training.
     joint_angles_options : mapping, optional
         More ``JointAngles`` parameters (``offset="heading"`` for BNO055 IMU
         mode).
@@ -203,8 +205,12 @@ def to_dataset(
     q = qcanonical(aligned.imu_quaternion[keep]).reshape(
         int(keep.sum()), 4 * hm.n_sensors
     )
+    poses: dict[str, Any] = {}
     if representation == "quaternions":
         X, names = q, hm.quaternion_feature_names
+        reference = _static_reference(static_pose)
+        if reference is not None:
+            poses[aligned.name] = reference.tolist()
     else:
         from ..preprocessing import JointAngles
 
@@ -233,6 +239,8 @@ def to_dataset(
         "clocks": summarize(aligned.clocks),
         "rows": {"host_ns": aligned.t_ns[keep]},
     }
+    if poses:
+        meta["static_poses"] = poses
     return Dataset(
         X=X,
         y=y,
@@ -289,7 +297,9 @@ def build_dataset(
         One for all sessions or one per session; by default each
         recording's own (``calibrations={"jaw": ...}`` when recording).
     static_pose : StaticPose, dict, array or list of them, optional
-        For ``"angles"``; by default each recording's own, if any. A list (or
+        Applied for ``"angles"``, kept by session name in
+        ``meta["static_poses"]`` for ``"quaternions"`` (see
+        :func:`to_dataset`); by default each recording's own, if any. A list (or
         tuple) of poses gives one per session; a single pose or array (also
         an (n_frames, 48) array, averaged) serves every session.
     names : sequence of str, optional

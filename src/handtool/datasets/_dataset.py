@@ -68,9 +68,11 @@ class Dataset:
         Anything else. Conventions: ``"session_names"`` (list of str, one
         per group index), ``"rows"`` (dict of per-row arrays, e.g. the task
         or a count of masked inputs; sliced and joined with the rows),
-        ``"source"``, ``"rate"``, ``"representation"``, and counts of
-        dropped rows. Top-level numpy arrays survive :meth:`save`; every
-        other value must be JSON-serialisable.
+        ``"static_poses"`` (session name -> static-pose reference, see
+        :attr:`static_poses`), ``"source"``, ``"rate"``,
+        ``"representation"``, and counts of dropped rows. Top-level numpy
+        arrays survive :meth:`save`; every other value must be
+        JSON-serialisable.
 
     Examples
     --------
@@ -173,6 +175,42 @@ class Dataset:
         return tuple(f"session{k}" for k in range(count))
 
     @property
+    def static_poses(self) -> dict[str, NDArray[np.float64]]:
+        """The static-pose reference of each session that has one, by session name.
+
+        48 values per session (w, x, y, z per IMU, scalar first) for
+        ``JointAngles(static_pose=...)`` on quaternion X: ``meta["static_poses"]``
+        (session name -> pose, as the alignment stores it), else the
+        simulator's ``meta["static_pose"]`` (one row per group index). Empty
+        when the data set holds none.
+
+        Examples
+        --------
+        >>> ds = Dataset(X=np.zeros((2, 1)), y=np.zeros((2, 4)), groups=[0, 1],
+        ...              t=[0.0, 0.0], feature_names=["a"],
+        ...              meta={"static_poses": {"session1": [1.0, 0.0, 0.0, 0.0]}})
+        >>> {k: v.tolist() for k, v in ds.static_poses.items()}
+        {'session1': [1.0, 0.0, 0.0, 0.0]}
+        """
+        by_name = self.meta.get("static_poses")
+        if by_name is not None:
+            return {str(k): np.asarray(v, dtype=np.float64) for k, v in by_name.items()}
+        stacked = self.meta.get("static_pose")
+        if stacked is None:
+            return {}
+        arr = np.asarray(stacked, dtype=np.float64)
+        names = self.session_names
+        if arr.ndim == 1 and len(names) == 1:
+            return {names[0]: arr}
+        if arr.ndim != 2 or arr.shape[0] != len(names):
+            raise ValueError(
+                f"meta['static_pose'] has shape {arr.shape!r}, not one row per "
+                f"session of {list(names)!r}; store the poses by session name in "
+                "meta['static_poses'] instead."
+            )
+        return {name: arr[g] for g, name in enumerate(names)}
+
+    @property
     def n_sessions(self) -> int:
         """Number of distinct sessions among the rows."""
         return int(np.unique(self.groups).size)
@@ -205,10 +243,11 @@ class Dataset:
 
         Sessions are matched by name (``session_names``): the same name is
         the same group, new names get new indices. ``meta["rows"]`` must have
-        the same keys in every part and is joined; other ``meta`` keys whose
-        values agree across parts are kept, and every part's own ``meta``
-        (less rows and names) is listed in ``meta["parts"]``. ``y_true`` is
-        kept only if every part has it.
+        the same keys in every part and is joined; the parts'
+        :attr:`static_poses` are merged into ``meta["static_poses"]`` by
+        session name; other ``meta`` keys whose values agree across parts are
+        kept, and every part's own ``meta`` (less rows and names) is listed in
+        ``meta["parts"]``. ``y_true`` is kept only if every part has it.
         """
         parts = list(datasets)
         if not parts:
@@ -253,12 +292,24 @@ class Dataset:
             }
             for d in parts
         ]
+        poses: dict[str, NDArray[np.float64]] = {}
+        for k, d in enumerate(parts):
+            for name, pose in d.static_poses.items():
+                if name in poses and not _same(poses[name], pose):
+                    raise ValueError(
+                        f"session {name!r} has a different static pose in datasets[{k}] "
+                        "than in an earlier part; one session has one pose."
+                    )
+                poses[name] = pose
         shared = {
             k: v
             for k, v in plain[0].items()
-            if all(k in p and _same(p[k], v) for p in plain[1:])
+            if k not in ("static_pose", "static_poses")
+            and all(k in p and _same(p[k], v) for p in plain[1:])
         }
         meta: dict[str, Any] = {**shared, "session_names": names, "parts": plain}
+        if poses:
+            meta["static_poses"] = {k: v.tolist() for k, v in poses.items()}
         if row_keys[0]:
             meta["rows"] = {
                 k: np.concatenate([d.meta["rows"][k] for d in parts])
