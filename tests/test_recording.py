@@ -1,13 +1,14 @@
-"""Recording: MCAP writing, reading, recovery, and the Recorder's threads.
+"""The Recorder: its threads, metadata, logs, device errors and crash safety.
 
-The Recorder's unit tests use a small in-process Device (``StreamPlayer``)
-that replays Streams as frames; the end-to-end tests with the real drivers
-and emulators are in ``test_recording_e2e.py``.
+Its unit tests use a small in-process Device (``StreamPlayer``, in
+``recording_helpers.py``) that replays Streams as frames; the session file
+format and recovery are tested in ``test_recording_reader.py``, the
+end-to-end tests with the real drivers and emulators in
+``test_recording_e2e.py``.
 """
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 import signal
@@ -15,206 +16,18 @@ import subprocess
 import sys
 import textwrap
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from handtool.devices import Device, DeviceInfo, Frame
 from handtool.exceptions import DeviceError, RecordingError
-from handtool.hand import default_hand_model
-from handtool.recording import (
-    Recorder,
-    SessionWriter,
-    read_session,
-    write_session,
-)
-from handtool.recording._foxglove import GloveSkeleton
+from handtool.recording import Recorder, read_session
 from handtool.timeseries import Stream
+from recording_helpers import StreamPlayer, compose, make_streams
 
 TESTS = Path(__file__).parent
-
-
-# --------------------------------------------------------------- test data
-def make_streams(duration_s: float = 2.0, seed: int = 0) -> dict[str, Stream]:
-    """Glove (IMU + HX711) and Polaris streams with gaps and missing tools."""
-    rng = np.random.default_rng(seed)
-    n = int(duration_s * 100)
-    t = np.arange(n) / 100.0
-    rv = 0.4 * np.sin(
-        2 * np.pi * 0.5 * t[:, None, None] + rng.uniform(0, 6, (1, 12, 3))
-    )
-    q = Rotation.from_rotvec(rv.reshape(-1, 3)).as_quat(scalar_first=True)
-    q = (np.round(q.reshape(n, 12, 4) * 2**14) / 2**14).astype(np.float64)
-    valid = np.ones((n, 12), bool)
-    valid[n // 2 : n // 2 + 5, 7] = False
-    imu = Stream(
-        name="imu",
-        host_ns=(t * 1e9).astype(np.int64) + 5_000_000,
-        counter=np.arange(n),
-        fields={
-            "quaternion": q,
-            "calibration": np.full((n, 12, 4), 3, np.uint8),
-            "valid": valid,
-            "device_time_us": np.arange(n, dtype=np.int64) * 10_000 + 123,
-        },
-    )
-    m = int(duration_s * 10)
-    hx = Stream(
-        name="hx711",
-        host_ns=(np.arange(m) * 1e8).astype(np.int64) + 7_000_000,
-        counter=np.arange(m) + 40,
-        fields={"counts": rng.integers(-(2**23), 2**23, m).astype(np.int32)},
-    )
-    k = int(duration_s * 60)
-    tp = np.arange(k) / 60.0
-    fields: dict[str, Any] = {}
-    for i, tool in enumerate(("wrist", "tool")):
-        qq = Rotation.from_rotvec(np.c_[0.2 * np.sin(tp + i), 0.1 * tp, 0 * tp])
-        trans = np.c_[10 * tp, 5 * tp + i, -1500 + 0 * tp]
-        quat = qq.as_quat(scalar_first=True)
-        err = np.full(k, 0.2)
-        status = np.full(k, 0x31, np.uint32)
-        if tool == "tool":  # an occlusion
-            gap = slice(k // 3, k // 3 + 12)
-            quat[gap] = np.nan
-            trans[gap] = np.nan
-            err[gap] = np.nan
-            status[gap] = 0x11
-        fields[f"{tool}/quaternion"] = quat
-        fields[f"{tool}/translation"] = trans
-        fields[f"{tool}/error"] = err
-        fields[f"{tool}/status"] = status
-    pol = Stream(
-        name="polaris",
-        host_ns=(tp * 1e9).astype(np.int64) + 9_000_000,
-        counter=np.arange(k) + 1000,
-        fields=fields,
-    )
-    return {"imu": imu, "hx711": hx, "polaris": pol}
-
-
-@dataclass(frozen=True, slots=True)
-class PlayerFrame(Frame):
-    records: dict[str, tuple[int, dict[str, Any]]] = field(default_factory=dict)
-
-    def stream_records(self) -> dict[str, tuple[int, dict[str, Any]]]:
-        return self.records
-
-
-class StreamPlayer(Device):
-    """Test-only device: replays streams as frames, in time order.
-
-    ``speed`` scales the original timing (``None``: as fast as read);
-    ``corrupt_every`` logs a corrupt record every n frames; ``fail_at``
-    raises DeviceError once at that frame, as an unplugged cable does.
-    """
-
-    plugin = "player"
-
-    def __init__(
-        self,
-        streams: dict[str, Stream],
-        *,
-        speed: float | None = None,
-        corrupt_every: int = 0,
-        fail_at: int | None = None,
-        loop: bool = False,
-    ) -> None:
-        super().__init__("player://test")
-        rows = []
-        for name, s in streams.items():
-            rows += [(int(s.host_ns[i]), name, i) for i in range(len(s))]
-        rows.sort()
-        self.rows, self.streams = rows, streams
-        self.speed, self.corrupt_every, self.fail_at, self.loop = (
-            speed,
-            corrupt_every,
-            fail_at,
-            loop,
-        )
-        self.delivered: list[tuple[int, str, int]] = []  # (host_ns, stream, i)
-        self._i = 0
-        self._t0 = 0
-
-    def info(self) -> DeviceInfo:
-        return DeviceInfo("player", "player://test", "fw 1.2.3", {"rate_hz": 100})
-
-    def _connect(self) -> None:
-        self._t0 = time.monotonic_ns()
-
-    def _disconnect(self) -> None:
-        pass
-
-    def _read_frame(self, timeout: float | None) -> Frame | None:
-        if self._i >= len(self.rows):
-            if not self.loop:
-                time.sleep(min(timeout or 0.0, 0.01))
-                return None
-            self._i = 0
-        if self.fail_at is not None and len(self.delivered) == self.fail_at:
-            self.fail_at = None
-            raise DeviceError("player unplugged")
-        t, name, i = self.rows[self._i]
-        if self.speed is not None:
-            due = self._t0 + (t - self.rows[0][0]) / self.speed
-            wait = (due - time.monotonic_ns()) / 1e9
-            if wait > (timeout or 0.0):
-                time.sleep(timeout or 0.0)
-                return None
-            if wait > 0:
-                time.sleep(wait)
-        self._i += 1
-        s = self.streams[name]
-        host = time.monotonic_ns()
-        self.delivered.append((host, name, i))
-        if self.corrupt_every and len(self.delivered) % self.corrupt_every == 0:
-            self._record_corrupt(b"\x00garbage" + bytes([i % 256]), "test garbage")
-        fields = {k: v[i] for k, v in s.fields.items()}
-        return PlayerFrame(host, int(s.counter[i]), {name: (int(s.counter[i]), fields)})
-
-
-def _assert_same_stream(a: Stream, b: Stream) -> None:
-    assert len(a) == len(b)
-    np.testing.assert_array_equal(a.host_ns, b.host_ns)
-    np.testing.assert_array_equal(a.counter, b.counter)
-    assert set(a.fields) == set(b.fields)
-    for k in a.fields:
-        assert a[k].dtype == b[k].dtype, k
-        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
-
-
-def _validate(value: Any, schema: dict[str, Any], where: str = "$") -> None:
-    """Tiny JSON Schema check: types, required keys, array lengths."""
-    types = schema.get("type")
-    if types is not None:
-        types = [types] if isinstance(types, str) else types
-        ok = {
-            "object": isinstance(value, dict),
-            "array": isinstance(value, list),
-            "string": isinstance(value, str),
-            "integer": isinstance(value, int) and not isinstance(value, bool),
-            "number": isinstance(value, int | float) and not isinstance(value, bool),
-            "boolean": isinstance(value, bool),
-            "null": value is None,
-        }
-        assert any(ok[t] for t in types), f"{where}: {value!r} is not {types}"
-    if isinstance(value, dict):
-        for key in schema.get("required", []):
-            assert key in value, f"{where}: missing {key!r}"
-        for key, sub in schema.get("properties", {}).items():
-            if key in value:
-                _validate(value[key], sub, f"{where}.{key}")
-    if isinstance(value, list) and "items" in schema:
-        if "minItems" in schema:
-            assert schema["minItems"] <= len(value) <= schema["maxItems"], where
-        for i, item in enumerate(value):
-            _validate(item, schema["items"], f"{where}[{i}]")
 
 
 @pytest.fixture(scope="module")
@@ -222,236 +35,13 @@ def streams() -> dict[str, Stream]:
     return make_streams(2.0)
 
 
-@pytest.fixture(scope="module")
-def written(tmp_path_factory, streams) -> Path:
-    path = tmp_path_factory.mktemp("rec") / "session.mcap"
-    write_session(path, streams, metadata={"extra": {"surgeon": "A"}})
-    return path
-
-
-# ----------------------------------------------------------- file format
-def test_round_trip_keeps_every_sample_dtype_nan_and_unit(written, streams):
-    rec = read_session(written)
-    assert rec.report.complete and rec.report.has_summary
-    assert rec.report.problems == []
-    assert set(rec.streams) == {"imu", "hx711", "polaris"}
-    for name, s in streams.items():
-        _assert_same_stream(rec.streams[name], s)
-    pol = rec.streams["polaris"]
-    assert np.isnan(pol["tool/quaternion"]).any()  # occlusion kept as NaN
-    assert pol.units["wrist/translation"] == "mm"
-    assert rec.streams["imu"].units["device_time_us"] == "us"
-    assert rec.metadata["extra"] == {"surgeon": "A"}
-    assert rec.hand_model == default_hand_model()
-
-
-def test_file_is_plain_mcap_with_json_schemas_foxglove_understands(written):
-    from mcap.reader import make_reader
-
-    with open(written, "rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        topics = {c.topic: c for c in summary.channels.values()}
-        schemas = {s.id: s for s in summary.schemas.values()}
-        assert {"/imu", "/hx711", "/polaris", "/glove/tf", "/polaris/tf"} <= set(topics)
-        assert {"/polaris/wrist/pose", "/polaris/tool/pose"} <= set(topics)
-        names = {schemas[c.schema_id].name for c in topics.values()}
-        assert {"foxglove.FrameTransforms", "foxglove.PoseInFrame"} <= names
-        for c in topics.values():
-            assert c.message_encoding == "json"
-            assert schemas[c.schema_id].encoding == "jsonschema"
-        seen: dict[str, int] = {}
-        for schema, channel, message in reader.iter_messages():
-            if seen.get(channel.topic, 0) >= 5:
-                continue
-            seen[channel.topic] = seen.get(channel.topic, 0) + 1
-            _validate(json.loads(message.data), json.loads(schema.data))
-            assert message.log_time == message.publish_time
-    # the tool is missing during the occlusion: fewer tool poses than frames
-    rec = read_session(written)
-    counts = rec.report.messages_by_topic
-    assert counts["/polaris/tool/pose"] == 120 - 12
-    assert counts["/polaris/wrist/pose"] == 120
-    assert 50 <= counts["/glove/tf"] <= 61  # 30 Hz skeleton from a 100 Hz IMU
-
-
-def _compose(transforms: list[dict[str, Any]], frame: str) -> np.ndarray:
-    """Position of ``frame``'s origin in ``world`` from FrameTransforms."""
-    by_child = {t["child_frame_id"]: t for t in transforms}
-    point = np.zeros(3)
-    while frame != "world":
-        t = by_child[frame]
-        r = t["rotation"]
-        rot = Rotation.from_quat([r["x"], r["y"], r["z"], r["w"]])
-        tr = t["translation"]
-        point = rot.apply(point) + np.array([tr["x"], tr["y"], tr["z"]])
-        frame = t["parent_frame_id"]
-    return point
-
-
-def test_skeleton_follows_forward_kinematics():
-    model = default_hand_model()
-    sk = GloveSkeleton(model)
-    straight = np.zeros((1, 15))
-    bent = straight.copy()
-    bent[0, model.joint_names.index("ff_j3")] = 90.0  # index MCP flexion
-    tips = []
-    for angles in (straight, bent):
-        rots = model.segment_rotations(angles)
-        q = np.array([r.as_quat(scalar_first=True)[0] for r in rots])
-        msg = sk.message(0, q, np.ones(12, bool), origin_m=(1.0, 2.0, 3.0))
-        tips.append(_compose(msg["transforms"], "glove/ff_tip"))
-    # straight: forearm 250 + MCP 85 + 45 + 25 + 20 mm along x, 20 mm radial
-    np.testing.assert_allclose(tips[0], [1.0 + 0.425, 2.02, 3.0], atol=1e-9)
-    # flexion is about +y: the finger (90 mm long) now points down, -z (palmar)
-    np.testing.assert_allclose(tips[1], [1.0 + 0.335, 2.02, 3.0 - 0.09], atol=1e-9)
-    # an invalid sensor drops its edges but keeps the rest
-    q = np.tile([1.0, 0, 0, 0], (12, 1))
-    valid = np.ones(12, bool)
-    valid[7] = False
-    msg = sk.message(0, q, valid, origin_m=(0, 0, 0))
-    children = {t["child_frame_id"] for t in msg["transforms"]}
-    assert "glove/ff_middle" not in children and "glove/ff_distal" not in children
-    assert "glove/mf_distal" in children
-    valid[0] = False
-    assert sk.message(0, q, valid, origin_m=(0, 0, 0)) is None
-
-
-def test_truncated_file_reads_back_a_prefix(tmp_path, streams):
-    path = tmp_path / "t.mcap"
-    w = SessionWriter(path, flush_interval=1e-9, foxglove=False, fsync=False).open()
-    s = streams["imu"]
-    for i in range(len(s)):
-        w.write_sample(
-            "imu",
-            int(s.host_ns[i]),
-            int(s.counter[i]),
-            {"quaternion": s["quaternion"][i]},
-        )
-        if i % 10 == 9:
-            w.flush()
-    w.close()
-    data = path.read_bytes()
-    previous = -1
-    for cut in np.linspace(100, len(data) - 1, 25).astype(int):
-        part = tmp_path / f"cut{cut}.mcap"
-        part.write_bytes(data[:cut])
-        rec = read_session(part)
-        assert not rec.report.complete
-        got = rec.streams.get("imu")
-        n = 0 if got is None else len(got)
-        if n:
-            np.testing.assert_array_equal(got.counter, s.counter[:n])
-            np.testing.assert_array_equal(got["quaternion"], s["quaternion"][:n])
-        assert n >= previous  # a longer file never recovers less
-        previous = n
-        assert "footer" in " ".join(rec.report.problems)
-        assert "UNFINISHED" in str(rec.report)
-        with pytest.raises(RecordingError, match="UNFINISHED"):
-            read_session(part, strict=True)
-    assert previous >= len(s) - 10  # all but the last, unflushed chunk
-
-
-@functools.cache
-def _small_file() -> bytes:
-    import tempfile
-
-    base = make_streams(0.3)
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "d.mcap"
-        streams = {"glove": base["hx711"], "cam": base["polaris"]}
-        write_session(path, streams, foxglove=False, fsync=False)
-        return path.read_bytes()
-
-
-@given(
-    edits=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)), max_size=4),
-    cut=st.floats(0, 1),
-)
-def test_damaged_bytes_never_crash_the_reader(tmp_path_factory, edits, cut):
-    raw = bytearray(_small_file())
-    for where, value in edits:
-        raw[8 + int(where * (len(raw) - 9))] = value
-    path = tmp_path_factory.mktemp("dmg") / "d.mcap"
-    path.write_bytes(bytes(raw[: 9 + int(cut * (len(raw) - 9))]))
-    try:
-        rec = read_session(path)
-    except RecordingError:
-        return
-    for s in rec.streams.values():
-        assert len(s.host_ns) == len(s.counter)
-    if not edits:  # a clean cut recovers a prefix of the samples
-        full = make_streams(0.3)["hx711"]
-        got = rec.streams.get("hx711")
-        if got is not None:
-            np.testing.assert_array_equal(got.counter, full.counter[: len(got)])
-
-
-def test_damaged_chunk_is_skipped_and_counted(tmp_path, streams):
-    path = tmp_path / "c.mcap"
-    w = SessionWriter(path, foxglove=False, fsync=False, compression="none").open()
-    s = streams["hx711"]
-    for i in range(len(s)):
-        w.write_sample(
-            "hx711", int(s.host_ns[i]), int(s.counter[i]), {"counts": s["counts"][i]}
-        )
-        w.flush()
-    w.close()
-    raw = bytearray(path.read_bytes())
-    needle = b'"counter":45'
-    pos = raw.index(needle)
-    raw[pos + len(needle) - 1] = ord("7")  # a flipped digit breaks that chunk's CRC
-    path.write_bytes(bytes(raw))
-    rec = read_session(path)
-    assert rec.report.bad_chunks == 1
-    assert len(rec.streams["hx711"]) == len(s) - 1
-    assert 45 not in rec.streams["hx711"].counter
-    assert "damaged" in " ".join(rec.report.problems)
-
-
-def test_not_a_recording(tmp_path):
-    bad = tmp_path / "x.mcap"
-    bad.write_bytes(b"hello world, not mcap")
-    with pytest.raises(RecordingError, match="not an MCAP file"):
-        read_session(bad)
-    with pytest.raises(RecordingError, match="no recording at"):
-        read_session(tmp_path / "missing.mcap")
-
-
 # ------------------------------------------------------ errors at start
-def test_unwritable_paths_fail_at_start(tmp_path):
-    with pytest.raises(RecordingError, match="does not exist"):
-        SessionWriter(tmp_path / "no" / "such" / "dir.mcap").open()
-    with pytest.raises(RecordingError, match="is a folder"):
-        SessionWriter(tmp_path).open()
-    existing = tmp_path / "e.mcap"
-    existing.write_bytes(b"precious")
-    with pytest.raises(RecordingError, match="overwrite=True"):
-        SessionWriter(existing).open()
-    assert existing.read_bytes() == b"precious"
-    with pytest.raises(RecordingError, match="min_free_bytes"):
-        SessionWriter(tmp_path / "f.mcap", min_free_bytes=2**62).open()
-    with pytest.raises(ValueError, match="compression='gzip'"):
-        SessionWriter(tmp_path / "g.mcap", compression="gzip")
-
-
 def test_full_disk_fails_at_start_with_a_clear_error():
     # /dev/full accepts open() and fails every write with ENOSPC
     rec = Recorder(StreamPlayer(make_streams(0.1)), "/dev/full")
     with pytest.raises(RecordingError, match="disk is full"):
         rec.start()
     assert not rec.devices["player"].is_open
-
-
-def test_read_only_folder_fails_at_start(tmp_path):
-    if os.geteuid() == 0:
-        pytest.skip("root writes into read-only folders")
-    os.chmod(tmp_path, 0o500)
-    try:
-        with pytest.raises(RecordingError, match="permission denied"):
-            SessionWriter(tmp_path / "r.mcap").open()
-    finally:
-        os.chmod(tmp_path, 0o700)
 
 
 # ------------------------------------------------------------- Recorder
@@ -530,6 +120,139 @@ def test_recorder_logs_device_errors_and_reconnects(tmp_path, streams):
     assert "reconnected" in messages
 
 
+def wait_for(rec, stream, n, timeout=10.0):
+    """Wait until the recorder has counted ``n`` samples of ``stream``."""
+    deadline = time.monotonic() + timeout
+    while (
+        rec.status().streams.get(stream) is None
+        or rec.status().streams[stream].count < n
+    ):
+        assert time.monotonic() < deadline, rec.status_line()
+        time.sleep(0.01)
+
+
+def polaris_device(address, **options):
+    from handtool.devices.polaris import Polaris, synthetic_rom
+
+    tools = {"wrist": synthetic_rom("wrist"), "tool": synthetic_rom("tool")}
+    fast = {"init_delay": 0, "comm_delay": 0.005}
+    return Polaris(f"polaris+pyserial://{address}", tools=tools, **fast, **options)
+
+
+def test_an_error_reply_is_logged_and_polling_goes_on(tmp_path):
+    from handtool.devices.polaris import PolarisEmulator
+
+    emu = PolarisEmulator(reset_delay=0.0)
+    path = tmp_path / "f1.mcap"
+    with emu.serve_pyserial() as address:
+        dev = polaris_device(address)
+        with Recorder(dev, path, foxglove=False) as rec:
+            wait_for(rec, "polaris", 5)
+            emu.inject_error("F1", command="BX")  # one poll answered ERRORF1
+            before = rec.status().streams["polaris"].count
+            wait_for(rec, "polaris", before + 10)
+            status = rec.status()
+    assert dev.stats.reconnects == 0  # the device was there all along
+    assert status.devices["polaris"]["transient_errors"] == 1
+    assert "errors 1" in str(status)
+    back = read_session(path)
+    logs = back.logs["polaris"]
+    assert [level for _, level, m in logs if "F1" in m] == [3]
+    assert not any("reconnect" in m for _, _, m in logs)
+    counters = back.streams["polaris"].counter
+    assert np.all(np.diff(counters) > 0)
+    assert (
+        json.loads(back.metadata["handtool.session_end"]["device_stats"])["polaris"][
+            "transient_errors"
+        ]
+        == 1
+    )
+
+
+def test_errors_in_a_row_count_as_a_failure_and_reconnect(tmp_path):
+    from handtool.devices.polaris import PolarisEmulator
+
+    emu = PolarisEmulator(reset_delay=0.0)
+    path = tmp_path / "f1s.mcap"
+    with emu.serve_pyserial() as address:
+        dev = polaris_device(address)
+        with Recorder(dev, path, foxglove=False, max_transient_errors=2) as rec:
+            wait_for(rec, "polaris", 5)
+            emu.inject_error("F1", command="BX", n=3)
+            deadline = time.monotonic() + 10
+            while dev.stats.reconnects < 1:
+                assert time.monotonic() < deadline, rec.status_line()
+                time.sleep(0.01)
+            before = rec.status().streams["polaris"].count
+            wait_for(rec, "polaris", before + 3)  # recording goes on after it
+            status = rec.status()
+    assert dev.stats.reconnects == 1
+    assert status.devices["polaris"]["transient_errors"] == 2
+    messages = [m for _, _, m in read_session(path).logs["polaris"]]
+    assert sum("polling goes on" in m for m in messages) == 2
+    assert any(m.startswith("device error: NDI error F1") for m in messages)
+    assert "reconnected" in messages
+    with pytest.raises(ValueError, match="max_transient_errors=-1"):
+        Recorder(dev, tmp_path / "x.mcap", max_transient_errors=-1)
+
+
+class Chatty(StreamPlayer):
+    """Rejects some input while opening and while closing, as real lines do."""
+
+    def _connect(self) -> None:
+        super()._connect()
+        self._record_corrupt(b"\x00noise at open", "line noise while opening")
+
+    def _disconnect(self) -> None:
+        self._record_corrupt(b'{"SC":[12', "line cut by close")
+
+
+def test_corrupt_input_while_opening_and_closing_is_recorded(tmp_path, streams):
+    dev = Chatty({"hx711": streams["hx711"]})
+    path = tmp_path / "chatty.mcap"
+    with Recorder(dev, path) as rec:
+        wait_for(rec, "hx711", len(streams["hx711"]))
+    assert not dev.is_open and dev.stats.corrupt == 2
+    back = read_session(path)
+    assert back.report.complete
+    assert [r.reason for r in back.corrupt["player"]] == [
+        "line noise while opening",
+        "line cut by close",
+    ]
+    assert [r.raw for r in back.corrupt["player"]] == [r.raw for r in dev.corrupt_log]
+
+
+class Holding(StreamPlayer):
+    """Receives its frames in one burst and hands them out slowly, as a driver
+    that parsed a whole chunk holds the frames it has not returned yet."""
+
+    def __init__(self, streams):
+        super().__init__(streams)
+        self.held: list = []
+
+    def _read_frame(self, timeout):
+        if not self.held and self._i < len(self.rows):
+            receive = super()._read_frame
+            self.held = [receive(0.0) for _ in range(len(self.rows))]
+        if not self.held:
+            time.sleep(min(timeout or 0.0, 0.01))
+            return None
+        time.sleep(0.002)
+        return self.held.pop(0)
+
+
+def test_frames_a_device_holds_at_stop_are_recorded(tmp_path, streams):
+    hx = streams["hx711"]
+    dev = Holding({"hx711": hx})
+    path = tmp_path / "held.mcap"
+    with Recorder(dev, path) as rec:
+        wait_for(rec, "hx711", 1)  # stop while the device still holds most
+    assert dev.held == [] and not dev.is_open
+    np.testing.assert_array_equal(
+        read_session(path).streams["hx711"].counter, hx.counter
+    )
+
+
 def test_device_that_cannot_open_closes_the_file_and_the_others(tmp_path, streams):
     class Broken(StreamPlayer):
         def _connect(self) -> None:
@@ -556,7 +279,7 @@ def test_recorder_arguments_are_checked(tmp_path):
 _CHILD = """
 import signal, sys, time
 sys.path.insert(0, {tests!r})
-from test_recording import StreamPlayer, make_streams
+from recording_helpers import StreamPlayer, make_streams
 from handtool.recording import Recorder
 {setup}
 dev = StreamPlayer(make_streams(30.0), speed=1.0)
@@ -627,15 +350,24 @@ def test_disk_filling_mid_session_stops_with_a_clear_error(tmp_path):
     np.testing.assert_array_equal(np.diff(rec.streams["imu"].counter), 1)
 
 
-def test_static_pose_calibration_straightens_the_skeleton(tmp_path):
+@pytest.mark.parametrize("order", ["model", "reversed", "reversed, as a dict"])
+def test_static_pose_calibration_straightens_the_skeleton(tmp_path, order):
     from mcap.reader import make_reader
 
     from handtool.calibration import fit_static_pose
+    from handtool.hand import default_hand_model
 
     # sensors strapped on at random angles, the hand held in the static pose
     mount = Rotation.random(12, random_state=3).as_quat(scalar_first=True)
     frames = np.repeat(mount[None], 30, axis=0)
-    pose = fit_static_pose(frames)
+    names = list(default_hand_model().sensor_names)
+    if order == "model":
+        pose = fit_static_pose(frames)
+    else:  # captured in another sensor order: matched to the model by name
+        pose = fit_static_pose(frames[:, ::-1], sensor_names=names[::-1])
+        names = names[::-1]
+        if order.endswith("dict"):
+            pose = pose.to_dict()
     imu = Stream(
         name="imu",
         host_ns=np.arange(30) * 40_000_000,
@@ -646,56 +378,16 @@ def test_static_pose_calibration_straightens_the_skeleton(tmp_path):
     with Recorder(
         StreamPlayer({"imu": imu}), path, calibrations={"static_pose": pose}
     ) as rec:
-        deadline = time.monotonic() + 10
-        while (
-            rec.status().streams.get("imu") is None
-            or rec.status().streams["imu"].count < 30
-        ):
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
+        wait_for(rec, "imu", 30)
     with open(path, "rb") as f:
         msgs = [
             json.loads(m.data)
             for _, c, m in make_reader(f).iter_messages(topics=["/glove/tf"])
         ]
     assert msgs
-    tip = _compose(msgs[-1]["transforms"], "glove/ff_tip")
-    np.testing.assert_allclose(tip, [0.425, 0.02, 0.0], atol=1e-6)  # a straight finger
-    assert read_session(path).calibration("static_pose")["sensor_names"][1] == "hand"
-
-
-@given(
-    n=st.integers(1, 6),
-    width=st.integers(1, 3),
-    kind=st.sampled_from(["f8", "f4", "i8", "i4", "u1", "u4", "bool"]),
-    nan_at=st.lists(st.integers(0, 17), max_size=4),
-    seed=st.integers(0, 2**16),
-)
-def test_any_sample_round_trips_exactly(tmp_path_factory, n, width, kind, nan_at, seed):
-    rng = np.random.default_rng(seed)
-    if kind == "bool":
-        values = rng.random((n, width)) < 0.5
-    elif kind.startswith("f"):
-        values = (rng.normal(size=(n, width)) * 10.0 ** rng.integers(-8, 8)).astype(
-            kind
-        )
-        flat = values.reshape(-1)
-        for k in nan_at:
-            flat[k % flat.size] = np.nan
-    else:
-        info = np.iinfo(kind)
-        values = rng.integers(
-            info.min, info.max, size=(n, width), endpoint=True, dtype=kind
-        )
-    s = Stream(
-        name="custom",
-        host_ns=np.sort(rng.integers(0, 2**62, n)),
-        counter=rng.integers(-(2**40), 2**40, n),
-        fields={"v": values, "scalar": values[:, 0]},
-        units={"v": "widgets"},
-    )
-    path = tmp_path_factory.mktemp("rt") / "r.mcap"
-    write_session(path, {"dev": s}, foxglove=False, fsync=False)
-    back = read_session(path).streams["custom"]
-    _assert_same_stream(back, s)
-    assert back.units["v"] == "widgets" and back.meta["device"] == "dev"
+    for finger in ("ff", "mf", "th"):
+        tip = compose(msgs[-1]["transforms"], f"glove/{finger}_tip")
+        if finger == "ff":  # a straight finger
+            np.testing.assert_allclose(tip, [0.425, 0.02, 0.0], atol=1e-6)
+        assert abs(tip[2]) < 0.02, finger  # every finger in the plane of the hand
+    assert read_session(path).calibration("static_pose")["sensor_names"] == names

@@ -10,8 +10,8 @@ import numpy as np
 
 from ..hand import HandModel
 from ..timeseries import Stream
-from ._status import session_metadata
-from ._writer import SessionWriter, to_json_text
+from ._status import write_start_metadata
+from ._writer import SessionWriter
 
 __all__ = ["write_session"]
 
@@ -68,17 +68,7 @@ def write_session(
     )
     writer = SessionWriter(path, hand_model=hand_model, **options).open()
     try:
-        meta = session_metadata(notes=notes, hand_model=writer.hand_model)
-        meta["handtool.session"]["calibrations"] = " ".join(calibrations or {})
-        for name, data in meta.items():
-            writer.write_metadata(name, data)
-        for name, cal in (calibrations or {}).items():
-            text = to_json_text(cal)
-            writer.write_attachment(f"calibration/{name}.json", text)
-            writer.write_metadata(f"handtool.calibration.{name}", {"json": text})
-        writer.write_attachment(
-            "hand_model.json", to_json_text(writer.hand_model.to_dict())
-        )
+        write_start_metadata(writer, notes=notes, calibrations=calibrations)
         for name, data in (metadata or {}).items():
             writer.write_metadata(name, data)
         order = []

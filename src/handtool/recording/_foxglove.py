@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from .._quaternion import qconj, qmul
-from ..hand import HandModel
+from ..hand import HandModel, default_hand_model
 from ._codec import foxglove_time
 
 #: Joint positions of the default glove's segments in their parent segment's
@@ -203,3 +203,35 @@ def polaris_messages(
         }
         transforms.append(_transform(stamp, "polaris", f"polaris/{tool}", pos, rot))
     return poses, {"transforms": transforms}
+
+
+def mounts_from_static_pose(static_pose: Any, hand_model: HandModel | None) -> Any:
+    """Skeleton mounts that make the static pose a straight hand, or None.
+
+    With a segment = sensor * mount, ``mount = inv(static orientation)``
+    puts every segment at identity in the static pose. A
+    :class:`~handtool.calibration.StaticPose` is put in the hand model's
+    sensor order first (by name; CalibrationError if it lacks a sensor);
+    a plain mapping with ``sensor_names`` is read the same way.
+    """
+    model = hand_model or default_hand_model()
+    if isinstance(static_pose, Mapping) and "sensor_names" in static_pose:
+        from ..calibration import StaticPose
+
+        static_pose = StaticPose(
+            quaternions=static_pose["quaternions"],
+            sensor_names=static_pose["sensor_names"],
+        )
+    for_model = getattr(static_pose, "for_model", None)
+    if callable(for_model):
+        q = np.asarray(for_model(model), dtype=np.float64).reshape(-1, 4)
+    else:
+        q = getattr(static_pose, "quaternions", None)
+        if q is None and isinstance(static_pose, Mapping):
+            q = static_pose.get("quaternions")
+        if q is None:
+            return None
+        q = np.asarray(q, dtype=np.float64)  # taken as in the model's order
+    if q.shape != (model.n_sensors, 4):
+        return None
+    return qconj(q)

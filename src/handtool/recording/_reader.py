@@ -148,11 +148,7 @@ class Recording:
     @property
     def devices(self) -> dict[str, dict[str, Any]]:
         """Device info by device name: plugin, url, firmware, config, stats."""
-        out: dict[str, dict[str, Any]] = {}
-        for name, data in self.metadata.items():
-            if name.startswith("handtool.device."):
-                dev = name.removeprefix("handtool.device.")
-                out[dev] = {k: _maybe_json(v) for k, v in data.items()}
+        out = _device_records(self.metadata)
         end = self.metadata.get("handtool.session_end", {})
         stats = _maybe_json(end.get("device_stats", "{}"))
         for dev, s in (stats or {}).items():
@@ -191,6 +187,17 @@ class Recording:
         streams = {k: len(v) for k, v in self.streams.items()}
         done = self.report.complete
         return f"Recording({str(self.path)!r}, streams={streams!r}, complete={done})"
+
+
+def _device_records(metadata: dict[str, dict[str, str]]) -> dict[str, dict[str, Any]]:
+    """``handtool.device.<name>`` records by device name, JSON values decoded."""
+    return {
+        name.removeprefix("handtool.device."): {
+            k: _maybe_json(v) for k, v in data.items()
+        }
+        for name, data in metadata.items()
+        if name.startswith("handtool.device.")
+    }
 
 
 def _maybe_json(value: str) -> Any:
@@ -494,13 +501,7 @@ def read_session(path: str | Path, *, strict: bool = False) -> Recording:
         )
     if strict and (not report.complete or report.bad_chunks):
         raise RecordingError(f"{report}; problems: {report.problems}")
-    devices = {
-        name.removeprefix("handtool.device."): {
-            k: _maybe_json(v) for k, v in data.items()
-        }
-        for name, data in metadata.items()
-        if name.startswith("handtool.device.")
-    }
+    devices = _device_records(metadata)
     names: dict[str, int] = defaultdict(int)
     for b in builders.values():
         names[b.stream] += 1

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import datetime as _dt
 import queue
 import threading
 import time
@@ -12,35 +11,23 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
 
-import numpy as np
-
-from ..devices import Device
-from ..exceptions import DeviceError, RecordingError
+from ..devices import Device, Frame
+from ..exceptions import DeviceError, ProtocolError, RecordingError
 from ..hand import HandModel
-from ._status import RecorderStatus, StreamStatus, session_metadata
-from ._writer import DEFAULT_MIN_FREE_BYTES, SessionWriter, to_json_text
+from ._foxglove import mounts_from_static_pose
+from ._status import (
+    RecorderStatus,
+    StreamStatus,
+    session_end_metadata,
+    write_start_metadata,
+)
+from ._writer import DEFAULT_MIN_FREE_BYTES, SessionWriter
 
 __all__ = ["Recorder"]
 
 _STOP = object()
-
-
-def _mounts_from(static_pose: Any, hand_model: HandModel | None) -> Any:
-    """Skeleton mounts that make the static pose a straight hand, or None.
-
-    With a segment = sensor * mount, ``mount = inv(static orientation)``
-    puts every segment at identity in the static pose.
-    """
-    q = getattr(static_pose, "quaternions", None)
-    if q is None and isinstance(static_pose, Mapping):
-        q = static_pose.get("quaternions")
-    if q is None:
-        return None
-    q = np.asarray(q, dtype=np.float64)
-    n = hand_model.n_sensors if hand_model is not None else 12
-    if q.shape != (n, 4):
-        return None
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
+#: Longest time spent at stop() taking the frames a device still holds.
+_FINAL_DRAIN_S = 0.5
 
 
 class Recorder:
@@ -93,6 +80,14 @@ class Recorder:
     reconnect : bool, default=True
         When a device fails mid-session, log it and keep trying to
         reconnect (with back-off) until stopped.
+    max_transient_errors : int, default=5
+        An error the device itself reports (a
+        :class:`~handtool.exceptions.ProtocolError` with a ``code``, such as
+        the Polaris answering a poll with ``ERRORF1``) shows the device is
+        there: it is logged and counted (``transient_errors`` in the status's
+        ``devices``) and polling goes on. Only this many in a row count as a
+        failure (a reconnect, when ``reconnect``); a lost connection always
+        does.
     max_backlog : int, default=1_000_000
         Samples queued for the writer beyond which new ones are dropped and
         counted (only if the disk stalls for minutes).
@@ -133,9 +128,16 @@ class Recorder:
         glove_origin_mm: Sequence[float] | None = None,
         wrist_tool: str = "wrist",
         reconnect: bool = True,
+        max_transient_errors: int = 5,
         max_backlog: int = 1_000_000,
     ) -> None:
         self.devices = self._name_devices(devices)
+        if not isinstance(max_transient_errors, int) or max_transient_errors < 0:
+            raise ValueError(
+                f"max_transient_errors={max_transient_errors!r} must be an int >= 0 "
+                "(0: every device error counts as a failure)."
+            )
+        self.max_transient_errors = max_transient_errors
         self.path = Path(path)
         self.notes = notes
         self.metadata = dict(metadata or {})
@@ -143,7 +145,9 @@ class Recorder:
         self.reconnect = reconnect
         self.max_backlog = int(max_backlog)
         if mounts is None and "static_pose" in self.calibrations:
-            mounts = _mounts_from(self.calibrations["static_pose"], hand_model)
+            mounts = mounts_from_static_pose(
+                self.calibrations["static_pose"], hand_model
+            )
         self._writer = SessionWriter(
             self.path,
             overwrite=overwrite,
@@ -166,6 +170,10 @@ class Recorder:
         self._writer_thread: threading.Thread | None = None
         self._opened: list[Device] = []
         self._counts: dict[tuple[str, str], int] = {}
+        # Corrupt records of each device written so far (its stats.corrupt
+        # when they were), and device errors ridden out.
+        self._seen_corrupt: dict[str, int] = {}
+        self._transient: dict[str, int] = dict.fromkeys(self.devices, 0)
         self._dropped = 0
         self._error: BaseException | None = None
         self._t0_ns = 0
@@ -229,12 +237,21 @@ class Recorder:
                 f"this recorder already ran ({str(self.path)!r}); make a new one."
             )
         self._writer.open()
+        # What a device rejects while it opens belongs to this session too.
+        self._seen_corrupt = {n: d.stats.corrupt for n, d in self.devices.items()}
         try:
             for dev in self.devices.values():
                 if not dev.is_open:
                     dev.open()
                     self._opened.append(dev)
-            self._write_start_metadata()
+            write_start_metadata(
+                self._writer,
+                notes=self.notes,
+                user=self.metadata,
+                calibrations=self.calibrations,
+                devices=self.devices,
+                session={"flush_interval_s": repr(self._writer.flush_interval)},
+            )
             self._writer.flush()
         except BaseException:
             for dev in self._opened:
@@ -258,39 +275,6 @@ class Recorder:
             self._readers.append(t)
             t.start()
         return self
-
-    def _write_start_metadata(self) -> None:
-        w = self._writer
-        meta = session_metadata(
-            notes=self.notes, hand_model=self.hand_model, extra=self.metadata
-        )
-        meta["handtool.session"]["devices"] = " ".join(self.devices)
-        meta["handtool.session"]["flush_interval_s"] = repr(w.flush_interval)
-        meta["handtool.session"]["calibrations"] = " ".join(self.calibrations)
-        for name, data in meta.items():
-            w.write_metadata(name, data)
-        w.write_attachment("hand_model.json", to_json_text(self.hand_model.to_dict()))
-        for name, dev in self.devices.items():
-            try:
-                info = dev.info()
-                entry = {
-                    "plugin": info.plugin,
-                    "url": info.url,
-                    "firmware": info.firmware,
-                    "config": info.config,
-                }
-            except Exception as err:
-                entry = {
-                    "plugin": dev.plugin,
-                    "url": str(dev.url.raw),
-                    "info_error": repr(err),
-                }
-            entry["class"] = f"{type(dev).__module__}.{type(dev).__qualname__}"
-            w.write_metadata(f"handtool.device.{name}", entry)
-        for name, cal in self.calibrations.items():
-            text = to_json_text(cal)
-            w.write_attachment(f"calibration/{name}.json", text)
-            w.write_metadata(f"handtool.calibration.{name}", {"json": text})
 
     def stop(self) -> RecorderStatus:
         """Stop the threads, write the end-of-session metadata, close the file.
@@ -320,13 +304,14 @@ class Recorder:
             try:
                 dev.close()
             except Exception as err:  # closing must not hide the recording
-                if self._error is None:
-                    try:
-                        self._writer.write_log(
-                            name, time.monotonic_ns(), f"close failed: {err!r}", level=4
-                        )
-                    except RecordingError as werr:
-                        self._error = werr
+                self._write_now(
+                    ("l", name, time.monotonic_ns(), 4, f"close failed: {err!r}")
+                )
+        # What the devices rejected while closing (a line cut by the close);
+        # the writer thread is gone, so these are written from here.
+        for name, dev in self.devices.items():
+            for item in self._corrupt_items(name, dev):
+                self._write_now(item)
         status = self.status()
         if self._error is None:
             try:
@@ -347,23 +332,8 @@ class Recorder:
         return status
 
     def _write_end_metadata(self, status: RecorderStatus) -> None:
-        now = time.time_ns()
         self._writer.write_metadata(
-            "handtool.session_end",
-            {
-                "stopped_wall_time": _dt.datetime.fromtimestamp(
-                    now / 1e9, _dt.UTC
-                ).isoformat(),
-                "stopped_monotonic_ns": str(self._t_stop_ns),
-                "duration_s": repr(status.elapsed_s),
-                "samples": {k: v.count for k, v in status.streams.items()},
-                "mean_rate_hz": {
-                    k: v.count / status.elapsed_s if status.elapsed_s > 0 else 0.0
-                    for k, v in status.streams.items()
-                },
-                "device_stats": status.devices,
-                "recorder_dropped": str(status.dropped),
-            },
+            "handtool.session_end", session_end_metadata(status, self._t_stop_ns)
         )
 
     def __enter__(self) -> Self:
@@ -434,7 +404,13 @@ class Recorder:
             elapsed_s=(end_ns - self._t0_ns) / 1e9 if self._started else 0.0,
             running=self.is_recording,
             streams=streams,
-            devices={name: dev.stats.as_dict() for name, dev in self.devices.items()},
+            devices={
+                name: {
+                    **dev.stats.as_dict(),
+                    "transient_errors": self._transient.get(name, 0),
+                }
+                for name, dev in self.devices.items()
+            },
             backlog=self._queue.qsize(),
             dropped=self._dropped,
             messages=self._writer.message_count,
@@ -454,15 +430,19 @@ class Recorder:
         self._queue.put(item)
         return True
 
-    def _drain_corrupt(self, name: str, dev: Device, seen: int) -> int:
+    def _corrupt_items(self, name: str, dev: Device) -> list[tuple[Any, ...]]:
+        """Queue items for the corrupt records not written yet."""
+        seen = self._seen_corrupt.get(name, 0)
         total = dev.stats.corrupt
         new = total - seen
         if new <= 0:
-            return total
+            return []
+        self._seen_corrupt[name] = total
         log = dev.corrupt_log
         have = min(new, len(log))
+        items: list[tuple[Any, ...]] = []
         if have < new:
-            self._put(
+            items.append(
                 (
                     "l",
                     name,
@@ -472,21 +452,79 @@ class Recorder:
                     "before they could be written",
                 )
             )
-        for rec in list(log)[len(log) - have :]:
-            self._put(("c", name, rec))
-        return total
+        items += [("c", name, rec) for rec in list(log)[len(log) - have :]]
+        return items
+
+    def _drain_corrupt(self, name: str, dev: Device) -> None:
+        for item in self._corrupt_items(name, dev):
+            self._put(item)
+
+    def _write_now(self, item: tuple[Any, ...]) -> None:
+        """Write one queue item from this thread (the writer thread is done)."""
+        if self._error is not None:
+            return
+        try:
+            self._write_item(item)
+        except RecordingError as err:
+            self._error = err
+
+    def _record_frame(self, name: str, frame: Frame) -> None:
+        try:
+            records = frame.stream_records()
+        except Exception as err:
+            self._put(
+                (
+                    "l",
+                    name,
+                    frame.host_ns,
+                    4,
+                    f"frame {frame!r:.200} has no stream_records(): {err!r}",
+                )
+            )
+            return
+        counts = self._counts
+        host_ns = frame.host_ns
+        for stream, (counter, fields) in records.items():
+            if self._put(("s", name, stream, host_ns, counter, fields)):
+                key = (name, stream)
+                counts[key] = counts.get(key, 0) + 1
+
+    def _is_transient(self, err: BaseException, in_a_row: int) -> bool:
+        """A device error to log and ride out (the device answered with it)."""
+        return (
+            isinstance(err, ProtocolError)
+            and err.code is not None
+            and in_a_row < self.max_transient_errors
+        )
 
     def _reader_loop(self, name: str, dev: Device) -> None:
-        seen_corrupt = dev.stats.corrupt
         backoff = 0.25
-        counts = self._counts
+        in_a_row = 0  # device-reported errors since the last good read
         while not self._stop.is_set():
             try:
                 frame = dev.read(timeout=0.1)
                 backoff = 0.25
+                in_a_row = 0
             except (DeviceError, OSError) as err:
-                seen_corrupt = self._drain_corrupt(name, dev, seen_corrupt)
-                self._put(("l", name, time.monotonic_ns(), 4, f"device error: {err}"))
+                self._drain_corrupt(name, dev)
+                now = time.monotonic_ns()
+                if self._is_transient(err, in_a_row):
+                    in_a_row += 1
+                    self._transient[name] = self._transient.get(name, 0) + 1
+                    code = getattr(err, "code", None)
+                    self._put(
+                        (
+                            "l",
+                            name,
+                            now,
+                            3,
+                            f"device reported error {code} ({in_a_row} in a row; "
+                            f"polling goes on): {err}",
+                        )
+                    )
+                    continue
+                in_a_row = 0
+                self._put(("l", name, now, 4, f"device error: {err}"))
                 if not self.reconnect:
                     break
                 if self._stop.wait(backoff):
@@ -506,27 +544,36 @@ class Recorder:
                     break
                 continue
             if frame is not None:
-                try:
-                    records = frame.stream_records()
-                except Exception as err:
-                    self._put(
-                        (
-                            "l",
-                            name,
-                            frame.host_ns,
-                            4,
-                            f"frame {frame!r:.200} has no stream_records(): {err!r}",
-                        )
-                    )
-                    records = {}
-                host_ns = frame.host_ns
-                for stream, (counter, fields) in records.items():
-                    if self._put(("s", name, stream, host_ns, counter, fields)):
-                        key = (name, stream)
-                        counts[key] = counts.get(key, 0) + 1
-            if dev.stats.corrupt != seen_corrupt:
-                seen_corrupt = self._drain_corrupt(name, dev, seen_corrupt)
-        self._drain_corrupt(name, dev, seen_corrupt)
+                self._record_frame(name, frame)
+            if dev.stats.corrupt != self._seen_corrupt.get(name, 0):
+                self._drain_corrupt(name, dev)
+        self._final_drain(name, dev)
+        self._drain_corrupt(name, dev)
+
+    def _final_drain(self, name: str, dev: Device) -> None:
+        """Record the frames a device already holds when the recording stops."""
+        deadline = time.monotonic() + _FINAL_DRAIN_S
+        while dev.is_open and time.monotonic() < deadline:
+            try:
+                frame = dev.read_nowait()
+            except Exception:  # logged by the loop already; the recording stops
+                return
+            if frame is None:
+                return
+            self._record_frame(name, frame)
+
+    def _write_item(self, item: tuple[Any, ...]) -> None:
+        w = self._writer
+        kind = item[0]
+        if kind == "s":
+            _, dev, stream, host_ns, counter, fields = item
+            w.write_sample(stream, host_ns, counter, fields, device=dev)
+        elif kind == "c":
+            _, dev, rec = item
+            w.write_corrupt(dev, rec.host_ns, rec.raw, rec.reason)
+        elif kind == "l":
+            _, dev, host_ns, level, text = item
+            w.write_log(dev, host_ns, text, level=level)
 
     def _writer_loop(self) -> None:
         w = self._writer
@@ -540,16 +587,7 @@ class Recorder:
                     continue
                 if item is _STOP:
                     break
-                kind = item[0]
-                if kind == "s":
-                    _, dev, stream, host_ns, counter, fields = item
-                    w.write_sample(stream, host_ns, counter, fields, device=dev)
-                elif kind == "c":
-                    _, dev, rec = item
-                    w.write_corrupt(dev, rec.host_ns, rec.raw, rec.reason)
-                elif kind == "l":
-                    _, dev, host_ns, level, text = item
-                    w.write_log(dev, host_ns, text, level=level)
+                self._write_item(item)
                 w.maybe_flush()
             w.flush()
         except Exception as err:

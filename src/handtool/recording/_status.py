@@ -14,8 +14,15 @@ from typing import Any
 from .. import __version__
 from ..hand import HandModel
 from ._schemas import FORMAT_VERSION
+from ._writer import SessionWriter, to_json_text
 
-__all__ = ["RecorderStatus", "StreamStatus", "session_metadata"]
+__all__ = [
+    "RecorderStatus",
+    "StreamStatus",
+    "session_end_metadata",
+    "session_metadata",
+    "write_start_metadata",
+]
 
 
 def session_metadata(
@@ -57,6 +64,82 @@ def session_metadata(
     return out
 
 
+def write_start_metadata(
+    writer: SessionWriter,
+    *,
+    notes: str = "",
+    user: Mapping[str, Any] | None = None,
+    calibrations: Mapping[str, Any] | None = None,
+    devices: Mapping[str, Any] | None = None,
+    session: Mapping[str, str] | None = None,
+) -> None:
+    """Write what every session file starts with, through an open writer.
+
+    The ``handtool.session`` record (with ``session`` added to it),
+    ``handtool.hand_model``, ``handtool.user`` (``user``), the hand model
+    attachment, each calibration as an attachment and a metadata record,
+    and each open device's ``handtool.device.<name>`` (its ``info()``).
+    """
+    calibrations = dict(calibrations or {})
+    devices = dict(devices or {})
+    meta = session_metadata(notes=notes, hand_model=writer.hand_model, extra=user)
+    meta["handtool.session"].update(session or {})
+    meta["handtool.session"]["calibrations"] = " ".join(calibrations)
+    if devices:
+        meta["handtool.session"]["devices"] = " ".join(devices)
+    for name, data in meta.items():
+        writer.write_metadata(name, data)
+    writer.write_attachment(
+        "hand_model.json", to_json_text(writer.hand_model.to_dict())
+    )
+    for name, cal in calibrations.items():
+        text = to_json_text(cal)
+        writer.write_attachment(f"calibration/{name}.json", text)
+        writer.write_metadata(f"handtool.calibration.{name}", {"json": text})
+    for name, dev in devices.items():
+        writer.write_metadata(f"handtool.device.{name}", _device_entry(dev))
+
+
+def _device_entry(dev: Any) -> dict[str, Any]:
+    """What an open device says about itself, for its metadata record."""
+    try:
+        info = dev.info()
+        entry = {
+            "plugin": info.plugin,
+            "url": info.url,
+            "firmware": info.firmware,
+            "config": info.config,
+        }
+    except Exception as err:  # a device that cannot say is still recorded
+        entry = {
+            "plugin": dev.plugin,
+            "url": str(dev.url.raw),
+            "info_error": repr(err),
+        }
+    entry["class"] = f"{type(dev).__module__}.{type(dev).__qualname__}"
+    return entry
+
+
+def session_end_metadata(
+    status: RecorderStatus, stopped_monotonic_ns: int | None
+) -> dict[str, Any]:
+    """The ``handtool.session_end`` record of a stopped recording."""
+    now = time.time_ns()
+    elapsed = status.elapsed_s
+    return {
+        "stopped_wall_time": _dt.datetime.fromtimestamp(now / 1e9, _dt.UTC).isoformat(),
+        "stopped_monotonic_ns": str(stopped_monotonic_ns),
+        "duration_s": repr(elapsed),
+        "samples": {k: v.count for k, v in status.streams.items()},
+        "mean_rate_hz": {
+            k: v.count / elapsed if elapsed > 0 else 0.0
+            for k, v in status.streams.items()
+        },
+        "device_stats": status.devices,
+        "recorder_dropped": str(status.dropped),
+    }
+
+
 @dataclass
 class StreamStatus:
     """Samples recorded so far on one stream and their recent rate."""
@@ -92,6 +175,11 @@ class RecorderStatus:
         """Rejected pieces of input, all devices."""
         return sum(d.get("corrupt", 0) for d in self.devices.values())
 
+    @property
+    def transient_errors(self) -> int:
+        """Errors devices reported and recording rode out, all devices."""
+        return sum(d.get("transient_errors", 0) for d in self.devices.values())
+
     def __str__(self) -> str:
         h, rem = divmod(int(self.elapsed_s), 3600)
         m, s = divmod(rem, 60)
@@ -99,8 +187,10 @@ class RecorderStatus:
         for name, st in self.streams.items():
             parts.append(f"{name} {st.count:,} @{st.rate_hz:.1f} Hz")
         reconnects = sum(d.get("reconnects", 0) for d in self.devices.values())
+        errors = self.transient_errors
         parts.append(
             f"drops {self.device_dropped + self.dropped:,}  corrupt {self.corrupt:,}"
+            + (f"  errors {errors}" if errors else "")
             + (f"  reconnects {reconnects}" if reconnects else "")
         )
         parts.append(f"{self.bytes_written / 1e6:.1f} MB")
