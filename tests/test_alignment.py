@@ -261,6 +261,35 @@ def test_hx711_counter_gap_is_a_gap_even_when_times_look_fine():
         resample_linear(t[::-1], v, grid, period_ns=1e8)
 
 
+@pytest.mark.parametrize("max_gap", [1.5, 2.5, 4.0])
+def test_a_missing_sample_is_a_gap_for_positions_as_for_orientations(max_gap):
+    period = 10_000_000
+    t = np.arange(12) * period
+    values = np.c_[t / 1e6, -t / 1e6]
+    values[4] = np.nan  # one lost position
+    valid = np.ones(12, bool)
+    valid[8] = False  # and one flagged invalid
+    grid = t[:-1] + period // 2
+    p, pm = resample_linear(
+        t, values, grid, period_ns=period, valid=valid, max_gap=max_gap
+    )
+    q = _turning(t / 1e9)
+    q[4] = np.nan
+    _, qm = resample_orientation(
+        t, q, grid, period_ns=period, valid=valid, max_gap=max_gap
+    )
+    np.testing.assert_array_equal(pm, qm)
+    # never across samples 4 and 8, whatever max_gap allows in time
+    assert pm.tolist() == [i not in (3, 4, 7, 8) for i in range(11)]
+    np.testing.assert_allclose(p[pm, 0], grid[pm] / 1e6)
+    # a sample missing from the data altogether is still measured in time
+    keep = np.r_[0:4, 5:12]
+    _, tm = resample_linear(
+        t[keep], values[keep] * 0, grid, period_ns=period, max_gap=max_gap
+    )
+    assert tm[3] == tm[4] == (max_gap >= 2)
+
+
 # -------------------------------------------------------------------- lag
 def _wrist_motion(t_s: np.ndarray, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
@@ -334,6 +363,25 @@ def test_lag_without_motion_is_not_confident():
             glove_period_ns=1e7,
             tracker_period_ns=1e7,
         )
+
+
+def test_lag_search_decimates_only_signals_low_passed_well_below_the_grid():
+    # unfiltered angular velocities (lowpass_hz=None) with content up to the
+    # grid's Nyquist rate: every grid point counts
+    from scipy.ndimage import gaussian_filter1d
+
+    from handtool.alignment._lag import lag_from_grid
+
+    rng = np.random.default_rng(1)
+    n, rate, shift = 900, 30.0, 4
+    slow = gaussian_filter1d(rng.normal(0, 1, (n + shift, 3)), 5, axis=0) * 6
+    fast = ((-1.0) ** np.arange(n + shift))[:, None] * np.array([1.0, -0.5, 0.8])
+    x = slow + fast
+    glove = x[shift:]
+    tracker = x[:-shift] + rng.normal(0, 0.3, (n, 3))  # later by `shift` steps
+    rep = lag_from_grid(glove, tracker, rate, lowpass_hz=None)
+    assert rep.confident, str(rep)
+    assert abs(rep.lag_s * rate - shift) < 0.1, str(rep)
 
 
 # ------------------------------------------------------- whole sessions
@@ -528,3 +576,20 @@ def test_session_without_a_wrist_marker_or_streams_is_an_error():
         align_session({"imu": streams["imu"]})
     with pytest.raises(TypeError, match="not a Stream"):
         align_session({"imu": 1, "polaris": 2})
+
+
+def test_a_mostly_hidden_wrist_marker_skips_the_lag_instead_of_failing():
+    streams, _ = synth_session(8.0, occlusions=False)
+    pol = streams["polaris"]
+    fields = dict(pol.fields)
+    for key in ("wrist/quaternion", "wrist/translation"):
+        hidden = np.array(fields[key], dtype=np.float64)
+        hidden[40:] = np.nan  # seen for the first 0.7 s only
+        fields[key] = hidden
+    streams["polaris"] = pol.with_fields(fields)
+    al = align_session(streams, name="hidden")
+    assert al.lag is not None and not al.lag.confident
+    assert al.lag_applied_s == 0.0 and np.isnan(al.lag.lag_s)
+    assert "share only" in al.lag.reasons[0], al.lag.reasons
+    assert "NOT confident: no estimate" in al.report()
+    assert al.tools["tool"]["mask"].mean() > 0.9  # the rest is aligned as usual

@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from handtool.alignment import align_session, build_dataset, fit_clock
-from handtool.calibration import fit_jaw_calibration
+from handtool.alignment import align_session, build_dataset, fit_clock, to_dataset
+from handtool.calibration import StaticPose, fit_jaw_calibration
 from handtool.datasets import Dataset, simulate_session
 from handtool.exceptions import CalibrationError
 from handtool.preprocessing import JointAngles
@@ -144,6 +144,24 @@ def test_angles_representation_is_joint_angles_of_the_quaternions(sim):
     )
     err = angle_difference(a.X, truth["joint_angles"])
     assert np.median(np.abs(err)) < 1.0
+
+
+def test_a_static_pose_is_matched_to_the_hand_model_by_sensor_name(sim, aligned):
+    names = list(sim.hand_model.sensor_names)
+    ref = np.asarray(sim.truth.static_pose).reshape(len(names), 4)
+    in_order = StaticPose(quaternions=ref, sensor_names=names)
+    # captured with the sensors in another order: same pose, other layout
+    shuffled = StaticPose(quaternions=ref[::-1], sensor_names=names[::-1])
+    jaw = _jaw(sim)
+    kw = {"jaw_calibration": jaw, "representation": "angles"}
+    want = to_dataset(aligned, static_pose=sim.truth.static_pose, **kw)
+    for pose in (in_order, shuffled, shuffled.to_dict()):
+        got = to_dataset(aligned, static_pose=pose, **kw)
+        np.testing.assert_allclose(got.X, want.X, atol=1e-12)
+        q = to_dataset(aligned, jaw_calibration=jaw, static_pose=pose)
+        np.testing.assert_allclose(
+            q.meta["static_poses"][aligned.name], sim.truth.static_pose
+        )
 
 
 def test_several_sessions_combine_and_round_trip(tmp_path, sim):

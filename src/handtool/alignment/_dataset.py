@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from .._quaternion import qcanonical, qconj, qmul
 from ..exceptions import AlignmentError, CalibrationError
+from ..hand import HandModel
 from ._clock import summarize
 from ._resample import resample_linear, resample_orientation
 from ._session import AlignedSession, align_session
@@ -46,15 +47,24 @@ def _jaw_function(calibration: Any, where: str) -> Callable[[NDArray], NDArray]:
     )
 
 
-def _static_reference(static_pose: Any) -> NDArray[np.float64] | None:
+def _static_reference(
+    static_pose: Any, hand_model: HandModel
+) -> NDArray[np.float64] | None:
+    """The (48,) reference in ``hand_model``'s sensor order.
+
+    A :class:`~handtool.calibration.StaticPose` (or its dict) is matched to
+    the model by sensor name; a bare array is taken to be in its order.
+    """
     if static_pose is None:
         return None
     if isinstance(static_pose, Mapping):
         from ..calibration import StaticPose
 
         static_pose = StaticPose.from_dict(dict(static_pose))
-    ref = getattr(static_pose, "reference", static_pose)
-    return np.asarray(ref, dtype=np.float64)
+    for_model = getattr(static_pose, "for_model", None)
+    if callable(for_model):
+        return np.asarray(for_model(hand_model), dtype=np.float64)
+    return np.asarray(getattr(static_pose, "reference", static_pose), np.float64)
 
 
 def _from_session(session: Any, key: str) -> Any:
@@ -137,7 +147,9 @@ def to_dataset(
         joint angles (degrees).
     static_pose : StaticPose, its dict or array of shape (48,), optional
         The session's static-pose reference of
-        :class:`~handtool.preprocessing.JointAngles`: applied for
+        :class:`~handtool.preprocessing.JointAngles`, its sensors matched to
+        the session's hand model by name (an array is taken to be in the
+        model's order): applied for
         ``"angles"``; for ``"quaternions"``, kept in ``meta["static_poses"]``
         under the session's name, for the joint angles at training.
     joint_angles_options : mapping, optional
@@ -208,7 +220,7 @@ def to_dataset(
     poses: dict[str, Any] = {}
     if representation == "quaternions":
         X, names = q, hm.quaternion_feature_names
-        reference = _static_reference(static_pose)
+        reference = _static_reference(static_pose, hm)
         if reference is not None:
             poses[aligned.name] = reference.tolist()
     else:
@@ -216,7 +228,7 @@ def to_dataset(
 
         ja = JointAngles(
             hand_model=hm,
-            static_pose=_static_reference(static_pose),
+            static_pose=_static_reference(static_pose, hm),
             **dict(joint_angles_options or {}),
         )
         X = ja.fit_transform(q) if len(q) else np.empty((0, hm.n_joints))

@@ -219,8 +219,20 @@ def lag_from_grid(
     *,
     max_lag_s: float = 0.5,
     n_blocks: int = 8,
+    lowpass_hz: float | None = 2.0,
 ) -> LagReport:
-    """The lag between two body angular velocity signals on one grid."""
+    """The lag between two body angular velocity signals on one grid.
+
+    ``lowpass_hz`` is the cutoff the signals were low-passed with (see
+    :func:`angular_velocity`; ``None``: not low-passed). Well below the
+    grid's Nyquist rate, the fine search evaluates every other grid point,
+    which carries the same information at half the cost.
+
+    Raises
+    ------
+    AlignmentError
+        If fewer than 50 grid points have both signals.
+    """
     a, b = glove_omega, tracker_omega
     both = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
     n_both = int(both.sum())
@@ -233,9 +245,9 @@ def lag_from_grid(
     shifts, r = _coarse(np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1), max_shift)
     s0 = float(shifts[int(np.argmax(r))])
 
-    # the signals are low-passed far below the grid rate: every other point
-    # carries the same information at half the cost
-    step = 2 if rate / 2 >= 5 * 2.0 else 1
+    # signals low-passed far below the grid rate: every other point carries
+    # the same information at half the cost (not so for unfiltered ones)
+    step = 2 if lowpass_hz is not None and rate / 2 >= 5 * lowpass_hz else 1
 
     def best(lo: int, hi: int, around: float) -> tuple[float, float]:
         res = minimize_scalar(
@@ -370,4 +382,5 @@ def estimate_lag(
         rate,
         max_lag_s=max_lag_s,
         n_blocks=n_blocks,
+        lowpass_hz=lowpass_hz,
     )

@@ -403,6 +403,8 @@ def resample_linear(
     period_ns, max_gap, lowpass_hz
         As in :func:`resample_orientation`.
     valid : array-like of bool, shape (n,), optional
+        False for missing samples (NaN rows are missing anyway); the grid
+        is never interpolated across a missing sample.
     counter : array-like of int, shape (n,), optional
         The samples' own counter (the HX711's): neighbours whose counters
         are not consecutive had a sample lost between them, which is a gap
@@ -435,6 +437,9 @@ def resample_linear(
     if len(tk) >= 2:
         ck = None if counter is None else np.asarray(counter, dtype=np.int64)[keep]
         gap = _gaps(tk, max_gap * period_ns, ck)
+        # a missing sample between two kept ones is a gap, whatever max_gap
+        # (as resample_orientation treats it)
+        gap |= np.diff(np.flatnonzero(keep)) != 1
         i, frac, okg = _brackets(tk, grid, gap)
         idx = np.flatnonzero(okg)
         sigma = None if lowpass_hz is None else gaussian_sigma(lowpass_hz) * 1e9

@@ -18,6 +18,9 @@ from ._resample import make_grid, resample_linear, resample_orientation
 
 __all__ = ["AlignedSession", "align_session", "session_streams"]
 
+#: Low-pass of the angular velocities the lag is estimated from, Hz.
+_LAG_LOWPASS_HZ = 2.0
+
 
 @dataclass
 class AlignedSession:
@@ -183,7 +186,10 @@ def align_session(
     2. Estimate the tracker's lag behind the glove from the angular
        velocities of ``glove_sensor`` and ``wrist_tool`` on the grid (see
        :func:`estimate_lag`) and subtract it from the tracker's times, if
-       the estimate is confident.
+       the estimate is confident. Too little shared motion for an estimate
+       (the wrist marker hidden most of the time) is no error: no lag is
+       applied and :attr:`AlignedSession.lag` is a report that is not
+       confident, with ``lag_s`` NaN and the reason.
     3. Resample onto a grid at ``rate`` over the time both the glove and the
        tracker recorded: Slerp for orientations, linear for positions and
        counts, low-passed first where the stream is faster than the grid,
@@ -322,7 +328,9 @@ def align_session(
     applied = 0.0
     if lag == "estimate":
         wrist = resample_tool(wrist_tool, pol_t)
-        w_omega = angular_velocity(wrist["quaternion"], wrist["mask"], rate)
+        w_omega = angular_velocity(
+            wrist["quaternion"], wrist["mask"], rate, lowpass_hz=_LAG_LOWPASS_HZ
+        )
         if glove_sensor == "auto":
             names = list(dict.fromkeys([hand_model.root, hand_model.axes_sensor]))
         else:
@@ -330,7 +338,9 @@ def align_session(
         best: tuple[float, str, NDArray[np.float64]] | None = None
         for sensor in names:
             g = hand_model.sensor_index(sensor)
-            omega = angular_velocity(imu_q[:, g], imu_mask[:, g], rate)
+            omega = angular_velocity(
+                imu_q[:, g], imu_mask[:, g], rate, lowpass_hz=_LAG_LOWPASS_HZ
+            )
             _, r = _coarse(
                 np.linalg.norm(omega, axis=1),
                 np.linalg.norm(w_omega, axis=1),
@@ -340,7 +350,24 @@ def align_session(
             if best is None or peak > best[0]:
                 best = (peak, sensor, omega)
         assert best is not None
-        report = lag_from_grid(best[2], w_omega, rate, max_lag_s=max_lag_s)
+        try:
+            report = lag_from_grid(
+                best[2],
+                w_omega,
+                rate,
+                max_lag_s=max_lag_s,
+                lowpass_hz=_LAG_LOWPASS_HZ,
+            )
+        except AlignmentError as err:  # too little shared motion: no estimate
+            both = np.isfinite(best[2]).all(axis=1) & np.isfinite(w_omega).all(axis=1)
+            report = LagReport(
+                lag_s=float("nan"),
+                stderr_s=float("inf"),
+                correlation=float("nan"),
+                n_samples=int(both.sum()),
+                max_lag_s=max_lag_s,
+                reasons=[f"no estimate: {err}"],
+            )
         report.glove_sensor = best[1]
         applied = report.lag_s if report.confident else 0.0
     elif lag is not None:
