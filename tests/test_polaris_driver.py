@@ -464,6 +464,22 @@ def test_options_are_checked_and_named(tools):
     assert Polaris(url, tools=tools, break_duration=0, max_timeouts=1).max_timeouts == 1
 
 
+def test_close_with_a_poll_in_flight_takes_its_reply_quietly(tools):
+    emu = make_emulator()
+    with emu.serve_tcp():
+        dev = handtool.devices.open(
+            emu.server.device_url("polaris"), tools=tools, **FAST
+        )
+        assert dev.read() is not None
+        time.sleep(0.03)  # the next poll is due
+        emu.faults.delay_next(0.01)
+        assert dev.read_nowait() is None  # polled; the answer is on its way
+        time.sleep(0.05)  # ... and waiting in the socket when close() comes
+        dev.close()
+        assert emu.commands[-1].startswith("TSTOP") and not emu.tracking
+    assert dev.stats.corrupt == 0, [r.reason for r in dev.corrupt_log]
+
+
 @pytest.mark.parametrize("transport", ["pty", "tcp", "pyserial"])
 def test_closing_from_another_thread_ends_iteration(transport, tools):
     emu = make_emulator()

@@ -393,7 +393,12 @@ class Polaris(Device):
                 return
             try:
                 if self._tracking and self._lost is None:
-                    self._sent_at = None
+                    if self._sent_at is not None:
+                        # A poll in flight: take its answer first, so that it
+                        # is neither logged as stale nor taken for TSTOP's.
+                        wait = min(self.reply_timeout, 0.25)
+                        self._wait_reply(time.monotonic() + wait, self._poll_text)
+                        self._sent_at = None
                     self._command("TSTOP", timeout=min(self.reply_timeout, 0.5))
             except (DeviceError, OSError):
                 pass
