@@ -133,6 +133,13 @@ class Device(abc.ABC):
     Subclasses set :attr:`plugin` and implement :meth:`_connect`,
     :meth:`_disconnect` and :meth:`_read_frame`.
 
+    A device is read from one thread, but :meth:`close` may come from
+    another one (a stop button, a signal handler): iterating then ends, it
+    does not raise. A driver gets this by making :meth:`_read_frame` return
+    ``None`` once ``self._is_open`` is False (:meth:`close` clears it before
+    it calls :meth:`_disconnect`), and by not pulling the port from under a
+    read in progress (the bundled drivers hold a lock in both).
+
     Parameters
     ----------
     url : str or DeviceURL
