@@ -95,6 +95,56 @@ def test_fit_leaves_global_torch_state_alone(kind, data):
     torch.testing.assert_close(torch.rand(3), expected)
 
 
+def test_one_torch_thread_blocks_in_threads_restore_in_any_order():
+    import threading
+
+    from handtool.estimators._torch import one_torch_thread
+
+    log = {}
+    a_in, b_in, a_out = threading.Event(), threading.Event(), threading.Event()
+
+    def first():
+        with one_torch_thread():
+            log["first inside"] = torch.get_num_threads()
+            a_in.set()
+            b_in.wait(10)
+        log["first after"] = torch.get_num_threads()
+        a_out.set()
+
+    def second():  # a thread started while the first is inside its block
+        a_in.wait(10)
+        with one_torch_thread():
+            b_in.set()
+            a_out.wait(10)  # the first block ends while this one runs
+            log["second inside"] = torch.get_num_threads()
+            with one_torch_thread():  # nested: a no-op
+                log["nested"] = torch.get_num_threads()
+            log["second still inside"] = torch.get_num_threads()
+        log["second after"] = torch.get_num_threads()
+
+    torch.set_num_threads(2)
+    try:
+        threads = [threading.Thread(target=f) for f in (first, second)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(20)
+        main_after = torch.get_num_threads()
+    finally:
+        torch.set_num_threads(1)
+    assert log == {
+        "first inside": 1,
+        "first after": 2,
+        "second inside": 1,
+        "nested": 1,
+        "second still inside": 1,
+        # torch seeded the second thread with the first block's 1: it restores
+        # the setting from before any block, not that seed
+        "second after": 2,
+    }
+    assert main_after == 2
+
+
 def test_predictions_are_float64_and_follow_y_shape(fitted, data):
     X, y, _ = data
     pred = fitted.predict(X)
@@ -118,17 +168,55 @@ def test_the_dfnn_learns(data):
     assert model.score(X, y) > 0.9
 
 
+def _validation_loss(model, X, y, groups, module):
+    """The validation loss of a module, recomputed on the model's validation split."""
+    from handtool.estimators._modules import MaskedMSELoss
+
+    dtype = next(module.parameters()).dtype
+    X32, y32 = X.astype(np.float32), y.astype(np.float32)
+    seed = model._seed()  # an int random_state: the seed the fit drew
+    if isinstance(model, LSTMRegressor):
+        sessions = session_indices(groups, len(X), owner="test")
+        X32, y32 = training_windows(
+            X32, y32, sessions, model.sequence_length, model.burn_in
+        )
+        loss = MaskedMSELoss()
+    else:
+        loss = torch.nn.MSELoss()
+    _, valid = model._split(len(X32), seed)
+    with torch.no_grad():
+        pred = module.eval()(torch.as_tensor(X32[valid], dtype=dtype))
+        return float(loss(pred, torch.as_tensor(y32[valid], dtype=dtype)))
+
+
 @pytest.mark.parametrize("kind", ["dfnn", "lstm"])
 def test_early_stopping_stops_and_restores_the_best(kind, data):
     X, y, groups = data
+    patience = 3
     model = _new(
-        kind, max_epochs=300, lr=5e-2, validation=0.25, early_stopping=True, patience=3
+        kind,
+        max_epochs=300,
+        lr=5e-2,
+        validation=0.25,
+        early_stopping=True,
+        patience=patience,
     )
     _fit(model, X, y, groups)
+    curve = model.validation_loss_curve_
     assert model.n_epochs_ < 300
-    assert len(model.validation_loss_curve_) == model.n_epochs_
-    assert min(model.validation_loss_curve_) < model.validation_loss_curve_[-1] or (
-        model.validation_loss_curve_[-1] == min(model.validation_loss_curve_)
+    assert len(curve) == model.n_epochs_
+    # It stopped `patience` epochs after the best one...
+    assert model.n_epochs_ - 1 - int(np.argmin(curve)) == patience
+    # ...and the weights it kept are the best epoch's, not the last one's.
+    assert min(curve) < curve[-1]
+    trained = model.net_.module_
+    assert _validation_loss(model, X, y, groups, trained) == pytest.approx(
+        min(curve), rel=1e-5
+    )
+    # predict runs a float64 copy of those weights
+    used = model._predict_module_
+    assert _validation_loss(model, X, y, groups, used) == pytest.approx(
+        min(curve), rel=1e-4
     )
 
 
@@ -195,25 +283,70 @@ def test_lstm_uses_the_past():
     assert dfnn.score(X, y) < 0.2
 
 
+class RecordingLSTM(LSTMRegressor):
+    """An LSTM that notes the session ids each predict call gets (module level: clonable)."""
+
+    seen: list = []  # shared by every clone
+
+    def predict(self, X, groups=None):
+        RecordingLSTM.seen.append(
+            None if groups is None else sorted(set(np.asarray(groups).tolist()))
+        )
+        return super().predict(X, groups=groups)
+
+
+def _four_sessions(data):
+    X, y, groups = data
+    return (
+        np.r_[X, X[:80]],
+        np.r_[y, y[:80]],
+        np.r_[groups, np.full(80, 13)],
+    )
+
+
+def _test_folds(X, y, groups, cv):
+    return [sorted(set(groups[test].tolist())) for _, test in cv.split(X, y, groups)]
+
+
 def test_groups_reach_the_lstm_through_routing_and_group_kfold(data):
     import sklearn
     from sklearn.model_selection import GridSearchCV, GroupKFold
 
-    X, y, groups = data
-    X = np.r_[X, X[:80]]
-    y = np.r_[y, y[:80]]
-    groups = np.r_[groups, np.full(80, 13)]
+    X, y, groups = _four_sessions(data)
+    cv = GroupKFold(n_splits=2)
+    RecordingLSTM.seen.clear()
     with sklearn.config_context(enable_metadata_routing=True):
-        lstm = LSTMRegressor(**{**FAST_LSTM, "max_epochs": 1})
+        lstm = RecordingLSTM(**{**FAST_LSTM, "max_epochs": 1})
         lstm.set_fit_request(groups=True).set_score_request(groups=True)
-        search = GridSearchCV(lstm, {"n_units": [4]}, cv=GroupKFold(n_splits=2))
+        search = GridSearchCV(lstm, {"n_units": [4]}, cv=cv)
         search.fit(X, y, groups=groups)
-        best = search.best_estimator_
-        # The refit saw every session, and scoring ran session by session.
-        assert best.n_sessions_ == 4
-        assert best.score(X, y, groups=groups) != pytest.approx(
-            best.score(X, y), abs=1e-9
-        )
+    # The default scoring (LSTMRegressor.score) predicted each test fold with
+    # its own sessions' ids, and the refit saw every session.
+    assert RecordingLSTM.seen == _test_folds(X, y, groups, cv)
+    assert search.best_estimator_.n_sessions_ == 4
+
+
+def test_default_scoring_of_the_study_pipeline_predicts_session_by_session(data):
+    import sklearn
+    from sklearn.model_selection import GridSearchCV, GroupKFold
+
+    X, y, groups = _four_sessions(data)
+    cv = GroupKFold(n_splits=2)
+    RecordingLSTM.seen.clear()
+    with sklearn.config_context(enable_metadata_routing=True):
+        model = make_study_pipeline(RecordingLSTM(**{**FAST_LSTM, "max_epochs": 1}))
+        search = GridSearchCV(model, {"regressor__model__n_units": [4]}, cv=cv)
+        search.fit(X, y, groups=groups)
+    # TransformedTargetRegressor.score would call predict(X) without the ids.
+    assert RecordingLSTM.seen == _test_folds(X, y, groups, cv)
+    fitted = search.best_estimator_
+    assert fitted.regressor_.named_steps["model"].n_sessions_ == 4
+    # score(X, y, groups=g) is the r2 of predict(X, groups=g), with or without routing
+    from sklearn.metrics import r2_score
+
+    expected = r2_score(y, fitted.predict(X, groups=groups))
+    assert fitted.score(X, y, groups=groups) == pytest.approx(expected)
+    assert fitted.score(X, y) != pytest.approx(expected, abs=1e-9)
 
 
 def test_study_pipeline_passes_groups_with_and_without_routing(data):
@@ -417,12 +550,33 @@ def test_weights_file_errors(tmp_path, data):
     torch.save({"something": torch.zeros(1)}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="not a handtool weights file"):
         load_weights(tmp_path / "other.pt")
+    (tmp_path / "text.pt").write_text("not torch at all\n")
+    (tmp_path / "empty.pt").write_bytes(b"")
+    np.savez(tmp_path / "arrays.npz", x=np.zeros(3))
+    pickle.dump({"a": 1}, open(tmp_path / "plain.pkl", "wb"))  # noqa: SIM115
+    for name in ("text.pt", "empty.pt", "arrays.npz", "plain.pkl"):
+        with pytest.raises(ValueError, match="not a handtool weights file"):
+            load_weights(tmp_path / name)
+    with pytest.raises(FileNotFoundError):
+        load_weights(tmp_path / "missing.pt")
     with pytest.raises(NotFittedError):
         save_weights(DFNNRegressor(), tmp_path / "x.pt")
     with pytest.raises(TypeError, match="pickle or joblib.dump a Pipeline"):
         save_weights(
             make_study_pipeline("dfnn", **FAST_DFNN).fit(X, y), tmp_path / "x.pt"
         )
+
+
+def test_weights_keep_a_numpy_integer_seed(tmp_path, data):
+    from handtool.estimators import load_weights, save_weights
+
+    X, y, _ = data
+    model = DFNNRegressor(**{**FAST_DFNN, "random_state": np.int64(7)}).fit(X, y)
+    save_weights(model, tmp_path / "m.pt")
+    loaded = load_weights(tmp_path / "m.pt")
+    assert loaded.random_state == 7 and type(loaded.random_state) is int
+    refit = load_weights(tmp_path / "m.pt").fit(X, y)  # the same seed: the same fit
+    np.testing.assert_array_equal(refit.predict(X), model.predict(X))
 
 
 def test_onnx_export_matches_torch(tmp_path, fitted, data):
@@ -459,6 +613,20 @@ def test_baselines_share_the_target_handling(name, data):
     model = make_study_pipeline(name, random_state=0, **params).fit(X * 10, y * 30)
     assert model.predict(X * 10).shape == y.shape
     assert model.score(X * 10, y * 30) > 0.3
+
+
+def test_unknown_constructor_parameters_list_the_valid_ones():
+    with pytest.raises(
+        ValueError, match=r"\['bogus'\] is not a parameter of DFNNRegressor"
+    ):
+        make_study_pipeline("dfnn", bogus=1)
+    with pytest.raises(ValueError, match=r"of SVR \(estimator 'svr'\).*'epsilon'"):
+        make_baseline("svr", n_layers=2)
+    with pytest.raises(
+        ValueError, match=r"are not parameters of LSTMRegressor.*'n_units'"
+    ):
+        make_baseline("lstm", units=2, layers=1)
+    assert make_baseline("svr", C=3.0).estimator.C == 3.0
 
 
 def test_make_baseline_names():

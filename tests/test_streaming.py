@@ -287,3 +287,113 @@ def test_property_scaler_pca_ridge_steps_like_predict(n_rows, n_cols, scale, see
         rtol=1e-7,
         atol=1e-7 * (1 + np.abs(y).max()),
     )
+
+
+# -- searches, wrapped sequence models, the glove stepper -----------------------------
+
+FAST_LSTM = {
+    "n_units": 6,
+    "sequence_length": 12,
+    "burn_in": 3,
+    "max_epochs": 2,
+    "random_state": 0,
+}
+
+
+def test_a_fitted_search_steps_as_its_best_estimator(data):
+    from sklearn.model_selection import GridSearchCV
+
+    X, y = data
+    groups = np.repeat([0, 1], 100)
+    search = GridSearchCV(LSTMRegressor(**FAST_LSTM), {"n_units": [4, 6]}, cv=2).fit(
+        X, y
+    )
+    stepper = make_stepper(search)
+    # One stateful stepper, not search.predict on one row per step.
+    assert [(n, k) for n, _, k, _ in stepper.stages] == [("lstmregressor", "own")]
+    assert stepper.stages[0][1] is search.best_estimator_
+    np.testing.assert_allclose(
+        stepper.run(X, groups=groups),
+        search.best_estimator_.predict(X, groups=groups),
+        rtol=1e-5,
+        atol=1e-5,
+    )
+    study = GridSearchCV(
+        make_study_pipeline("dfnn", max_epochs=1, random_state=0),
+        {"regressor__model__n_units": [3]},
+        cv=2,
+    ).fit(X, y)
+    stepper = _assert_steps_like(study, X[:20], atol=1e-9)
+    assert stepper.slow_stages == []
+    no_refit = GridSearchCV(Ridge(), {"alpha": [1.0]}, cv=2, refit=False).fit(X, y)
+    with pytest.raises(ValueError, match="refit=False, so it has no model to step"):
+        make_stepper(no_refit)
+
+
+class _SessionModel(Ridge):
+    """A third-party sequence model: it takes session ids at predict."""
+
+    def predict(self, X, groups=None):
+        return super().predict(X)
+
+
+def test_a_fallback_around_a_sequence_model_is_refused(data):
+    from sklearn.ensemble import VotingRegressor
+
+    X, y = data
+    lstm = VotingRegressor(
+        [("lstm", LSTMRegressor(**FAST_LSTM)), ("ridge", Ridge())]
+    ).fit(X, y[:, 0])
+    with pytest.raises(TypeError, match=r"'votingregressor': VotingRegressor wraps a"):
+        make_stepper(lstm)
+    other = VotingRegressor([("seq", _SessionModel()), ("ridge", Ridge())])
+    with pytest.raises(TypeError, match="restart the sequence's state at every step"):
+        make_stepper(make_pipeline(StandardScaler(), other).fit(X, y[:, 0]))
+    # Without a sequence model inside, the fallback still serves, named.
+    plain = VotingRegressor([("a", Ridge()), ("b", Ridge(alpha=3.0))]).fit(X, y[:, 0])
+    stepper = _assert_steps_like(plain, X[:10])
+    assert stepper.slow_stages == ["votingregressor"]
+    assert "  votingregressor: VotingRegressor [fallback]" in repr(stepper)
+
+
+def test_top_level_stages_are_named_after_their_class(data):
+    X, y = data
+    assert "  svr: SVR [fallback]" in repr(make_stepper(SVR().fit(X, y[:, 0])))
+    multi = make_stepper(MultiOutputRegressor(Ridge()).fit(X, y))
+    assert [name for name, *_ in multi.stages] == ["multioutputregressor"]
+
+
+def test_glove_stepper_puts_the_sessions_static_pose_in_front():
+    from handtool.datasets import make_hand_tool_dataset
+    from handtool.preprocessing import JointAngles
+    from handtool.streaming import make_glove_stepper
+
+    raw = make_hand_tool_dataset(
+        n_sessions=1,
+        duration_s=2.0,
+        random_state=3,
+        representation="quaternions",
+        calibrated=False,
+    )
+    pose = raw.meta["static_pose"][0]
+    angles = JointAngles(static_pose=pose).fit_transform(raw.X)
+    model = make_pipeline(StandardScaler(), Ridge()).fit(angles, raw.y)
+    stepper = make_glove_stepper(model, static_pose=pose)
+    assert stepper.n_features_in_ == 48 and stepper.slow_stages == []
+    np.testing.assert_allclose(
+        _stepped(stepper, raw.X[:30]), model.predict(angles[:30]), atol=1e-8
+    )
+    # Without the pose the mounting offsets stay in the joint angles.
+    uncalibrated = _stepped(make_glove_stepper(model), raw.X[:30])
+    assert np.abs(uncalibrated - model.predict(angles[:30])).max() > 1.0
+    # A model of the quaternions is stepped as it is, and keeps its own pose.
+    own = make_pipeline(JointAngles(static_pose=pose), Ridge()).fit(raw.X, raw.y)
+    np.testing.assert_allclose(
+        _stepped(make_glove_stepper(own), raw.X[:5]), own.predict(raw.X[:5]), atol=1e-8
+    )
+    with pytest.raises(
+        ValueError, match="its\\s+own JointAngles holds the calibration"
+    ):
+        make_glove_stepper(own, static_pose=pose)
+    with pytest.raises(ValueError, match="takes 6 columns"):
+        make_glove_stepper(make_pipeline(Ridge()).fit(raw.X[:, :6], raw.y))

@@ -40,12 +40,10 @@ import time
 from inspect import signature
 
 import numpy as np
-import sklearn
-from sklearn.compose import TransformedTargetRegressor
 from sklearn.metrics import check_scoring, make_scorer
-from sklearn.pipeline import Pipeline
 from sklearn.utils.metadata_routing import MetadataRequest, get_routing_for_object
 
+from .estimators._meta import final_estimator, routing_enabled
 from .metrics import rmse_per_output
 
 __all__ = [
@@ -58,30 +56,16 @@ __all__ = [
 ]
 
 
-def _routing_enabled() -> bool:
-    return bool(sklearn.get_config().get("enable_metadata_routing", False))
-
-
-def _final_estimator(est):
-    while True:
-        if isinstance(est, TransformedTargetRegressor):
-            est = getattr(est, "regressor_", est.regressor)
-        elif isinstance(est, Pipeline):
-            est = est.steps[-1][1]
-        else:
-            return est
-
-
 def _predict_takes_groups(estimator) -> bool:
     """Whether ``estimator.predict(X, groups=...)`` hands the groups to a consumer."""
-    if _routing_enabled():
+    if routing_enabled():
         try:
             return bool(
                 get_routing_for_object(estimator).consumes("predict", ["groups"])
             )
         except (AttributeError, TypeError, ValueError):
             return False
-    final = _final_estimator(estimator)
+    final = final_estimator(estimator)
     predict = getattr(final, "predict", None)
     return predict is not None and "groups" in signature(predict).parameters
 
@@ -216,22 +200,31 @@ class StepTimeScorer:
     def __call__(self, estimator, X, y=None, **kwargs):
         from .streaming import make_stepper
 
-        stepper = make_stepper(estimator)
-        rows = np.asarray(X, dtype=np.float64)[: self.warmup + self.n_steps]
-        times = np.empty(max(len(rows) - self.warmup, 0))
-        clock = time.perf_counter_ns
-        for i, row in enumerate(rows):
-            t0 = clock()
-            stepper.step(row)
-            if i >= self.warmup:
-                times[i - self.warmup] = clock() - t0
-        return -float(np.median(times)) / 1e3 if len(times) else float("nan")
+        return -step_time_us(make_stepper(estimator), X, self.n_steps, self.warmup)
 
     def _accept_sample_weight(self) -> bool:
         return False
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(n_steps={self.n_steps}, warmup={self.warmup})"
+
+
+def step_time_us(stepper, X, n_steps=200, warmup=20) -> float:
+    """Median time of one ``stepper.step(row)``, microseconds, over rows of X (private).
+
+    Steps ``warmup`` rows untimed, then times up to ``n_steps`` more; NaN
+    when X has no row left to time. Used by :class:`StepTimeScorer` and the
+    report.
+    """
+    rows = np.ascontiguousarray(np.asarray(X, dtype=np.float64)[: warmup + n_steps])
+    times = np.empty(max(len(rows) - warmup, 0))
+    clock = time.perf_counter_ns
+    for i, row in enumerate(rows):
+        t0 = clock()
+        stepper.step(row)
+        if i >= warmup:
+            times[i - warmup] = clock() - t0
+    return float(np.median(times)) / 1e3 if len(times) else float("nan")
 
 
 def _neg_mean_angular_rmse(y_true, y_pred):
@@ -350,6 +343,21 @@ def search_grid(search, value="mean_test_score", *, rows="n_layers", cols="n_uni
     grid : ndarray of shape (len(row_values), len(col_values))
         NaN where the search had no such candidate; where several candidates
         share a cell (other parameters varied), their mean.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sklearn.model_selection import GridSearchCV
+    >>> from sklearn.tree import DecisionTreeRegressor
+    >>> X = np.random.default_rng(0).normal(size=(60, 2)); y = X[:, 0]
+    >>> search = GridSearchCV(
+    ...     DecisionTreeRegressor(random_state=0),
+    ...     {"max_depth": [1, 4], "min_samples_leaf": [1, 5]}, cv=2,
+    ...     scoring={"neg_mae": "neg_mean_absolute_error"}, refit="neg_mae",
+    ... ).fit(X, y)
+    >>> rows, cols, mae = search_grid(search, "mae", rows="max_depth", cols="min_samples_leaf")
+    >>> rows, cols, mae.shape, bool(mae[1].min() < mae[0].min())
+    ([1, 4], [1, 5], (2, 2), True)
     """
     table = search_table(search)
     for name in (rows, cols, value):

@@ -6,7 +6,9 @@ import copy
 import json
 import logging
 import os
+import pickle
 import warnings
+from numbers import Integral
 from typing import Any
 
 import numpy as np
@@ -73,7 +75,10 @@ def save_weights(estimator, path: str | os.PathLike) -> None:
     """
     _check_torch_estimator(estimator, "save_weights")
     params = estimator.get_params()
-    if not (params["random_state"] is None or isinstance(params["random_state"], int)):
+    seed = params["random_state"]
+    if isinstance(seed, Integral) and not isinstance(seed, bool):
+        params["random_state"] = int(seed)  # a numpy integer seed is kept, as int
+    elif seed is not None:
         params["random_state"] = (
             None  # a RandomState instance is not data; the fit is done
         )
@@ -130,12 +135,30 @@ def load_weights(path: str | os.PathLike, *, device: str = "cpu"):
     >>> loaded.n_units, bool(np.array_equal(loaded.predict(X), model.predict(X)))
     (4, True)
     """
-    blob = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(blob, dict) or blob.get("format") != _FORMAT:
+    not_weights = (
+        f"{os.fspath(path)!r} is not a handtool weights file (expected format "
+        f"{_FORMAT!r}); write one with handtool.estimators.save_weights"
+    )
+    try:
+        with warnings.catch_warnings():
+            # another program's pickle: the ValueError below says what it is
+            warnings.filterwarnings("ignore", "Detected pickle protocol", UserWarning)
+            blob = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except (
+        pickle.UnpicklingError,
+        EOFError,
+        KeyError,
+        RuntimeError,
+        ValueError,
+    ) as err:
+        # torch reads anything else as a broken pickle or zip archive
         raise ValueError(
-            f"{os.fspath(path)!r} is not a handtool weights file (expected format "
-            f"{_FORMAT!r}); write one with handtool.estimators.save_weights."
-        )
+            f"{not_weights} (torch cannot read it: {type(err).__name__})."
+        ) from err
+    if not isinstance(blob, dict) or blob.get("format") != _FORMAT:
+        raise ValueError(f"{not_weights}.")
     cls = _CLASSES.get(blob["class"])
     if cls is None:
         raise ValueError(

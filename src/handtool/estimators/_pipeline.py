@@ -5,25 +5,116 @@ from __future__ import annotations
 from inspect import signature
 from numbers import Integral
 
-import sklearn
 from sklearn.base import BaseEstimator, clone
 from sklearn.compose import TransformedTargetRegressor
 from sklearn.decomposition import PCA
 from sklearn.linear_model import LinearRegression
+from sklearn.metrics import r2_score
 from sklearn.multioutput import MultiOutputRegressor
 from sklearn.neural_network import MLPRegressor
 from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVR
 from sklearn.tree import DecisionTreeRegressor
+from sklearn.utils.metadata_routing import MetadataRouter, MethodMapping
 
 from ._dfnn import DFNNRegressor
 from ._lstm import LSTMRegressor
+from ._meta import routing_enabled
 
-__all__ = ["ESTIMATORS", "make_baseline", "make_study_pipeline"]
+__all__ = [
+    "ESTIMATORS",
+    "SessionTargetRegressor",
+    "make_baseline",
+    "make_study_pipeline",
+]
 
 #: Names :func:`make_study_pipeline` and :func:`make_baseline` accept.
 ESTIMATORS = ("dfnn", "linear", "lstm", "mlp", "svr", "tree")
+
+_CLASSES = {
+    "dfnn": DFNNRegressor,
+    "lstm": LSTMRegressor,
+    "tree": DecisionTreeRegressor,
+    "svr": SVR,
+    "linear": LinearRegression,
+    "mlp": MLPRegressor,
+}
+
+
+def _check_params(name: str, params: dict) -> None:
+    """Unknown constructor parameters as a ValueError that lists the valid ones."""
+    cls = _CLASSES[name]
+    valid = set(cls._get_param_names())
+    if name in ("dfnn", "lstm", "tree", "mlp"):
+        valid.discard("random_state")  # make_baseline's own argument
+    unknown = sorted(set(params) - valid)
+    if unknown:
+        raise ValueError(
+            f"{unknown!r} {'is not a parameter' if len(unknown) == 1 else 'are not parameters'} "
+            f"of {cls.__name__} (estimator {name!r}); its parameters are "
+            f"{sorted(valid)!r}."
+        )
+
+
+class SessionTargetRegressor(TransformedTargetRegressor):
+    """A TransformedTargetRegressor whose ``score`` passes session ids on to ``predict``.
+
+    scikit-learn's :class:`~sklearn.compose.TransformedTargetRegressor`
+    scores with ``predict(X)`` alone, so a search with the default scoring
+    would run an LSTM over every session of a test fold as one sequence.
+    Here ``score(X, y, groups=g)`` calls ``predict(X, groups=g)``, and with
+    metadata routing enabled ``groups`` is routed to ``score`` wherever the
+    regressor's ``predict`` requests it (``GridSearchCV(model,
+    cv=GroupKFold()).fit(X, y, groups=g)`` then scores session by session).
+    Everything else is TransformedTargetRegressor's.
+    :func:`make_study_pipeline` returns one.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sklearn.linear_model import LinearRegression
+    >>> from handtool.estimators._pipeline import SessionTargetRegressor
+    >>> X = np.arange(20.0).reshape(10, 2); y = X @ [1.0, 2.0]
+    >>> model = SessionTargetRegressor(regressor=LinearRegression()).fit(X, y)
+    >>> round(model.score(X, y), 6)
+    1.0
+    """
+
+    def score(self, X, y, sample_weight=None, **params):
+        """R² of ``predict(X, **params)`` against ``y``.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+        y : array-like of shape (n_samples,) or (n_samples, n_outputs)
+        sample_weight : array-like of shape (n_samples,), default=None
+        **params : dict
+            Passed to :meth:`predict` (e.g. ``groups``: session ids for a
+            sequence model); with metadata routing, routed as ``predict``'s.
+
+        Returns
+        -------
+        score : float
+        """
+        return float(
+            r2_score(y, self.predict(X, **params), sample_weight=sample_weight)
+        )
+
+    def get_metadata_routing(self):
+        """Routing of TransformedTargetRegressor, plus ``score`` -> ``predict``.
+
+        Returns
+        -------
+        routing : MetadataRouter
+        """
+        return MetadataRouter(owner=self).add(
+            regressor=self._get_regressor(),
+            method_mapping=MethodMapping()
+            .add(caller="fit", callee="fit")
+            .add(caller="predict", callee="predict")
+            .add(caller="score", callee="predict"),
+        )
 
 
 def make_baseline(name, *, random_state=None, **params):
@@ -45,7 +136,7 @@ def make_baseline(name, *, random_state=None, **params):
         Passed to estimators that take one.
     **params
         Constructor parameters of the chosen estimator (for ``"svr"``, of the
-        inner SVR).
+        inner SVR). An unknown name is a ValueError that lists the valid ones.
 
     Returns
     -------
@@ -60,6 +151,8 @@ def make_baseline(name, *, random_state=None, **params):
     >>> make_baseline("tree", max_depth=8, random_state=0)
     DecisionTreeRegressor(max_depth=8, random_state=0)
     """
+    if name in _CLASSES:
+        _check_params(name, params)
     if name == "dfnn":
         return DFNNRegressor(random_state=random_state, **params)
     if name == "lstm":
@@ -84,10 +177,6 @@ def make_baseline(name, *, random_state=None, **params):
     )
 
 
-def _routing_enabled() -> bool:
-    return bool(sklearn.get_config().get("enable_metadata_routing", False))
-
-
 def make_study_pipeline(
     estimator="dfnn",
     *,
@@ -103,7 +192,8 @@ def make_study_pipeline(
     """The study's model as one estimator: scaling, the regressor, target handling.
 
     Builds ``TransformedTargetRegressor(Pipeline([...steps, ("model", est)]),
-    transformer=...)``: the inputs are optionally turned into joint angles,
+    transformer=...)`` (as :class:`SessionTargetRegressor`, whose ``score``
+    passes session ids on to ``predict``): the inputs are optionally turned into joint angles,
     standardised, reduced, and fed to the regressor, which learns
     standardised (optionally sin/cos-encoded) targets; predictions come back
     in the targets' own units (degrees). Grid keys for the regressor are
@@ -139,18 +229,23 @@ def make_study_pipeline(
 
     Returns
     -------
-    model : TransformedTargetRegressor
-        Unfitted.
+    model : SessionTargetRegressor
+        A TransformedTargetRegressor, unfitted.
 
     Notes
     -----
-    For ``"lstm"``, pass session ids at fit and predict. With metadata
-    routing enabled (``sklearn.set_config(enable_metadata_routing=True)``)
+    For ``"lstm"``, pass session ids at fit, predict and score. With
+    metadata routing enabled (``sklearn.set_config(enable_metadata_routing=True)``)
     before this call, the LSTM requests ``groups`` for fit and predict, so
-    ``model.fit(X, y, groups=g)``, ``model.predict(X, groups=g)`` and
-    ``GridSearchCV(model, ..., cv=GroupKFold()).fit(X, y, groups=g)`` pass
-    them through. Without routing, use ``model.fit(X, y, model__groups=g)``
-    and ``model.predict(X, groups=g)``. The same holds for ``select``: with
+    ``model.fit(X, y, groups=g)``, ``model.predict(X, groups=g)``,
+    ``model.score(X, y, groups=g)`` and ``GridSearchCV(model, ...,
+    cv=GroupKFold()).fit(X, y, groups=g)`` pass them through: the search
+    fits on whole training sessions and, with the default scoring as with
+    :func:`handtool.model_selection.study_scoring`, predicts each test fold
+    session by session. Without routing, use ``model.fit(X, y,
+    model__groups=g)``, ``model.predict(X, groups=g)`` and ``model.score(X,
+    y, groups=g)``; a search cannot hand a test fold's ids to ``predict``
+    then, so turn routing on for it. The same holds for ``select``: with
     routing on, the selector gets the session ids too (its permutation
     importance then holds out whole sessions); without, pass
     ``select__groups=g`` to ``fit``.
@@ -184,7 +279,7 @@ def make_study_pipeline(
             f"estimator={estimator!r} is neither a name in {list(ESTIMATORS)!r} "
             "nor an sklearn regressor."
         )
-    if isinstance(est, LSTMRegressor) and _routing_enabled():
+    if isinstance(est, LSTMRegressor) and routing_enabled():
         est.set_fit_request(groups=True).set_predict_request(groups=True)
 
     steps = []
@@ -210,7 +305,7 @@ def make_study_pipeline(
             raise TypeError(
                 f"select={select!r} must be a number of features or an sklearn selector."
             )
-        if _routing_enabled() and "groups" in signature(selector.fit).parameters:
+        if routing_enabled() and "groups" in signature(selector.fit).parameters:
             selector.set_fit_request(groups=True)  # hold out whole sessions
         steps.append(("select", selector))
     if pca is not None:
@@ -230,6 +325,4 @@ def make_study_pipeline(
         transformer = target_steps[0][1]
     else:
         transformer = Pipeline(target_steps)
-    return TransformedTargetRegressor(
-        regressor=Pipeline(steps), transformer=transformer
-    )
+    return SessionTargetRegressor(regressor=Pipeline(steps), transformer=transformer)

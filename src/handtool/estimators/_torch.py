@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import copy
 import math
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from numbers import Integral, Real
@@ -52,17 +53,79 @@ _MAX_SEED = np.iinfo(np.int32).max
 _PREDICT_BATCH = 4096
 
 
-@contextmanager
-def one_torch_thread() -> Iterator[None]:
-    """Run the block with ``torch.set_num_threads(1)``, restoring the old value."""
-    old = torch.get_num_threads()
-    if old != 1:
-        torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        if old != 1:
-            torch.set_num_threads(old)
+class _OneThread:
+    """Bookkeeping of :func:`one_torch_thread`, safe across threads.
+
+    torch keeps its intra-op thread count per OS thread (OpenMP's and MKL's
+    per-thread settings) and seeds a new thread from the value last set in
+    any thread. So each thread sets one thread for itself, and a thread that
+    starts while another is inside a block (a dask worker with
+    ``processes=False``) would be seeded with 1 and keep it: it restores the
+    process's setting from before the first block instead, which a lock and
+    a count of the blocks running keep.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._running = 0  # blocks running, in every thread
+        self._outside: int | None = None  # the setting before the first block
+        self._local = threading.local()
+
+    @contextmanager
+    def __call__(self) -> Iterator[None]:
+        local = self._local
+        depth = getattr(local, "depth", 0)
+        if depth == 0:
+            with self._lock:
+                before = torch.get_num_threads()
+                if self._running == 0:
+                    self._outside = before
+                # A 1 read while another block runs may be that block's seed.
+                seeded = self._running > 0 and before == 1
+                local.restore = self._outside if seeded else before
+                self._running += 1
+            if before != 1:
+                torch.set_num_threads(1)
+        local.depth = depth + 1
+        try:
+            yield
+        finally:
+            local.depth = depth
+            if depth == 0:
+                with self._lock:
+                    self._running -= 1
+                    if local.restore != 1:
+                        torch.set_num_threads(local.restore)
+
+
+_ONE_THREAD = _OneThread()
+
+
+def one_torch_thread():
+    """Run the block with one torch thread, then restore the caller's setting.
+
+    Two torch threads make the study's small networks slower, so the
+    estimators fit and predict inside this block; nested blocks and blocks in
+    several threads at once (joblib's threading backend, a dask cluster with
+    ``processes=False``) each restore the setting from before, whatever the
+    order in which they end.
+
+    Returns
+    -------
+    context : context manager
+
+    Examples
+    --------
+    >>> import torch
+    >>> from handtool.estimators._torch import one_torch_thread
+    >>> before = torch.get_num_threads()
+    >>> with one_torch_thread():
+    ...     torch.get_num_threads()
+    1
+    >>> torch.get_num_threads() == before
+    True
+    """
+    return _ONE_THREAD()
 
 
 def predict_module(module: torch.nn.Module) -> torch.nn.Module:
@@ -360,7 +423,3 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
         tags.target_tags.single_output = True
         tags.input_tags.allow_nan = False
         return tags
-
-    def _device_of_fitted(self) -> torch.device:
-        # net_.device may differ from self.device after unpickling on a CPU.
-        return torch.device(self.net_.device)

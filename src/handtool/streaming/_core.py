@@ -6,11 +6,13 @@ import math
 
 import numpy as np
 from sklearn.compose import TransformedTargetRegressor
+from sklearn.model_selection._search import BaseSearchCV
 from sklearn.multioutput import MultiOutputRegressor
 from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import FunctionTransformer
 from sklearn.utils.validation import check_is_fitted
 
+from ..estimators._meta import contains_sequence_model
 from ..estimators._sequences import session_indices
 from ._builtin import builtin_inverse_stepper, builtin_stepper
 
@@ -20,9 +22,23 @@ OWN, BUILTIN, FALLBACK = "own", "built-in", "fallback"
 
 
 class _Fallback:
-    """Calls ``transform``/``predict``/``inverse_transform`` on a (1, n) view of the row."""
+    """Calls ``transform``/``predict``/``inverse_transform`` on a (1, n) view of the row.
 
-    def __init__(self, est, method: str):
+    Refuses an estimator that wraps a sequence model (an LSTM inside an
+    ensemble, a chain, a search fitted without refit...): its ``predict`` on
+    one row would start the sequence afresh at every step.
+    """
+
+    def __init__(self, est, method: str, name: str = ""):
+        if contains_sequence_model(est):
+            raise TypeError(
+                f"stage {name!r}: {type(est).__name__} wraps a sequence model "
+                "(an LSTMRegressor, or a model that takes session ids at predict), "
+                f"and calling its {method} on one row at a time would restart the "
+                "sequence's state at every step. Step the sequence model itself, "
+                "or a Pipeline / TransformedTargetRegressor around it (for a "
+                "fitted search: its best_estimator_)."
+            )
         self._fn = getattr(est, method)
         self.n_in = getattr(est, "n_features_in_", None)
         self.n_out = None
@@ -59,18 +75,34 @@ def _is_skip(step) -> bool:
     return step is None or (isinstance(step, str) and step == "passthrough")
 
 
+def _label(name: str, est) -> str:
+    """A stage's name: its Pipeline path, or for a top-level one its class, lowercased."""
+    return name.rstrip(".") or type(est).__name__.lower()
+
+
 def _single(est, name: str, method: str):
+    name = _label(name, est)
     if hasattr(est, "_make_stepper"):
         return [(name, est, OWN, est._make_stepper())]
     check_is_fitted(est)
     builtin = builtin_stepper(est)
     if builtin is not None:
         return [(name, est, BUILTIN, builtin)]
-    return [(name, est, FALLBACK, _Fallback(est, method))]
+    return [(name, est, FALLBACK, _Fallback(est, method, name))]
 
 
 def _forward(est, name: str, *, final: bool):
     """Stages of ``est`` used as a transformer (final=False) or the predictor."""
+    if isinstance(est, BaseSearchCV):
+        # A fitted search predicts with its refitted best estimator: step that.
+        check_is_fitted(est)
+        if not hasattr(est, "best_estimator_"):
+            raise ValueError(
+                f"{type(est).__name__} was fitted with refit=False, so it has no "
+                "model to step; refit the best candidate (refit=True, or the name "
+                "of the score to refit on) or pass a fitted estimator."
+            )
+        return _forward(est.best_estimator_, name, final=final)
     if isinstance(est, Pipeline):
         stages = []
         steps = est.steps
@@ -90,13 +122,14 @@ def _forward(est, name: str, *, final: bool):
         )
     if isinstance(est, MultiOutputRegressor):
         check_is_fitted(est)
+        label = _label(name, est)
         subs = [
-            _single(e, f"{name}[{i}]", "predict")[0]
+            _single(e, f"{label}[{i}]", "predict")[0]
             for i, e in enumerate(est.estimators_)
         ]
         kind = FALLBACK if any(s[2] == FALLBACK for s in subs) else BUILTIN
-        return [(name.rstrip("."), est, kind, _MultiOutput(s[3] for s in subs))]
-    return _single(est, name.rstrip("."), "predict" if final else "transform")
+        return [(label, est, kind, _MultiOutput(s[3] for s in subs))]
+    return _single(est, name, "predict" if final else "transform")
 
 
 def _inverse(est, name: str):
@@ -118,7 +151,7 @@ def _inverse(est, name: str):
     builtin = builtin_inverse_stepper(est)
     if builtin is not None:
         return [(name, est, BUILTIN, builtin)]
-    return [(name, est, FALLBACK, _Fallback(est, "inverse_transform"))]
+    return [(name, est, FALLBACK, _Fallback(est, "inverse_transform", name))]
 
 
 class Stepper:
@@ -272,13 +305,17 @@ def make_stepper(fitted, *, check_input=True, allow_fallback=True) -> Stepper:
     trees, composed through ``Pipeline``, ``TransformedTargetRegressor``
     (with a ``StandardScaler``, ``MinMaxScaler``, handtool's ``AngleEncoder``
     or a Pipeline of them as transformer) and ``MultiOutputRegressor``.
-    Anything else is called with ``transform``/``predict`` on a (1, n) row:
-    correct but slower, and listed in the repr.
+    A fitted search (``GridSearchCV`` and friends) is stepped as its
+    ``best_estimator_``. Anything else is called with ``transform``/``predict``
+    on a (1, n) row: correct but slower, and listed in the repr; except an
+    estimator that wraps a sequence model (an LSTM inside an ensemble, say),
+    whose per-row ``predict`` would restart the sequence at every step: that
+    is a TypeError.
 
     Parameters
     ----------
     fitted : estimator
-        A fitted regressor, transformer or Pipeline.
+        A fitted regressor, transformer, Pipeline or search.
     check_input : bool, default=True
         Check each row's width and finiteness (about a microsecond).
     allow_fallback : bool, default=True
@@ -287,6 +324,14 @@ def make_stepper(fitted, *, check_input=True, allow_fallback=True) -> Stepper:
     Returns
     -------
     stepper : Stepper
+
+    Raises
+    ------
+    TypeError
+        A stage has no stepper and wraps a sequence model, or has no stepper
+        and ``allow_fallback=False``.
+    ValueError
+        A search fitted with ``refit=False`` (no model to step).
 
     Examples
     --------
