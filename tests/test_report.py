@@ -114,10 +114,27 @@ def test_a_random_split_flatters_the_tree(results):
     tree = results.splits["tree"]
     # neighbours 33 ms apart end up on both sides of a random split
     assert np.mean(tree["random"]["rmse"]) < np.mean(tree["session"]["rmse"])
-    assert (
-        results.splits["LSTM"]["random"] is None
-        and "sequence" in results.splits["LSTM"]["note"]
-    )
+    assert list(results.splits) == ["DFNN", "tree", "linear", "LSTM"]
+
+
+def test_the_lstm_gets_a_random_split_of_windows(results, data):
+    from handtool.report._models import random_windows
+
+    lstm = results.splits["LSTM"]
+    assert len(lstm["random"]["rmse"]) == 4 and np.isfinite(lstm["random"]["nmse"])
+    assert lstm["session"]["rmse"] == results.table["LSTM"]["rmse"]
+    length = TINY.lstm_params["sequence_length"]
+    assert f"windows of {length} rows" in lstm["note"]
+    window, test = random_windows(data.groups, length, TINY.random_split, 0)
+    # whole windows of consecutive rows of one session, about 20 % of them
+    for w in np.unique(window):
+        rows = np.flatnonzero(window == w)
+        assert np.all(np.diff(rows) == 1) and len(set(data.groups[rows])) == 1
+        assert length <= len(rows) < 2 * length
+        assert len(set(test[rows])) == 1
+    n_windows, n_test = len(np.unique(window)), len(np.unique(window[test]))
+    assert n_test == round(TINY.random_split * n_windows)
+    assert f"{int(test.sum()):,} test rows in {n_test} windows" in lstm["note"]
 
 
 def test_write_report_markdown_figures_and_json(results, tmp_path):
@@ -139,6 +156,28 @@ def test_write_report_markdown_figures_and_json(results, tmp_path):
     assert ".png" not in no_figures.read_text()
 
 
+def test_the_report_uses_the_datas_rate_and_leaves_matplotlib_alone(results, tmp_path):
+    import dataclasses
+
+    import matplotlib
+
+    text = write_report(results, tmp_path / "a", figures=False).read_text()
+    assert "sampled at 30 Hz have near-copies 33 ms away" in text
+    fast = dataclasses.replace(results, data={**results.data, "rate": 50.0})
+    text = write_report(fast, tmp_path / "b", figures=False).read_text()
+    assert (
+        "sampled at 50 Hz have near-copies 20 ms away" in text and "30 Hz" not in text
+    )
+    before = matplotlib.get_backend()
+    matplotlib.use("svg")  # the caller's own (non-interactive) backend
+    try:
+        write_report(results, tmp_path / "c")
+        assert matplotlib.get_backend() == "svg"
+    finally:
+        matplotlib.use(before)
+    assert (tmp_path / "c" / "splits.png").stat().st_size > 5000
+
+
 def test_palette_is_okabe_ito():
     assert PALETTE[:3] == ("#0072B2", "#E69F00", "#009E73")
 
@@ -151,6 +190,106 @@ def test_quaternion_data_become_the_same_joint_angles():
     X, names = study_arrays(quats)
     assert names == angles.feature_names
     np.testing.assert_allclose(X, angles.X, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def raw():
+    """Raw sensor quaternions: every IMU's mounting offset is still in them."""
+    return make_hand_tool_dataset(
+        n_sessions=2,
+        duration_s=3.0,
+        random_state=4,
+        representation="quaternions",
+        calibrated=False,
+    )
+
+
+def _rms_error(a, b):
+    from handtool.rotations import angle_difference
+
+    return float(np.sqrt(np.mean(angle_difference(a, b) ** 2)))
+
+
+def test_raw_quaternions_become_calibrated_joint_angles(raw):
+    from handtool.datasets import Dataset
+
+    angles = make_hand_tool_dataset(n_sessions=2, duration_s=3.0, random_state=4)
+    X, _ = study_arrays(raw)
+    assert _rms_error(X, angles.X) < 1.0  # each session with its own static pose
+    # The poses are found by session name, whatever the group indices: joined
+    # with another data set the sessions get new indices, and the simulator's
+    # pose array (one row per group index) no longer lines up.
+    other = make_hand_tool_dataset(
+        n_sessions=1,
+        duration_s=3.0,
+        random_state=9,
+        representation="quaternions",
+        calibrated=False,
+    )
+    joined = Dataset.concatenate([other, raw])
+    assert "static_pose" not in joined.meta
+    assert sorted(joined.meta["static_poses"]) == sorted(joined.session_names)
+    X_joined, _ = study_arrays(joined)
+    first = joined.groups == joined.session_names.index(other.session_names[0])
+    np.testing.assert_allclose(X_joined[~first], X, atol=1e-9)
+    np.testing.assert_allclose(X_joined[first], study_arrays(other)[0], atol=1e-9)
+    swapped = raw.select(np.argsort(-raw.groups, kind="stable"))  # session 1 first
+    np.testing.assert_allclose(
+        study_arrays(swapped)[0], X[np.argsort(-raw.groups, kind="stable")], atol=1e-9
+    )
+
+
+def test_raw_quaternions_without_a_pose_are_refused(raw):
+    plain = raw.select(slice(None))
+    del plain.meta["static_pose"]
+    with pytest.raises(ValueError, match=r"no static pose for session\(s\) \['"):
+        study_arrays(plain)
+    one = raw.select(slice(None))
+    del one.meta["static_pose"]
+    one.meta["static_poses"] = {raw.session_names[0]: raw.meta["static_pose"][0]}
+    with pytest.raises(
+        ValueError, match=repr([raw.session_names[1]]).replace("[", r"\[")
+    ):
+        study_arrays(one)
+    # Quaternions whose mountings are already removed need no pose.
+    calibrated = make_hand_tool_dataset(
+        n_sessions=1, duration_s=2.0, random_state=4, representation="quaternions"
+    )
+    assert calibrated.meta["calibrated"] is True and not calibrated.static_poses
+    assert study_arrays(calibrated)[0].shape == (len(calibrated), 15)
+
+
+def test_aligned_quaternions_train_as_the_teleop_serves():
+    """handtool align --representation quaternions, then train: the poses come along."""
+    from handtool.alignment import build_dataset
+    from handtool.calibration import fit_jaw_calibration
+    from handtool.datasets import Dataset, simulate_session
+
+    sims = [
+        simulate_session(duration_s=6.0, static_pose_s=2.0, random_state=k)
+        for k in (0, 1)
+    ]
+    jaws = [
+        fit_jaw_calibration(s.truth.jaw_gauge.counts([0, 10, 20, 30]), [0, 10, 20, 30])
+        for s in sims
+    ]
+    poses = [s.truth.static_pose for s in sims]
+    kw = {"jaw_calibration": jaws, "static_pose": poses, "names": ["a", "b"]}
+    quats = build_dataset(sims, representation="quaternions", **kw)
+    angles = build_dataset(sims, representation="angles", **kw)
+    X, _ = study_arrays(quats)
+    np.testing.assert_allclose(X, angles.X, atol=1e-9)
+    parts = [
+        build_dataset(
+            s,
+            representation="quaternions",
+            **{**kw, "jaw_calibration": j, "static_pose": p, "names": [n]},
+        )
+        for s, j, p, n in zip(sims, jaws, poses, "ab", strict=True)
+    ]
+    np.testing.assert_allclose(
+        study_arrays(Dataset.concatenate(parts))[0], X, atol=1e-9
+    )
 
 
 def test_bad_inputs_say_what_to_do(data):

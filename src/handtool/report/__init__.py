@@ -15,18 +15,20 @@ size). The report holds:
 - the networks retrained on the most important joints and on principal
   components;
 - predicted against measured roll, pitch, yaw and jaw over a held-out stretch;
-- the same models scored on the study's random 80/20 split and on held-out
-  sessions, side by side.
+- the same models scored on the study's random 80/20 split (of rows; for
+  the LSTM, of windows of consecutive rows) and on held-out sessions, side
+  by side.
 
-Figures are PNG (matplotlib's Agg backend, the Okabe-Ito colour-blind-safe
-palette and the cividis colour map); every number is also in
-``results.json``.
+Figures are PNG (matplotlib Figures on the Agg canvas, outside pyplot, so
+the caller's backend is left alone; the Okabe-Ito colour-blind-safe palette
+and the cividis colour map); every number is also in ``results.json``.
 """
 
+from ._arrays import study_arrays
 from ._config import BASELINES, StudyConfig
 from ._figures import PALETTE
 from ._reproduce import reproduce, study_dataset
-from ._study import StudyResults, run_study, study_arrays
+from ._study import StudyResults, run_study
 from ._sweep import sweep_architectures
 from ._write import write_report
 

@@ -1,4 +1,4 @@
-"""The report's figures: matplotlib, Agg backend, colour-blind-safe colours."""
+"""The report's figures: matplotlib Figures on the Agg canvas, colour-blind-safe colours."""
 
 from __future__ import annotations
 
@@ -27,33 +27,35 @@ _STYLES = ("-", "--", "-.", ":")
 HEATMAP = "cividis"
 
 
-def _pyplot() -> Any:
+def _figure(**kwargs: Any) -> Any:
+    """A matplotlib Figure drawn by the Agg canvas, outside pyplot.
+
+    No backend is switched and no pyplot state is touched, so drawing the
+    report from a Jupyter session or a GUI program leaves their figures alone.
+    """
     try:
-        import matplotlib
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
     except ImportError as err:  # pragma: no cover - depends on the install
         raise ImportError(
             "the report's figures need matplotlib; install handtool[plots] "
             "(pip install 'handtool[plots]'), or pass figures=False for a report "
             "without figures."
         ) from err
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    return plt
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def _save(fig: Any, path: Path) -> Path:
     fig.savefig(path, dpi=110, bbox_inches="tight")
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
     return path
 
 
 def sweep_figure(sweep: dict[str, Any], path: Path) -> Path:
     """Validation error and prediction time against l and n, for DFNN and LSTM."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex=True, squeeze=False)
+    fig = _figure(figsize=(10, 7))
+    axes = fig.subplots(2, 2, sharex=True, squeeze=False)
     for col, (key, label) in enumerate((("dfnn", "DFNN"), ("lstm", "LSTM"))):
         s = sweep[key]
         units = np.asarray(s["units"], dtype=float)
@@ -91,10 +93,10 @@ def sweep_figure(sweep: dict[str, Any], path: Path) -> Path:
 
 def importance_figure(importance: dict[str, Any], path: Path) -> Path:
     """Outputs x joints heat maps, MDI and permutation, each output scaled to sum 1."""
-    plt = _pyplot()
     joints = importance["feature_names"]
     targets = importance["target_names"]
-    fig, axes = plt.subplots(2, 1, figsize=(11, 5.8), squeeze=False)
+    fig = _figure(figsize=(11, 5.8))
+    axes = fig.subplots(2, 1, squeeze=False)
     for ax, (key, title) in zip(
         axes[:, 0],
         (
@@ -121,13 +123,11 @@ def importance_figure(importance: dict[str, Any], path: Path) -> Path:
 
 def stretch_figure(stretch: dict[str, Any], path: Path) -> Path:
     """Predicted against measured roll, pitch, yaw and jaw over a held-out stretch."""
-    plt = _pyplot()
     names = stretch["target_names"]
     t = np.asarray(stretch["t"], dtype=float)
     measured = np.asarray(stretch["measured"], dtype=float)
-    fig, axes = plt.subplots(
-        len(names), 1, figsize=(10, 2.2 * len(names)), sharex=True, squeeze=False
-    )
+    fig = _figure(figsize=(10, 2.2 * len(names)))
+    axes = fig.subplots(len(names), 1, sharex=True, squeeze=False)
     for k, ax in enumerate(axes[:, 0]):
         ax.plot(t, measured[:, k], color=PALETTE[7], lw=1.6, label="measured")
         if stretch.get("truth") is not None:
@@ -180,14 +180,14 @@ def _bars(ax: Any, groups: list[str], series: dict[str, list[float]]) -> None:
 
 def splits_figure(splits: dict[str, Any], path: Path) -> Path:
     """Mean RMSE on a random 80/20 split of rows against held-out sessions."""
-    plt = _pyplot()
     models = [m for m, s in splits.items() if s.get("random") is not None]
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig = _figure(figsize=(8, 4))
+    ax = fig.subplots()
     _bars(
         ax,
         models,
         {
-            "random split of rows (the study's)": [
+            "random split of rows (the study's; LSTM: of windows)": [
                 float(np.mean(splits[m]["random"]["rmse"])) for m in models
             ],
             "held-out sessions": [
@@ -203,12 +203,12 @@ def splits_figure(splits: dict[str, Any], path: Path) -> Path:
 
 def reduced_figure(reduced: dict[str, Any], path: Path) -> Path:
     """Held-out normalised MSE of the networks on every input variant."""
-    plt = _pyplot()
     variants = [
         v for v in ("all joints", "top joints", "principal components") if v in reduced
     ]
     models = list(reduced[variants[0]])
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig = _figure(figsize=(8, 4))
+    ax = fig.subplots()
     _bars(ax, models, {v: [reduced[v][m]["nmse"] for m in models] for v in variants})
     ax.set_ylabel("normalised MSE (held-out sessions)")
     ax.set_title(

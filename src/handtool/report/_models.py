@@ -8,18 +8,21 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from sklearn.compose import TransformedTargetRegressor
-from sklearn.pipeline import Pipeline
 
-from ..estimators import LSTMRegressor, make_study_pipeline
+from ..estimators import make_study_pipeline
+from ..estimators._meta import final_estimator, is_sequence_model
 from ..metrics import normalized_mse, r2_per_output, rmse_per_output
 from ._config import StudyConfig
 
 __all__ = [
     "build_model",
+    "final_estimator",
     "fit_model",
     "is_sequence_model",
     "predict_model",
+    "random_windows",
     "score",
+    "sequence_length",
     "step_time_us",
 ]
 
@@ -32,22 +35,6 @@ LABELS = {
     "linear": "linear",
     "mlp": "sklearn MLP",
 }
-
-
-def final_estimator(model: Any) -> Any:
-    """The regressor at the end of a TransformedTargetRegressor / Pipeline."""
-    while True:
-        if isinstance(model, TransformedTargetRegressor):
-            model = getattr(model, "regressor_", model.regressor)
-        elif isinstance(model, Pipeline):
-            model = model.steps[-1][1]
-        else:
-            return model
-
-
-def is_sequence_model(model: Any) -> bool:
-    """Whether the model reads rows as time-ordered sessions (needs groups)."""
-    return isinstance(final_estimator(model), LSTMRegressor)
 
 
 def network_params(
@@ -80,6 +67,11 @@ def build_model(
             params.setdefault("min_samples_leaf", 5)
     random_state = None if name in ("linear", "svr") else config.random_state
     return make_study_pipeline(name, pca=pca, random_state=random_state, **params)
+
+
+def sequence_length(model: Any) -> int:
+    """Rows per training window of a sequence model in a study pipeline."""
+    return int(final_estimator(model).sequence_length)
 
 
 def fit_model(
@@ -120,18 +112,39 @@ def timed_predict(
 
 def step_time_us(model: Any, X: NDArray[np.float64], n_steps: int = 200) -> float:
     """Median one-row latency of the model's real-time stepper, microseconds."""
-    from ..streaming import make_stepper
+    from ..model_selection import StepTimeScorer
 
-    stepper = make_stepper(model)
-    rows = np.ascontiguousarray(X[: n_steps + 20], dtype=np.float64)
-    times = []
-    clock = time.perf_counter_ns
-    for i, row in enumerate(rows):
-        t0 = clock()
-        stepper.step(row)
-        if i >= 20:
-            times.append(clock() - t0)
-    return float(np.median(times)) / 1e3 if times else float("nan")
+    return -StepTimeScorer(n_steps=n_steps, warmup=20)(model, X)
+
+
+def random_windows(
+    groups: NDArray[np.int64], length: int, test_size: float, random_state: int
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """A random split of windows of ``length`` consecutive rows, for a sequence model.
+
+    Each session is cut into windows of ``length`` rows in time order (a
+    shorter remainder joins the window before it); a ``test_size`` fraction
+    of all windows, drawn at random (at least one, and at least one left to
+    train), is the test set. Returns the window of every row (an id unique
+    across sessions, usable as ``groups``) and the mask of the test rows.
+    """
+    from ..estimators._sequences import session_indices
+
+    window = np.empty(len(groups), dtype=np.int64)
+    n_windows = 0
+    for rows in session_indices(groups, len(groups), owner="random_windows"):
+        count = max(len(rows) // length, 1)
+        local = np.minimum(np.arange(len(rows)) // length, count - 1)
+        window[rows] = n_windows + local
+        n_windows += count
+    if n_windows < 2:
+        raise ValueError(
+            f"the data make {n_windows} window(s) of {length} rows; a random split "
+            "of windows needs at least 2. Use more data or shorter windows."
+        )
+    n_test = min(max(round(test_size * n_windows), 1), n_windows - 1)
+    test = np.random.RandomState(random_state).permutation(n_windows)[:n_test]
+    return window, np.isin(window, test)
 
 
 def score(y_true: NDArray[np.float64], y_pred: NDArray[np.float64]) -> dict[str, Any]:

@@ -15,20 +15,22 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..datasets import Dataset
-from ..hand import default_hand_model
+from ._arrays import study_arrays
 from ._config import StudyConfig
 from ._models import (
     LABELS,
     build_model,
     fit_model,
     predict_model,
+    random_windows,
     score,
+    sequence_length,
     step_time_us,
     timed_predict,
 )
 from ._sweep import sweep_architectures
 
-__all__ = ["StudyResults", "run_study", "study_arrays"]
+__all__ = ["StudyResults", "run_study"]
 
 
 @dataclass
@@ -64,11 +66,20 @@ class StudyResults:
         (or None) and each network's prediction.
     splits : dict
         Per model, scores on the study's random split (``"random"``) and on
-        held-out sessions (``"session"``).
+        held-out sessions (``"session"``); the LSTM's random split is of
+        windows of consecutive rows (``"note"`` says how).
     timings : dict of str to float
         Seconds spent in each part.
     models : dict
         The fitted Table 1 models (not saved by :func:`write_report`).
+
+    Examples
+    --------
+    >>> results = StudyResults(config=StudyConfig.quick())
+    >>> results.table["linear"] = {"rmse": [1.0, 2.0, 3.0, 0.5]}
+    >>> import json
+    >>> json.loads(results.to_json())["table"]["linear"]["rmse"]
+    [1.0, 2.0, 3.0, 0.5]
     """
 
     config: StudyConfig
@@ -110,35 +121,6 @@ def _plain(value: Any) -> Any:
 
 
 # ----------------------------------------------------------------- inputs
-def study_arrays(dataset: Dataset) -> tuple[NDArray[np.float64], tuple[str, ...]]:
-    """X as the 15 joint angles, whatever the data set holds.
-
-    A quaternion data set (48 columns) is turned into joint angles with
-    :class:`handtool.preprocessing.JointAngles`, per session with the
-    session's static pose when ``meta["static_pose"]`` has one.
-    """
-    model = default_hand_model()
-    n_cols = dataset.X.shape[1]
-    if n_cols == model.n_joints:
-        return dataset.X, dataset.feature_names
-    if n_cols != 4 * model.n_sensors:
-        raise ValueError(
-            f"the data set has {n_cols} feature columns; the study needs the "
-            f"{model.n_joints} joint angles or the {4 * model.n_sensors} IMU quaternion "
-            "columns (w, x, y, z per sensor)."
-        )
-    from ..preprocessing import JointAngles
-
-    poses = dataset.meta.get("static_pose")
-    poses = None if poses is None else np.asarray(poses, dtype=np.float64)
-    X = np.empty((len(dataset), model.n_joints))
-    for g in np.unique(dataset.groups):
-        rows = dataset.groups == g
-        pose = None if poses is None else poses[g]
-        X[rows] = JointAngles(static_pose=pose).fit_transform(dataset.X[rows])
-    return X, model.joint_names
-
-
 def _pick_sessions(
     dataset: Dataset, test_sessions: Sequence[int | str] | None, n_test: int
 ) -> NDArray[np.int64]:
@@ -216,7 +198,8 @@ def run_study(
        components.
     5. **A held-out stretch**: predicted against measured.
     6. **Random against session splits**: the models scored on the study's
-       random 80/20 split of the rows and on held-out sessions.
+       random 80/20 split of the rows (for the LSTM, of windows of
+       ``sequence_length`` consecutive rows) and on held-out sessions.
 
     Parameters
     ----------
@@ -301,7 +284,7 @@ def run_study(
     rs = config.random_state
     n_sweep = 2 * len(config.layers)
     n_base = len(config.baselines)
-    steps = n_sweep + (2 + n_base) + 2 + 4 + (1 + n_base) + 1
+    steps = n_sweep + (2 + n_base) + 2 + 4 + (2 + n_base) + 1
     # disable=None: a bar only where stderr is a terminal
     bar = tqdm(
         total=steps,
@@ -509,14 +492,30 @@ def run_study(
                 },
             }
             bar.update(1)
+        # The LSTM needs consecutive rows: a random split of windows of them.
+        bar.set_postfix_str("random split: LSTM")
+        layers, units = results.sweep["best"]["lstm"]
+        model = build_model("lstm", config, layers=layers, units=units)
+        length = sequence_length(model)
+        window, held = random_windows(groups, length, config.random_split, rs)
+        fit_model(model, X[~held], y[~held], window[~held])
+        # Whole sessions run from their start, as live; the held-out rows scored.
+        rnd = score(y[held], predict_model(model, X, groups)[held])
         results.splits["LSTM"] = {
-            "random": None,
+            "random": rnd,
             "session": {
                 k: results.table["LSTM"][k2]
                 for k, k2 in (("rmse", "rmse"), ("r2", "r2_test"), ("nmse", "nmse"))
             },
-            "note": "a sequence model needs whole sessions; a random split of rows has none",
+            "note": (
+                f"a sequence model needs consecutive rows, so its random split is of "
+                f"windows of {length} rows ({int(held.sum()):,} test rows in "
+                f"{np.unique(window[held]).size} windows): it trains on the other "
+                "windows, each its own sequence, and is scored on the test windows "
+                "with every session run from its start, as live"
+            ),
         }
+        bar.update(1)
         results.timings["splits"] = clock() - t0
         bar.update(1)
     finally:

@@ -204,10 +204,17 @@ def _stretch_section(r: StudyResults, figures: dict[str, Path]) -> list[str]:
 def _splits_section(r: StudyResults, figures: dict[str, Path]) -> list[str]:
     lines = ["## 6. Random split against held-out sessions", ""]
     pct = round(100 * r.config.random_split)
+    rate = r.data.get("rate")
+    sampled = (
+        f"sampled at {rate:g} Hz have near-copies {1e3 / rate:.0f} ms away"
+        if rate
+        else "have near-copies one sample apart"
+    )
     lines += [
         f"The study split its rows at random, {100 - pct}/{pct}. Rows of a time series "
-        "sampled at 30 Hz have near-copies 33 ms away, so a random split "
-        "tests a model on rows it has all but seen. The same models, scored both ways:",
+        f"{sampled}, so a random split tests a model on rows it has all but seen. "
+        "The same models, scored both ways (the LSTM, which needs consecutive rows, "
+        "on a random split of windows of them):",
         "",
     ]
     _figure(lines, figures, "splits", "random split against held-out sessions")
@@ -280,6 +287,22 @@ def write_report(
     -------
     path : Path
         The Markdown file.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from handtool.datasets import make_hand_tool_dataset
+    >>> from handtool.report import StudyConfig, run_study
+    >>> data = make_hand_tool_dataset(n_sessions=3, duration_s=8.0, random_state=0)
+    >>> config = StudyConfig.quick(layers=[1], units=[4], max_epochs=1, baselines=["linear"])
+    >>> results = run_study(data, config=config, progress=False)
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     path = write_report(results, d, figures=False)
+    ...     text = path.read_text()
+    ...     sorted(p.name for p in path.parent.iterdir())
+    ['report.md', 'results.json']
+    >>> "## 6. Random split against held-out sessions" in text
+    True
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
