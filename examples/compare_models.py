@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-import torch
 from sklearn.linear_model import Ridge
 from sklearn.model_selection import GridSearchCV, GroupKFold
 from sklearn.tree import DecisionTreeRegressor
@@ -56,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(
             "this example expects joint angles (handtool align --representation angles)"
         )
-    torch.set_num_threads(1)
+    # The networks fit and predict with one torch thread (faster for small nets)
+    # and leave the caller's setting alone: nothing to set here.
 
     # Hold out the last session for the final score; search on the others.
     test = data.groups == data.groups.max()

@@ -76,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
             client = stack.enter_context(Client(cluster))
         print(client)
         # Session ids reach the LSTM (and the scorers) through metadata routing.
+        # The worker threads (processes=False) fit side by side: each fit runs
+        # with one torch thread and restores the setting after, in any order.
         stack.enter_context(sklearn.config_context(enable_metadata_routing=True))
         model = make_study_pipeline(args.model, max_epochs=args.epochs, random_state=0)
         search = GridSearchCV(

@@ -24,15 +24,12 @@ import contextlib
 
 import joblib
 import numpy as np
-import torch
-from sklearn.pipeline import Pipeline
 
 import handtool.devices
 from handtool.calibration import StaticPose, capture_static_pose
 from handtool.datasets import make_hand_tool_dataset
 from handtool.estimators import make_study_pipeline
-from handtool.preprocessing import JointAngles
-from handtool.streaming import make_stepper
+from handtool.streaming import make_glove_stepper
 from handtool.teleop import CommandSink, SafetyLimits, Teleoperator, ToolCommand
 
 
@@ -58,9 +55,12 @@ class RobotArm(CommandSink):
 
 
 def train_small_model(epochs: int):
-    """A DFNN on simulated joint angles (the input handtool train also uses)."""
+    """A DFNN on simulated joint angles (the input handtool train also uses).
+
+    The network trains with one torch thread (faster for small nets) and
+    leaves the caller's setting as it was.
+    """
     data = make_hand_tool_dataset(n_sessions=3, duration_s=20.0, random_state=0)
-    torch.set_num_threads(1)
     return make_study_pipeline(
         "dfnn", max_epochs=epochs, batch_size=64, lr=3e-3, random_state=0
     ).fit(data.X, data.y)
@@ -111,10 +111,9 @@ def main(argv: list[str] | None = None) -> int:
             print("hold the static pose: hand flat, fingers extended and together")
             pose = capture_static_pose(board, 150)
         # Frames carry 12 quaternions; JointAngles with this session's static
-        # pose turns them into the joint angles the model was trained on.
-        reference = pose.for_model()
-        angles = JointAngles(static_pose=reference).fit(reference[None])
-        stepper = make_stepper(Pipeline([("joint_angles", angles), ("model", model)]))
+        # pose turns them into the joint angles the model was trained on, as
+        # handtool teleop does.
+        stepper = make_glove_stepper(model, static_pose=pose)
 
         robot = stack.enter_context(RobotArm())
         limits = SafetyLimits(

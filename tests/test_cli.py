@@ -81,6 +81,152 @@ def test_errors_are_one_readable_paragraph(argv, words, capsys, tmp_path, monkey
         assert word in err, (word, err)
 
 
+def _fails_in_one_paragraph(argv, capsys, *words):
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "--debug" in err, err
+    flat = " ".join(err.split())
+    for word in words:
+        assert word in flat, (word, flat)
+    return flat
+
+
+SIM = ["--sim-sessions", "2", "--sim-seconds", "2"]
+
+
+def test_bad_model_parameters_list_the_valid_ones(capsys):
+    _fails_in_one_paragraph(
+        ["train", "--param", "bogus=1", *SIM],
+        capsys,
+        "['bogus'] is not a parameter of DFNNRegressor",
+        "'n_units'",
+    )
+    flat = _fails_in_one_paragraph(
+        ["train", "--model", "svr", "--layers", "2", *SIM],
+        capsys,
+        "--layers is for the networks",
+        "--param KEY=VALUE",
+    )
+    assert "simulating" not in flat  # refused before any data are made
+    _fails_in_one_paragraph(
+        ["train", "--model", "svr", "--param", "n_layers=2", *SIM],
+        capsys,
+        "of SVR (estimator 'svr')",
+        "'epsilon'",
+    )
+    _fails_in_one_paragraph(
+        ["train", "--model", "forest", *SIM], capsys, "--model 'forest' is not"
+    )
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["train", "--test-sessions", "-1"], ["--test-sessions -1 must be >= 0"]),
+        (["train", "--epochs", "0"], ["--epochs 0 must be >= 1"]),
+        (["train", "--sim-sessions", "0"], ["--sim-sessions 0 must be >= 1"]),
+        (["train", "--lr", "-0.1"], ["--lr -0.1 must be > 0"]),
+        (["sweep", "--cv", "1"], ["--cv 1 must be >= 2"]),
+        (["sweep", "--epochs", "0"], ["max_epochs must be an int >= 1"]),
+        (["evaluate", "m.joblib", "--sim-seconds", "0"], ["--sim-seconds 0"]),
+        (["teleop", "m.joblib", "--simulate", "--duration", "0"], ["--duration 0"]),
+        (["teleop", "m.joblib", "--simulate", "--max-frames", "0"], ["--max-frames"]),
+        (["demo", "--sessions", "0"], ["--sessions 0"]),
+        (["demo", "--sim-seconds", "0"], ["--sim-seconds 0"]),
+        (
+            ["calibrate", "pose", "--simulate", "--frames", "0", "-o", "p.json"],
+            ["--frames 0"],
+        ),
+    ],
+)
+def test_counts_are_checked_before_any_work(argv, words, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    flat = _fails_in_one_paragraph(argv, capsys, *words)
+    assert "simulating" not in flat and "training" not in flat
+
+
+def test_files_that_are_not_models_or_data_sets(tmp_path, capsys):
+    text = tmp_path / "notes.txt"
+    text.write_text("not a model\n")
+    empty = tmp_path / "empty.joblib"
+    empty.write_bytes(b"")
+    arrays = tmp_path / "arrays.npz"
+    np.savez(arrays, x=np.zeros(3))
+    for path in (text, empty, arrays):
+        for argv in (
+            ["evaluate", str(path), *SIM],
+            ["teleop", str(path), "--simulate", "--max-frames", "1"],
+        ):
+            _fails_in_one_paragraph(argv, capsys, "is not a handtool model file")
+    for path in (text, empty):
+        _fails_in_one_paragraph(
+            ["train", "--data", str(path)], capsys, "is not a handtool data set file"
+        )
+    _fails_in_one_paragraph(
+        ["train", "--data", str(arrays)], capsys, "is not a handtool Dataset file"
+    )
+
+
+def test_prompts_without_a_terminal_say_so(monkeypatch, capsys, tmp_path):
+    from handtool.devices.imu_board import BoardEmulator
+    from handtool.devices.polaris import PolarisEmulator
+
+    monkeypatch.setattr(sys, "stdin", open(os.devnull))  # noqa: SIM115
+    monkeypatch.chdir(tmp_path)
+    board, tracker = BoardEmulator(rate_hz=200.0), PolarisEmulator()
+    with board.serve_pyserial(), tracker.serve_pyserial():
+        board_url = board.server.device_url("imu-board")
+        for argv in (
+            ["calibrate", "pose", "--board", board_url, "-o", "p.json"],
+            ["calibrate", "jaw", "--board", board_url, "-o", "j.json"],
+        ):
+            _fails_in_one_paragraph(
+                argv, capsys, "needs an interactive terminal", "or use --simulate"
+            )
+        demo = ["demo", "--board", board_url, "--tools", "emulated"]
+        demo += ["--tracker", tracker.server.device_url("polaris"), "-o", "out"]
+        _fails_in_one_paragraph(
+            demo, capsys, "needs an interactive terminal", "leave out --board"
+        )
+
+
+def test_an_unexpected_error_is_still_one_paragraph(monkeypatch, capsys):
+    from handtool.cli import _train
+
+    def broken(args):
+        raise RuntimeError("something nobody expected")
+
+    monkeypatch.setattr(_train, "run_train", broken)
+    _fails_in_one_paragraph(
+        ["train"], capsys, "RuntimeError: something nobody expected", "report it"
+    )
+    with pytest.raises(RuntimeError):
+        main(["--debug", "train"])
+    monkeypatch.setattr(_train, "run_train", lambda args: input())
+    monkeypatch.setattr(sys, "stdin", open(os.devnull))  # noqa: SIM115
+    _fails_in_one_paragraph(["train"], capsys, "needs an interactive terminal")
+
+
+def test_train_refuses_raw_quaternions_without_their_static_pose(tmp_path, capsys):
+    from handtool.datasets import make_hand_tool_dataset
+
+    raw = make_hand_tool_dataset(
+        n_sessions=2,
+        duration_s=2.0,
+        random_state=0,
+        representation="quaternions",
+        calibrated=False,
+    )
+    del raw.meta["static_pose"]
+    path = raw.save(tmp_path / "raw")
+    _fails_in_one_paragraph(
+        ["train", "--data", str(path), "--epochs", "1"],
+        capsys,
+        "no static pose for session(s)",
+        "handtool align --pose",
+    )
+
+
 def test_debug_shows_the_traceback(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(FileNotFoundError):

@@ -63,13 +63,24 @@ def test_every_example_is_run_here():
         )
 
 
+@pytest.fixture
+def two_torch_threads():
+    """The caller's torch setting, which an example run in process must leave alone."""
+    torch = pytest.importorskip("torch")
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    yield torch
+    torch.set_num_threads(before)
+
+
 @pytest.mark.parametrize("name", sorted(RUNS))
-def test_example_runs_simulated(name, monkeypatch, capsys, tmp_path):
+def test_example_runs_simulated(name, monkeypatch, capsys, tmp_path, two_torch_threads):
     argv, expected = RUNS[name]
     monkeypatch.syspath_prepend(str(EXAMPLES))
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(sys, "argv", [f"{name}.py", *argv])
     assert _load(name).main(argv) == 0
+    assert two_torch_threads.get_num_threads() == 2, f"{name} changed torch's threads"
     out = capsys.readouterr().out
     for text in expected:
         assert text in out, (name, text, out[-2000:])

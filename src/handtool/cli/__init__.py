@@ -61,7 +61,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the ``handtool`` command; returns the exit status."""
+    """Run the ``handtool`` command; returns the exit status.
+
+    An error is printed as one paragraph on stderr (a traceback only with
+    ``--debug``): 1 for an error, 2 for no command (the help is printed),
+    130 for Ctrl-C.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments after ``handtool`` (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    status : int
+
+    Examples
+    --------
+    >>> main(["train", "--epochs", "0"])
+    1
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
@@ -77,6 +96,27 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(error_paragraph(args.command, err), file=sys.stderr)
         print("(run with --debug for the full traceback)", file=sys.stderr)
+        return 1
+    except EOFError as err:  # a prompt read an ended stdin
+        if args.debug:
+            raise
+        from ._common import needs_terminal
+
+        print(
+            error_paragraph(args.command, needs_terminal(args.command)), file=sys.stderr
+        )
+        print("(run with --debug for the full traceback)", file=sys.stderr)
+        del err
+        return 1
+    except Exception as err:
+        if args.debug:
+            raise
+        print(error_paragraph(args.command, err), file=sys.stderr)
+        print(
+            "(an unexpected error: run with --debug for the full traceback, and "
+            "please report it)",
+            file=sys.stderr,
+        )
         return 1
 
 

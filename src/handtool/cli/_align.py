@@ -24,7 +24,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "clock models per device), estimate the glove-tracker lag from the data, "
             "resample to one grid (Slerp for orientations, never across a gap) and "
             "build the training arrays: X the 15 joint angles (with each session's "
-            "static pose) or the 48 raw quaternion columns, y the tool's roll, pitch, "
+            "static pose) or the 48 raw quaternion columns (each session's static pose "
+            "kept with them for training), y the tool's roll, pitch, "
             "yaw relative to the wrist marker and the jaw from the calibrated gauge, "
             "one group per session. Invalid rows are dropped and counted. Writes a "
             ".npz data set for 'handtool train', 'sweep', 'evaluate' and 'reproduce'."
@@ -109,6 +110,11 @@ def run(args: argparse.Namespace) -> int:
             status(
                 f"{p.name}: no static pose stored or given (--pose); joint angles assume every "
                 "IMU is aligned with its segment"
+            )
+        elif stored_pose is None:
+            status(
+                f"{p.name}: no static pose stored or given (--pose); 'handtool train' and "
+                "'reproduce' refuse raw quaternions without their session's pose"
             )
         poses.append(stored_pose)
     # to_dataset per session, so each gets its own jaw calibration and pose

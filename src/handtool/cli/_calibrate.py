@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from ._common import add_command, make_device, status
+from ._common import add_command, at_least, make_device, operator_prompt, status
 
 EXAMPLE = """\
 handtool calibrate jaw --board imu-board:///dev/ttyACM0 -o jaw.json
@@ -95,6 +95,8 @@ def _angles(text: str) -> list[float]:
 
 
 def run(args: argparse.Namespace) -> int:
+    at_least("--samples", getattr(args, "samples", None), 1)
+    at_least("--frames", getattr(args, "frames", None), 1)
     if args.what == "jaw":
         cal = _jaw(args)
         path = cal.save(args.output)
@@ -128,7 +130,12 @@ def _jaw(args: argparse.Namespace) -> Any:
             say=status,
         )
     with make_device(args.board) as board:
-        return calibrate_jaw(board, angles, n_samples=args.samples)
+        return calibrate_jaw(
+            board,
+            angles,
+            n_samples=args.samples,
+            prompt=operator_prompt("calibrate jaw"),
+        )
 
 
 def _pose(args: argparse.Namespace) -> Any:
@@ -147,7 +154,7 @@ def _pose(args: argparse.Namespace) -> Any:
             return capture_static_pose(
                 rig.board, frames, max_spread_deg=args.max_spread
             )
-    input(
+    operator_prompt("calibrate pose")(
         "Hold the hand flat, fingers extended and together, wrist neutral; press Enter and keep still."
     )
     with make_device(args.board) as board:

@@ -5,15 +5,21 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Mapping
+import zipfile
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from ..exceptions import HandtoolError
+
 __all__ = [
     "add_command",
+    "at_least",
     "load_dataset",
     "load_model",
     "make_device",
+    "needs_terminal",
+    "operator_prompt",
     "parse_tools",
     "progress",
     "save_model",
@@ -45,6 +51,51 @@ def add_command(
 def status(message: str) -> None:
     """A progress line on stderr (stdout stays for results)."""
     print(message, file=sys.stderr, flush=True)
+
+
+def needs_terminal(
+    command: str, hint: str = "or use --simulate where the command has it"
+) -> HandtoolError:
+    """The error for a prompt whose stdin ended (not an interactive terminal)."""
+    return HandtoolError(
+        f"'handtool {command}' asks the operator to press Enter at each step, and "
+        "needs an interactive terminal, but its stdin ended (it is a file, a pipe "
+        f"or /dev/null). Run it in a terminal, {hint}."
+    )
+
+
+def operator_prompt(
+    command: str, hint: str = "or use --simulate"
+) -> Callable[[str], str]:
+    """``input`` for operator prompts: an ended stdin is a HandtoolError, not EOFError."""
+
+    def ask(text: str) -> str:
+        try:
+            return input(text)
+        except EOFError:
+            print(file=sys.stderr)  # end the prompt's line
+            raise needs_terminal(command, hint) from None
+
+    return ask
+
+
+def at_least(flag: str, value: Any, low: float, what: str = "") -> Any:
+    """Check a numeric option before any work starts; ``None`` passes.
+
+    Examples
+    --------
+    >>> at_least("--epochs", 5, 1)
+    5
+    >>> at_least("--epochs", 0, 1, "train for at least one epoch")
+    Traceback (most recent call last):
+    ...
+    ValueError: --epochs 0 must be >= 1: train for at least one epoch.
+    """
+    if value is not None and value < low:
+        raise ValueError(
+            f"{flag} {value!r} must be >= {low:g}" + (f": {what}." if what else ".")
+        )
+    return value
 
 
 def progress(
@@ -86,7 +137,18 @@ def load_dataset(path: str | Path) -> Any:
             f"--data {str(path)!r}: no such file; make one with 'handtool align "
             "SESSION.mcap ... -o data.npz', or leave --data out to use the simulator."
         )
-    return Dataset.load(p)
+    try:
+        return Dataset.load(p)
+    except FileNotFoundError:
+        raise
+    except (ValueError, EOFError, OSError, KeyError, zipfile.BadZipFile) as err:
+        if isinstance(err, ValueError) and "handtool" in str(err):
+            raise  # Dataset.load's own message: not a Dataset, another format
+        raise ValueError(
+            f"--data {str(path)!r} is not a handtool data set file (a .npz written by "
+            "'handtool align' or Dataset.save); numpy cannot read it as one "
+            f"({type(err).__name__})."
+        ) from err
 
 
 def save_model(model: Any, path: str | Path, meta: Mapping[str, Any]) -> Path:
@@ -118,12 +180,21 @@ def load_model(path: str | Path) -> tuple[Any, dict[str, Any]]:
         raise FileNotFoundError(
             f"model {str(path)!r}: no such file; write one with 'handtool train -o {p.name}'."
         )
-    data = joblib.load(p)
-    if not isinstance(data, dict) or data.get("format") != MODEL_FORMAT:
+    not_model = (
+        f"{str(path)!r} is not a handtool model file (written by 'handtool train'); "
+        "load other models in Python and use handtool.streaming.make_stepper"
+    )
+    if p.is_dir():
+        raise ValueError(f"{not_model}: it is a folder.")
+    try:
+        data = joblib.load(p)
+    except Exception as err:  # a pickle of anything fails in any way
+        reason = " ".join(f"{type(err).__name__}: {err}".split())
         raise ValueError(
-            f"{str(path)!r} is not a handtool model file (written by 'handtool train'); "
-            "load other models in Python and use handtool.streaming.make_stepper."
-        )
+            f"{not_model} (it does not unpickle: {reason[:200]})."
+        ) from err
+    if not isinstance(data, dict) or data.get("format") != MODEL_FORMAT:
+        raise ValueError(f"{not_model}.")
     return data["model"], dict(data.get("meta", {}))
 
 

@@ -18,7 +18,14 @@ from typing import Any
 
 import numpy as np
 
-from ._common import add_command, make_device, progress, save_model, status
+from ._common import (
+    add_command,
+    make_device,
+    operator_prompt,
+    progress,
+    save_model,
+    status,
+)
 
 EXAMPLE = """\
 handtool demo                         # about 3-5 minutes on a two-core laptop
@@ -93,18 +100,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _sizes(args: argparse.Namespace) -> dict[str, Any]:
     quick = args.quick
+
+    def given(
+        value: Any, default: Any
+    ) -> Any:  # an explicit 0 is checked, not replaced
+        return default if value is None else value
+
     sizes = {
-        "sessions": args.sessions or (2 if quick else 3),
-        "seconds": args.seconds or (4.0 if quick else 25.0),
-        "sim_sessions": args.sim_sessions
-        if args.sim_sessions is not None
-        else (3 if quick else 5),
-        "sim_seconds": args.sim_seconds or (12.0 if quick else 56.0),
+        "sessions": given(args.sessions, 2 if quick else 3),
+        "seconds": given(args.seconds, 4.0 if quick else 25.0),
+        "sim_sessions": given(args.sim_sessions, 3 if quick else 5),
+        "sim_seconds": given(args.sim_seconds, 12.0 if quick else 56.0),
     }
     if sizes["sessions"] < 1 or sizes["seconds"] < 2:
         raise ValueError(
             f"--sessions {sizes['sessions']!r} and --seconds {sizes['seconds']!r}: record at "
             "least one session of at least 2 s."
+        )
+    if sizes["sim_sessions"] < 0 or sizes["sim_seconds"] <= 0:
+        raise ValueError(
+            f"--sim-sessions {sizes['sim_sessions']!r} and --sim-seconds "
+            f"{sizes['sim_seconds']!r}: give zero or more sessions of more than 0 s."
         )
     return sizes
 
@@ -191,6 +207,10 @@ def _record_real(
     from ..recording import Recorder
     from ._record import record_session
 
+    # an ended stdin: "needs an interactive terminal", not EOFError
+    ask = operator_prompt(
+        "demo", "or leave out --board and --tracker for the emulators"
+    )
     board = make_device(args.board)
     tracker = make_device(args.tracker, tools=args.tools)
     paths = []
@@ -198,14 +218,14 @@ def _record_real(
         status(
             "jaw calibration: set the needle holder's jaw with gauge blocks when asked"
         )
-        jaw = calibrate_jaw(board)
+        jaw = calibrate_jaw(board, prompt=ask)
         jaw.save(rec_dir / "jaw.json")
         for k in range(sizes["sessions"]):
-            input(
+            ask(
                 f"session {k + 1}/{sizes['sessions']}: hold the static pose (hand flat, fingers together), press Enter"
             )
             pose = capture_static_pose(board)  # drops frames from before the prompt
-            input("pick up the instrument; press Enter to start recording")
+            ask("pick up the instrument; press Enter to start recording")
             path = rec_dir / f"rec{k + 1}.mcap"
             recorder = Recorder(
                 {"imu-board": board, "polaris": tracker},
@@ -295,9 +315,8 @@ def _fit_lstm_windows(config: Any, data: Any) -> Any:
 
 # ------------------------------------------------------------------- run
 def run(args: argparse.Namespace) -> int:
-    import torch
-
     from ..datasets import Dataset, make_hand_tool_dataset
+    from ..estimators._torch import one_torch_thread
     from ..report import StudyConfig, run_study, write_report
     from ._rig import emulated_jaw_calibration, instrument_gauge, surgeon_pool
 
@@ -384,12 +403,8 @@ def run(args: argparse.Namespace) -> int:
         random_state=args.seed, n_jobs=args.n_jobs
     )
     config = _fit_lstm_windows(config, data)
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with one_torch_thread():
         results = run_study(data, config=config, test_sessions=tests, log=status)
-    finally:
-        torch.set_num_threads(before)
     header(f"writing the report, the figures and the fitted models to {out}/")
     for label, key in (("DFNN", "dfnn"), ("LSTM", "lstm")):
         save_model(

@@ -85,8 +85,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..estimators._torch import one_torch_thread
     from ..report import StudyConfig, reproduce
-    from ._train import _one_thread, dask_backend
+    from ._train import dask_backend
 
     changes = {"random_state": args.seed}
     for flag, key in (
@@ -103,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     tests = None
     if args.test_sessions:
         tests = [int(s) if s.isdigit() else s for s in args.test_sessions]
-    with dask_backend(args.scheduler), _one_thread():
+    with dask_backend(args.scheduler), one_torch_thread():
         results, path = reproduce(
             data,
             args.output,

@@ -12,9 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from ._common import add_command, load_model, make_device, status
+from ._common import add_command, at_least, load_model, make_device, status
 
 EXAMPLE = """\
 handtool teleop dfnn.joblib --board imu-board:///dev/ttyACM0 --pose pose.json \\
@@ -201,28 +199,17 @@ def _sink(args: argparse.Namespace) -> Any:
     return MCAPSink(args.out)
 
 
-def _stepper(model: Any, meta: dict[str, Any], pose: Any) -> Any:
-    """The model as one step per frame, from the frame's 48 quaternion columns."""
-    from sklearn.pipeline import Pipeline
-
-    from ..preprocessing import JointAngles
-    from ..streaming import make_stepper
-
-    if meta.get("input", "joint_angles") != "joint_angles":
-        return make_stepper(model)
-    reference = None if pose is None else pose.for_model()
-    first = (
-        np.tile([1.0, 0.0, 0.0, 0.0], 12)[None]
-        if reference is None
-        else reference[None]
-    )
-    angles = JointAngles(static_pose=reference).fit(first)
-    return make_stepper(Pipeline([("joint_angles", angles), ("model", model)]))
-
-
 def run(args: argparse.Namespace) -> int:
     from ..teleop import SafetyLimits, Teleoperator
 
+    for flag, value in (
+        ("--duration", args.duration),
+        ("--stale-after", args.stale_after),
+    ):
+        if value is not None and not value > 0:
+            raise ValueError(f"{flag} {value!r} must be > 0 seconds.")
+    at_least("--max-frames", args.max_frames, 1)
+    at_least("--port", args.port, 1)
     model, meta = load_model(args.model)
     limits = SafetyLimits(
         low=_four("low", args.low),
@@ -262,7 +249,12 @@ def run(args: argparse.Namespace) -> int:
                 "no --pose: taking every IMU as aligned with its segment; capture the "
                 "session's static pose with 'handtool calibrate pose' for real use"
             )
-        stepper = _stepper(model, meta, pose)
+        from ..streaming import make_glove_stepper
+
+        quaternion_model = meta.get("input", "joint_angles") != "joint_angles"
+        stepper = make_glove_stepper(
+            model, static_pose=None if quaternion_model else pose
+        )
         sink = stack.enter_context(_sink(args))
         if engage is not None:
             stack.enter_context(engage.listening())

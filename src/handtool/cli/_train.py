@@ -13,7 +13,15 @@ from typing import Any
 
 import numpy as np
 
-from ._common import add_command, load_dataset, load_model, progress, save_model, status
+from ._common import (
+    add_command,
+    at_least,
+    load_dataset,
+    load_model,
+    progress,
+    save_model,
+    status,
+)
 
 TRAIN_EXAMPLE = """\
 handtool train --data data.npz --model dfnn --layers 2 --units 20 --epochs 200 -o dfnn.joblib
@@ -192,6 +200,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 # ---------------------------------------------------------------- data
+def check_data_arguments(args: argparse.Namespace) -> None:
+    """The simulator's sizes, checked before any work starts."""
+    at_least("--sim-sessions", args.sim_sessions, 1)
+    if args.sim_seconds is not None and not args.sim_seconds > 0:
+        raise ValueError(f"--sim-seconds {args.sim_seconds!r} must be > 0.")
+
+
 def get_data(args: argparse.Namespace, data: str | None = None) -> Any:
     """The data set named by --data (or the config), else simulated sessions."""
     path = data or getattr(args, "data", None)
@@ -254,39 +269,62 @@ def _param(item: str) -> tuple[str, Any]:
 
 
 def _is_sequence(model: Any) -> bool:
-    from ..report._models import is_sequence_model
+    from ..estimators._meta import is_sequence_model
 
     return is_sequence_model(model)
 
 
-@contextlib.contextmanager
-def _one_thread() -> Iterator[None]:
-    import torch
+_NETWORK_FLAGS = (
+    ("layers", "n_layers"),
+    ("units", "n_units"),
+    ("epochs", "max_epochs"),
+    ("lr", "lr"),
+    ("batch_size", "batch_size"),
+)
 
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
+
+def _check_train_arguments(args: argparse.Namespace, name: str) -> None:
+    """Counts and network-only flags, before any data are loaded or simulated."""
+    from ..estimators._pipeline import ESTIMATORS
+
+    if name not in ESTIMATORS:
+        raise ValueError(
+            f"--model {name!r} is not a model handtool trains; use one of {list(ESTIMATORS)!r}."
+        )
+    check_data_arguments(args)
+    for flag in ("layers", "units", "epochs", "batch_size", "select", "pca"):
+        at_least(f"--{flag.replace('_', '-')}", getattr(args, flag), 1)
+    at_least(
+        "--test-sessions", args.test_sessions, 0, "the number of sessions to hold out"
+    )
+    if args.lr is not None and not args.lr > 0:
+        raise ValueError(f"--lr {args.lr!r} must be > 0.")
+    if name not in ("dfnn", "lstm"):
+        given = [
+            f"--{flag.replace('_', '-')}"
+            for flag, _ in _NETWORK_FLAGS
+            if getattr(args, flag) is not None
+        ]
+        if given:
+            raise ValueError(
+                f"{', '.join(given)} {'is' if len(given) == 1 else 'are'} for the "
+                f"networks (--model dfnn or lstm), not for --model {name}; give its "
+                "constructor parameters with --param KEY=VALUE."
+            )
 
 
 # ---------------------------------------------------------------- train
 def run_train(args: argparse.Namespace) -> int:
     from ..estimators import make_study_pipeline
+    from ..estimators._torch import one_torch_thread
     from ..report import study_arrays
     from ..report._models import fit_model
 
     conf = _config_file(args.config)
     name = args.model or conf.get("model", "dfnn")
+    _check_train_arguments(args, name)
     params = dict(conf.get("params", {}))
-    for flag, key in (
-        ("layers", "n_layers"),
-        ("units", "n_units"),
-        ("epochs", "max_epochs"),
-        ("lr", "lr"),
-        ("batch_size", "batch_size"),
-    ):
+    for flag, key in _NETWORK_FLAGS:
         value = getattr(args, flag)
         if value is not None:
             params[key] = value
@@ -297,8 +335,8 @@ def run_train(args: argparse.Namespace) -> int:
     pca = args.pca if args.pca is not None else conf.get("pca")
     output = args.output or conf.get("output", "model.joblib")
     n_test = args.test_sessions or int(conf.get("test_sessions", 0))
-    data = get_data(args, conf.get("data"))
-    X, feature_names = study_arrays(data)
+    at_least("test_sessions", n_test, 0, "the number of sessions to hold out")
+    # The model first: a bad parameter is an error before the data are read.
     model = make_study_pipeline(
         name,
         select=select,
@@ -307,6 +345,8 @@ def run_train(args: argparse.Namespace) -> int:
         random_state=args.seed,
         **params,
     )
+    data = get_data(args, conf.get("data"))
+    X, feature_names = study_arrays(data)
     sessions = np.unique(data.groups)
     if n_test and n_test >= len(sessions):
         raise ValueError(
@@ -322,7 +362,7 @@ def run_train(args: argparse.Namespace) -> int:
         f"training {name} on {len(Xtr):,} rows of {len(np.unique(gtr))} sessions ({', '.join(f'{k}={v}' for k, v in params.items()) or 'defaults'})"
     )
     start = time.perf_counter()
-    with _one_thread():
+    with one_torch_thread():
         fit_model(model, Xtr, ytr, gtr)
     fit_s = time.perf_counter() - start
     status(f"trained in {fit_s:.1f} s")
@@ -385,6 +425,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from ..report import study_arrays
     from ..report._models import score, step_time_us, timed_predict
 
+    check_data_arguments(args)
     model, meta = load_model(args.model)
     data = get_data(args)
     X, _ = study_arrays(data)
@@ -460,17 +501,20 @@ def dask_backend(address: str | None) -> Iterator[Any]:
 
 
 def run_sweep(args: argparse.Namespace) -> int:
+    from ..estimators._torch import one_torch_thread
     from ..report import StudyConfig, study_arrays, sweep_architectures
 
-    data = get_data(args)
-    X, _ = study_arrays(data)
+    check_data_arguments(args)
+    at_least("--cv", args.cv, 2, "GroupKFold needs at least two folds")
     config = StudyConfig(
         layers=args.layers,
         units=args.units,
         max_epochs=args.epochs,
         n_jobs=args.n_jobs,
         random_state=args.seed,
-    )
+    )  # checks the sizes, before any work
+    data = get_data(args)
+    X, _ = study_arrays(data)
     results: dict[str, Any] = {
         "data": str(args.data or "simulator"),
         "cv": args.cv,
@@ -480,7 +524,7 @@ def run_sweep(args: argparse.Namespace) -> int:
         total=len(args.models) * len(config.layers), desc="sweep", unit="grid row"
     )
     try:
-        with dask_backend(args.scheduler), _one_thread():
+        with dask_backend(args.scheduler), one_torch_thread():
             for name in args.models:
                 results[name] = sweep_architectures(
                     X,
