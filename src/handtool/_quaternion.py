@@ -116,9 +116,21 @@ def qconj(q: ArrayLike) -> NDArray[np.float64]:
 
 
 def qcanonical(q: ArrayLike) -> NDArray[np.float64]:
-    """The sign of each quaternion (``q`` or ``-q``) with ``w >= 0``."""
-    q = np.asarray(q)
-    return np.where(q[..., :1] < 0.0, -q, q)
+    """The sign of each quaternion (``q`` or ``-q``) with ``w > 0``.
+
+    With ``w == 0`` the first non-zero of x, y, z is made positive, so the
+    representative is unique (:func:`handtool.rotations.canonical_quaternion`).
+    """
+    q = np.asarray(q, dtype=np.float64)
+    w = q[..., 0]
+    flip = w < 0.0
+    tie = w == 0.0
+    if np.any(tie):
+        vector = q[..., 1:]
+        first = np.argmax(vector != 0.0, axis=-1)
+        lead = np.take_along_axis(vector, first[..., None], axis=-1)[..., 0]
+        flip = flip | (tie & (lead < 0.0))
+    return np.where(flip[..., None], -q, q)
 
 
 def _rotated(q: Components, v: tuple[Any, Any, Any]) -> Iterator[Any]:

@@ -15,6 +15,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from ._quaternion import qcanonical
+
 __all__ = [
     "angle_difference",
     "canonical_quaternion",
@@ -225,11 +227,7 @@ def canonical_quaternion(q: ArrayLike) -> NDArray[np.float64]:
             f"q must have 4 components (w, x, y, z) on its last axis, "
             f"got shape {arr.shape!r}."
         )
-    nonzero = arr != 0.0
-    first = np.argmax(nonzero, axis=-1)
-    lead = np.take_along_axis(arr, first[..., None], axis=-1)
-    sign = np.where(lead < 0.0, -1.0, 1.0)
-    return arr * sign
+    return qcanonical(arr)
 
 
 def relative_rotation(parent: Rotation, child: Rotation) -> Rotation:
