@@ -441,8 +441,8 @@ def test_dataset_shape_and_names(small):
     assert small.target_names == TARGET_NAMES == ("roll", "pitch", "yaw", "jaw")
     assert small.feature_names == default_hand_model().joint_names
     assert small.n_sessions == 3 and sorted(set(small.groups)) == [0, 1, 2]
-    assert small.meta["session_surgeon"] == [0, 1, 0]
-    assert np.array_equal(small.meta["rows"]["surgeon"], np.repeat([0, 1, 0], 240))
+    assert small.meta["session_surgeon"] == [0, 0, 1]  # consecutive sessions
+    assert np.array_equal(small.meta["rows"]["surgeon"], np.repeat([0, 0, 1], 240))
     assert small.t[:3].tolist() == pytest.approx([0.0, 1 / 30, 2 / 30])
     assert small.meta["tool_euler_seq"] == TOOL_EULER_SEQ
     assert np.all((small.y[:, 3] > -1.0) & (small.y[:, 3] < 31.0))
@@ -456,6 +456,60 @@ def test_default_dataset_is_about_ten_thousand_rows():
     assert 9000 <= len(ds) <= 11000
     assert ds.n_sessions >= 4 and len(set(ds.meta["session_surgeon"])) >= 3
     assert len(set(ds.meta["session_names"])) == ds.n_sessions
+    # each surgeon records consecutive sessions, so a session-held-out fold
+    # tests a new session of a surgeon seen in training
+    assert ds.meta["session_surgeon"] == [0, 0, 1, 1, 2, 2]
+
+
+def test_default_dataset_reproduces_the_studys_ordering():
+    """On sessions held out a 2x20 network beats ridge and a tree; random splits flatter.
+
+    The default sessions at 10 Hz (a third of the rows, the same physics) keep
+    it fast. Over random_state 0-11 the network's held-out error is 0.76-0.90
+    of ridge's and under half the tree's, and a random split gives it 0.6-0.75
+    of its held-out error; docs/guide/simulator.md has the study on the full
+    default.
+    """
+    from sklearn.compose import TransformedTargetRegressor
+    from sklearn.linear_model import Ridge
+    from sklearn.model_selection import GroupKFold, train_test_split
+    from sklearn.neural_network import MLPRegressor
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.tree import DecisionTreeRegressor
+
+    data = make_hand_tool_dataset(rate=10.0, random_state=0)
+    X, y = data.X, data.y
+
+    def mlp():
+        net = MLPRegressor(
+            hidden_layer_sizes=(20, 20),
+            learning_rate_init=3e-3,
+            max_iter=300,
+            random_state=0,
+        )
+        return TransformedTargetRegressor(
+            make_pipeline(StandardScaler(), net), transformer=StandardScaler()
+        )
+
+    models = {
+        "mlp": mlp,
+        "ridge": lambda: make_pipeline(StandardScaler(), Ridge()),
+        "tree": lambda: DecisionTreeRegressor(random_state=0),
+    }
+
+    def rmse(model, train, test):
+        pred = model.fit(X[train], y[train]).predict(X[test])
+        err = angle_difference(pred, y[test])
+        return np.mean(np.sqrt(np.mean(err**2, axis=0)))  # mean over the targets
+
+    folds = list(GroupKFold(3).split(X, y, data.groups))
+    held = {k: np.mean([rmse(m(), a, b) for a, b in folds]) for k, m in models.items()}
+    assert held["mlp"] < 0.95 * held["ridge"]
+    assert held["mlp"] < 0.6 * held["tree"]
+    assert 1.0 < held["mlp"] < 5.0  # a few degrees: above the floor, plausible
+    train, test = train_test_split(np.arange(len(data)), test_size=0.2, random_state=0)
+    assert rmse(mlp(), train, test) < 0.8 * held["mlp"]
 
 
 def test_quaternion_dataset_feeds_joint_angles_in_a_pipeline(small):

@@ -163,3 +163,32 @@ def test_dataset_meta_must_be_serialisable(tmp_path):
     )
     with pytest.raises(ValueError, match="JSON-serialisable"):
         ds.save(tmp_path / "x.npz")
+
+
+# --------------------------------------------------------------------- grip
+def test_every_surgeon_closes_the_grip_on_the_same_instrument():
+    from handtool.datasets import Surgeon
+    from handtool.datasets import _grip as gr
+    from handtool.datasets._model import SessionModel
+    from handtool.datasets._random import children
+    from handtool.datasets._session import _RNG_PARTS
+
+    model = default_hand_model()
+    for k in range(4):
+        surgeon = Surgeon.random(k)
+        rng = children(np.random.default_rng(k), _RNG_PARTS)
+        session = SessionModel(model, surgeon, ("suturing",), 5.0, rng)
+        rest = session.rest_posture_deg
+        seg = session._segments_in_hand(rest[None])
+        _, _, phi, aperture = gr.grip_state(model, session.grip, seg)
+        # the pads sit on the handles as the instrument needs ...
+        assert aperture[0] == pytest.approx(gr.GRIP_REST_MM, abs=1e-4)
+        assert np.degrees(phi[0]) == pytest.approx(gr.ROLL_ZERO_DEG, abs=1e-4)
+        # ... reached by a modest change of the surgeon's own posture
+        change = rest - surgeon.rest_posture_deg
+        assert 0.0 < np.abs(change).max() < 15.0
+        # which the motion then moves about
+        assert np.allclose(session.motion.surgeon.rest_posture_deg, rest)
+    # the instrument's jaw: closed and open stops in pad distance, smooth between
+    jaw = gr.jaw_from_aperture(np.array([20.0, 22.5, 28.25, 34.0, 40.0]))
+    assert jaw.tolist() == pytest.approx([0.0, 0.0, 15.0, 30.0, 30.0])

@@ -14,10 +14,19 @@ metacarpals, y radial towards the thumb, z dorsal) and in millimetres.
   of line rotation.
 - The jaw angle follows the thumb-index aperture (the handle spread),
   mapped onto 0-30 degrees with flat stops at both ends.
+
+Both maps are the instrument's, the same for every surgeon: the jaw stops
+are handle spreads in millimetres and the roll is zero at one angle of the
+pad line about the shaft. A surgeon's hand adapts to the instrument, not
+the other way round: :func:`closed_grip` moves a surgeon's relaxed posture
+along their own pinch and roll synergies until the pads sit on the handles
+as the instrument needs (:data:`GRIP_REST_MM` apart, the line at
+:data:`ROLL_ZERO_DEG`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,6 +59,14 @@ REQUIRED_SENSORS = (
     "mf_distal",
 )
 JAW_MAX_DEG = 30.0
+#: Pad distance (mm) at which the handles close the jaw (0 deg) ...
+HANDLE_CLOSED_MM = 22.5
+#: ... and at which the jaw is fully open (30 deg).
+HANDLE_OPEN_MM = 34.0
+#: Pad distance (mm) of the relaxed grip, the handles' spring barely loaded.
+GRIP_REST_MM = 22.7
+#: Angle of the thumb-index line about the shaft at zero tool roll (deg).
+ROLL_ZERO_DEG = 51.0
 
 # Nominal geometry of a 185 mm hand (hand frame, mm).
 _FF_MCP = np.array([95.0, 20.0, 0.0])
@@ -64,7 +81,7 @@ _ROLL_LIMIT = np.radians(45.0)
 
 @dataclass(frozen=True)
 class Grip:
-    """A surgeon's grip: geometry plus the calibration of roll and jaw."""
+    """A surgeon's grip: hand geometry and how the handles turn with the pads."""
 
     ff_mcp: NDArray[np.float64]
     mf_mcp: NDArray[np.float64]
@@ -73,9 +90,6 @@ class Grip:
     pad_mm: float
     web: NDArray[np.float64]
     roll_gain: float
-    phi_rest: float = 0.0
-    aperture_closed: float = 10.0
-    aperture_open: float = 30.0
 
     @classmethod
     def of(cls, surgeon: Surgeon) -> Grip:
@@ -201,6 +215,43 @@ def grip_state(
     return q0, origin, phi, aperture
 
 
+def closed_grip(
+    model: HandModel,
+    grip: Grip,
+    rest_deg: NDArray[np.float64],
+    directions: NDArray[np.float64],
+    segments: Callable[[NDArray[np.float64]], list[Components | None]],
+) -> NDArray[np.float64]:
+    """A relaxed posture moved onto the instrument's handles.
+
+    Solves for the amounts ``x`` of the two ``directions`` (15, 2), joint
+    degrees per unit (the surgeon's pinch and roll synergies), such that at
+    ``rest_deg + directions @ x`` the pads are :data:`GRIP_REST_MM` apart and
+    their line sits at :data:`ROLL_ZERO_DEG` about the shaft (Newton's
+    method; ``segments`` maps joint angles (k, 15) to segment orientations in
+    the hand frame). The steps are bounded, so an unreachable grip gives the
+    nearest posture found, never a wild one.
+    """
+    target = np.array([GRIP_REST_MM, np.radians(ROLL_ZERO_DEG)])
+    scale = np.array([1.0, np.radians(10.0)])  # 1 mm ~ 10 deg of line rotation
+    x = np.zeros(2)
+    step = 1e-3
+    for _ in range(12):
+        trial = x + np.array([[0.0, 0.0], [step, 0.0], [0.0, step]])
+        _, _, phi, ap = grip_state(
+            model, grip, segments(rest_deg + trial @ directions.T)
+        )
+        f = np.column_stack([ap, phi])
+        r = f[0] - target
+        r[1] = np.angle(np.exp(1j * r[1]))
+        if np.all(np.abs(r) < 1e-6 * scale):
+            break
+        jac = (f[1:] - f[0]).T / step
+        dx = np.linalg.lstsq(jac / scale[:, None], -r / scale, rcond=None)[0]
+        x = x + np.clip(dx, -1.0, 1.0)
+    return rest_deg + directions @ x
+
+
 def aperture(
     model: HandModel, grip: Grip, seg: NDArray[np.float64]
 ) -> NDArray[np.float64]:
@@ -217,7 +268,7 @@ def tool_in_hand(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Tool rotation (n, 4) and origin (n, 3) in the hand frame."""
     q0, origin, phi, _ = grip_state(model, grip, seg)
-    dphi = np.angle(np.exp(1j * (phi - grip.phi_rest)))
+    dphi = np.angle(np.exp(1j * (phi - np.radians(ROLL_ZERO_DEG))))
     # The handles cannot turn indefinitely in the grip: the roll saturates
     # smoothly (about +-45 degrees of line rotation) before a regrasp.
     roll = grip.roll_gain * _ROLL_LIMIT * np.tanh(dphi / _ROLL_LIMIT) + slip_rad
@@ -225,7 +276,7 @@ def tool_in_hand(
     return q, origin
 
 
-def jaw_from_aperture(grip: Grip, aperture: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Jaw angle (deg, within [0, 30]) of the handles' spread."""
-    u = (aperture - grip.aperture_closed) / (grip.aperture_open - grip.aperture_closed)
+def jaw_from_aperture(aperture: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Jaw angle (deg, within [0, 30]) of the handles' spread (pad distance, mm)."""
+    u = (aperture - HANDLE_CLOSED_MM) / (HANDLE_OPEN_MM - HANDLE_CLOSED_MM)
     return JAW_MAX_DEG * smoothstep(u)

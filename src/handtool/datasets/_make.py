@@ -64,10 +64,15 @@ def make_hand_tool_dataset(
         ``"angles"`` X of the same ``random_state``.
     random_state : int, numpy Generator or None, default=None
     n_surgeons : int, default=3
-        Surgeons drawn at random; session ``k`` is performed by surgeon
-        ``k % n_surgeons``. Ignored when ``surgeons`` is given.
+        Surgeons drawn at random. Each records consecutive sessions: session
+        ``k`` is performed by surgeon ``k * n_surgeons // n_sessions`` (by
+        default two sessions each), so holding sessions out (``groups``)
+        tests a new session of a surgeon seen in training, and holding
+        surgeons out (``meta["rows"]["surgeon"]``) tests a new hand. Ignored
+        when ``surgeons`` is given.
     surgeons : sequence of Surgeon or None, default=None
-        Use these surgeons (session ``k`` by ``surgeons[k % len]``).
+        Use these surgeons, assigned to sessions the same way
+        (``surgeons[k * len(surgeons) // n_sessions]``).
     tasks : sequence of str, default=all three
         Tasks each session cycles through.
     calibrated : bool, default=True
@@ -158,7 +163,7 @@ def make_hand_tool_dataset(
     }
     names, session_surgeon, static_poses = [], [], []
     for k, gen in enumerate(r_sessions.spawn(int(n_sessions))):
-        who = k % len(pool)
+        who = k * len(pool) // int(n_sessions)
         out = _session_rows(
             hand_model,
             pool[who],

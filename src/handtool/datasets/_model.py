@@ -9,9 +9,6 @@ anything the other would not see.
 
 from __future__ import annotations
 
-import json
-import zlib
-
 import numpy as np
 from numpy.typing import NDArray
 
@@ -31,7 +28,7 @@ from . import _grip as gr
 from ._kinematics import euler_of, segment_components, segment_quaternions
 from ._motion import Motion
 from ._signals import chunks
-from ._surgeon import TASKS, Surgeon
+from ._surgeon import SYNERGY_NAMES, Surgeon
 
 #: Euler convention of the tool's roll/pitch/yaw relative to the wrist marker.
 TOOL_EULER_SEQ = "xyz"
@@ -87,6 +84,12 @@ class SessionModel:
         defines the anatomical axes and has none).
     wrist_marker_deg : float
         RMS angle of the session's wrist-marker strapping offset.
+
+    Attributes
+    ----------
+    rest_posture_deg : ndarray of shape (15,)
+        The surgeon's relaxed posture closed on the instrument's handles
+        (:func:`._grip.closed_grip`); the motion moves about it.
     """
 
     def __init__(
@@ -105,15 +108,6 @@ class SessionModel:
         gr.check_model(hand_model)
         self.hand_model = hand_model
         self.surgeon = surgeon
-        self.motion = Motion(
-            hand_model,
-            surgeon,
-            tasks,
-            duration_s,
-            rng["motion"],
-            static_pose_s=static_pose_s,
-            transition_s=transition_s,
-        )
         self._hand = hand_model.sensor_index("hand")
         if hand_model.sensors[self._hand].parent != "forearm":
             raise ValueError(
@@ -123,7 +117,25 @@ class SessionModel:
         edge = [(seq, cols) for p, c, seq, cols in hand_model._edges if c == self._hand]
         self._wrist_edge = edge[0] if edge else ("YZX", (-1, -1, -1))
         self._wrist_cols = [col for col in self._wrist_edge[1] if col >= 0]
-        self.grip = self._calibrate_grip(gr.Grip.of(surgeon))
+        self.grip = gr.Grip.of(surgeon)
+        # The surgeon's relaxed grip closes on the instrument's handles.
+        pinch_roll = [SYNERGY_NAMES.index("pinch"), SYNERGY_NAMES.index("roll")]
+        self.rest_posture_deg = gr.closed_grip(
+            hand_model,
+            self.grip,
+            np.asarray(surgeon.rest_posture_deg, dtype=np.float64),
+            np.asarray(surgeon.synergies, dtype=np.float64)[:, pinch_roll],
+            self._segments_in_hand,
+        )
+        self.motion = Motion(
+            hand_model,
+            surgeon.replace(rest_posture_deg=self.rest_posture_deg),
+            tasks,
+            duration_s,
+            rng["motion"],
+            static_pose_s=static_pose_s,
+            transition_s=transition_s,
+        )
         r = rng["mounting"]
         mount = _random_rotations(r, hand_model.n_sensors, mounting_deg)
         mount[self._hand] = (1.0, 0.0, 0.0, 0.0)
@@ -139,39 +151,6 @@ class SessionModel:
     @property
     def duration_s(self) -> float:
         return self.motion.duration_s
-
-    def _calibrate_grip(self, grip: gr.Grip) -> gr.Grip:
-        """Roll zero from the rest posture; jaw stops from the surgeon's apertures.
-
-        The handles' spread range fits the surgeon's habits: the jaw is closed
-        (0 deg) below the 40th percentile of the thumb-index aperture this
-        surgeon shows over two minutes of all three tasks, and fully open (30
-        deg) above the 97th: the needle holder is mostly clamped and opens in
-        strokes. The reference motion is seeded from the surgeon's
-        parameters, so every session of one surgeon shares the mapping.
-        """
-        rest = self.surgeon.rest_posture_deg[None, :]
-        _, _, phi, _ = gr.grip_state(
-            self.hand_model, grip, self._segments_in_hand(rest)
-        )
-        seed = zlib.crc32(json.dumps(self.surgeon.to_dict(), sort_keys=True).encode())
-        reference = Motion(
-            self.hand_model, self.surgeon, TASKS, 120.0, np.random.default_rng(seed)
-        )
-        seg = self._segments_in_hand(
-            reference.joints(np.linspace(0.0, 120.0, 2400), tremor=False)
-        )
-        _, _, _, aperture = gr.grip_state(self.hand_model, grip, seg)
-        closed, opened = np.percentile(aperture, [40.0, 97.0])
-        opened = max(float(opened), float(closed) + 2.0)
-        return gr.Grip(
-            **{
-                **grip.__dict__,
-                "phi_rest": float(phi[0]),
-                "aperture_closed": float(closed),
-                "aperture_open": opened,
-            }
-        )
 
     def _segments_in_hand(self, joints: NDArray[np.float64]) -> list[Components | None]:
         """Segment orientations in the hand frame, as component arrays.
@@ -218,9 +197,7 @@ class SessionModel:
         # The handles' friction filters the finger tremor out of the jaw.
         lagged = t - JAW_LAG_SHARE * self.surgeon.grip_lag_s
         seg = self._segments_in_hand(self.motion.joints(lagged, tremor=False))
-        jaw = gr.jaw_from_aperture(
-            self.grip, gr.aperture(self.hand_model, self.grip, seg)
-        )
+        jaw = gr.jaw_from_aperture(gr.aperture(self.hand_model, self.grip, seg))
         if self.motion.static_pose_s > 0:
             jaw = jaw * np.clip((t - self.motion.hold_from_s) / 0.5, 0.0, 1.0)
         return jaw

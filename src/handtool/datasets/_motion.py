@@ -48,7 +48,7 @@ _C_TREM = slice(_N_SYN + 24, _N_SYN + 28)
 _C_TASK0 = _N_SYN + 28
 
 # Standard deviations of the random (non-rhythmic) motion.
-_SYN_STD = np.array([0.9, 0.6, 0.6, 0.5, 0.5])
+_SYN_STD = np.array([0.9, 0.8, 0.6, 0.5, 0.5])
 _WRIST_STD_DEG = np.array([6.0, 3.5])
 _FOREARM_ROT_STD_DEG = np.array([6.0, 5.0, 5.0])
 _FOREARM_POS_STD_MM = np.array([15.0, 15.0, 10.0])
@@ -108,7 +108,8 @@ TASK_SPECS: dict[str, TaskSpec] = {
             Rhythm("pos:x", 3.0),
         ),
     ),
-    # Needle driven along its curve by pronation/supination; the jaw opens
+    # Needle driven along its curve by rolling the instrument between thumb
+    # and index, with some forearm pronation/supination; the jaw opens
     # briefly once a stitch to release and regrasp the needle.
     "suturing": TaskSpec(
         "suturing",
@@ -117,14 +118,15 @@ TASK_SPECS: dict[str, TaskSpec] = {
         (
             Rhythm("rot:x", 28.0),
             Rhythm("wr_j2", 7.0, phase0=0.5),
-            Rhythm("syn:roll", 0.7, phase0=1.0),
+            Rhythm("syn:roll", 2.0, phase0=1.0),
             Rhythm("syn:pinch", 2.4, power=6.0, phase0=np.pi, offset=-0.8),
             Rhythm("syn:tilt", 0.5, phase0=2.0),
             Rhythm("pos:z", 8.0),
         ),
     ),
     # Instrument tie: small wrist and forearm circles to wrap the thread, the
-    # jaw grasping the free end every other loop.
+    # instrument rolled to and fro between the fingers, the jaw grasping the
+    # free end every other loop.
     "knotting": TaskSpec(
         "knotting",
         0.65,
@@ -135,7 +137,7 @@ TASK_SPECS: dict[str, TaskSpec] = {
             Rhythm("pos:y", 12.0),
             Rhythm("pos:z", 8.0, phase0=0.5 * np.pi),
             Rhythm("rot:x", 8.0, phase0=1.0),
-            Rhythm("syn:roll", 0.5, harmonic=2.0),
+            Rhythm("syn:roll", 1.0, harmonic=2.0),
             Rhythm("syn:pinch", 2.2, harmonic=0.5, power=4.0, offset=-0.6),
         ),
     ),

@@ -98,7 +98,11 @@ class Surgeon:
         (same) and thumb (metacarpal, proximal, distal) segment lengths.
     rest_posture_deg : ndarray of shape (15,)
         Joint angles of the relaxed three-finger grip, in the default hand
-        model's joint order.
+        model's joint order. A simulation first closes it on the
+        instrument: it moves the posture along this surgeon's pinch and roll
+        synergies until the pads sit on the handles (typically 3 degrees on
+        the joint moved most, rarely 10), so every surgeon holds the same
+        instrument the same way.
     synergies : ndarray of shape (15, 5)
         Degrees per unit of each latent synergy, columns
         :data:`SYNERGY_NAMES` (pinch opens the thumb-index aperture and so
