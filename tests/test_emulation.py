@@ -159,6 +159,26 @@ def test_tcp_binds_loopback_and_takes_one_client_at_a_time():
         third.close()
 
 
+def test_tcp_takes_a_new_client_while_the_old_ones_close_is_still_unread():
+    emu = Upper()
+    with emu.serve_tcp() as address:
+        host, port_no = address.rsplit(":", 1)
+        for _ in range(3):
+            first = socket.create_connection((host, int(port_no)), timeout=1)
+            assert wait_until(lambda: emu.server.connected)
+            # Hold the serving thread (its next tick needs the lock) while the
+            # old client closes and a new one connects: it then sees both at once.
+            with emu.lock:
+                time.sleep(0.03)
+                first.close()
+                second = socket.create_connection((host, int(port_no)), timeout=1)
+                time.sleep(0.03)
+            second.sendall(b"hi\r")
+            assert second.recv(10) == b"HI\r"
+            second.close()
+            assert wait_until(lambda: not emu.server.connected)
+
+
 def _reset_connection(sock):
     """Close a socket with an RST (SO_LINGER 0), as a crashed client does."""
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))

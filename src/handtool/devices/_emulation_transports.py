@@ -560,9 +560,32 @@ class TcpServer(EmulatorServer):
         return rfds, wfds
 
     def _ready(self, readable: list[int], writable: list[int]) -> None:
+        # The current client first: a client that closed and a new one that
+        # connects can both be ready at once, and the new one must not be
+        # turned away for a client that is already gone.
+        client = self.client
+        if client is not None:
+            if client.fileno() in writable:
+                with self._wlock:
+                    self._writer.flush(client.fileno())
+            if client.fileno() in readable:
+                try:
+                    data = client.recv(65536)
+                except (BlockingIOError, InterruptedError):
+                    data = None
+                except OSError:
+                    data = b""
+                if data:
+                    self._deliver(data)
+                elif data is not None:
+                    with self.emulator.lock, self._wlock:
+                        self._drop_client()
         if self.listener is not None and self.listener.fileno() in readable:
             with contextlib.suppress(BlockingIOError):
                 conn, _ = self.listener.accept()
+                if self.client is not None and self._client_gone():
+                    with self.emulator.lock, self._wlock:
+                        self._drop_client()
                 if self.client is not None or self._held:
                     conn.close()  # one client at a time; none while unplugged
                 else:
@@ -571,21 +594,12 @@ class TcpServer(EmulatorServer):
                     with self.emulator.lock, self._wlock:
                         self.client = conn
                         self._set_clients(1)
-        client = self.client
-        if client is None:
-            return
-        if client.fileno() in writable:
-            with self._wlock:
-                self._writer.flush(client.fileno())
-        if client.fileno() in readable:
-            try:
-                data = client.recv(65536)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                data = b""
-            if data:
-                self._deliver(data)
-            else:
-                with self.emulator.lock, self._wlock:
-                    self._drop_client()
+
+    def _client_gone(self) -> bool:
+        """Whether the current client has closed (its EOF not read yet)."""
+        try:
+            return self.client.recv(1, socket.MSG_PEEK) == b""  # type: ignore[union-attr]
+        except (BlockingIOError, InterruptedError):
+            return False
+        except OSError:
+            return True
