@@ -1,7 +1,8 @@
 """Teleoperation latency: frame receipt to UDP datagram sent, on one core.
 
 The board emulator runs in a child process on a pty (pinned to another core
-where there is one), streaming at 100 Hz; this process, pinned to one core,
+where there is one), streaming at 100 Hz, and the same child receives the
+datagrams, as a robot's driver would; this process, pinned to one core,
 reads it with the production driver and runs the Teleoperator with the
 study's Pipeline (JointAngles -> StandardScaler -> 2x20 DFNN -> target
 scaling) two ways side by side: through ``make_stepper`` and through
@@ -13,13 +14,12 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import socket
-import threading
 
 import numpy as np
 
 from benchmarks._util import print_table
 
-DURATION_S = 6.0
+DURATION_S = 15.0
 RATE_HZ = 100.0
 
 
@@ -29,9 +29,20 @@ def _serve(conn, stop, rate_hz):
         os.sched_setaffinity(0, {cores[-1]})
     from handtool.devices.imu_board import BoardEmulator
 
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(0.1)
     with BoardEmulator(rate_hz=rate_hz, seed=0).serve_pty() as path:
-        conn.send(path)
-        stop.wait()
+        conn.send((path, rx.getsockname()[1]))
+        received = 0
+        while not stop.is_set():
+            try:
+                rx.recv(4096)
+                received += 1
+            except TimeoutError:
+                pass
+        conn.send(received)
+    rx.close()
 
 
 def _fitted_pipeline():
@@ -74,18 +85,12 @@ def main() -> None:
     stop = ctx.Event()
     proc = ctx.Process(target=_serve, args=(child, stop, RATE_HZ), daemon=True)
     proc.start()
-    path = parent.recv()
+    path, udp_port = parent.recv()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     import torch
 
     torch.set_num_threads(1)
-
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(("127.0.0.1", 0))
-    received = []
-    drain = threading.Thread(target=lambda: _drain(rx, received), daemon=True)
-    drain.start()
 
     rows = []
     try:
@@ -95,7 +100,7 @@ def main() -> None:
         ):
             with (
                 IMUBoard(f"imu-board://{path}") as board,
-                UDPSink(port=rx.getsockname()[1]) as sink,
+                UDPSink(port=udp_port) as sink,
             ):
                 board.read(timeout=2.0)
                 stats = Teleoperator(board, peer, sink).run(duration_s=DURATION_S)
@@ -113,24 +118,17 @@ def main() -> None:
             )
     finally:
         stop.set()
+        received = parent.recv() if parent.poll(5) else "?"
         proc.join(5)
-        rx.close()
     print(
-        f"board emulator at {RATE_HZ:g} Hz on a pty, {DURATION_S:g} s per peer, one core, {len(received)} datagrams received"
+        f"board emulator at {RATE_HZ:g} Hz on a pty, {DURATION_S:g} s per peer, one core; "
+        f"{received} datagrams received by the child process"
     )
     print_table(rows, list(rows[0]))
     ratio = float(rows[1]["p99 (us)"]) / float(rows[0]["p99 (us)"])
     print(
         f"p99 ratio predict/stepper: {ratio:.1f}x; stepper p99 {rows[0]['p99 (us)']} us vs target 1000 us"
     )
-
-
-def _drain(sock, out):
-    try:
-        while True:
-            out.append(sock.recv(4096))
-    except OSError:
-        pass
 
 
 if __name__ == "__main__":
