@@ -67,7 +67,8 @@ def test_sweep_grids_and_best_architecture(results):
 
 def test_table_one_covers_every_model_on_held_out_rows(results, data):
     assert list(results.table) == ["DFNN", "LSTM", "tree", "linear"]
-    test = data.groups == data.groups.max()
+    held_out = [data.session_names.index(n) for n in results.data["test_sessions"]]
+    test = np.isin(data.groups, held_out)
     assert results.data["test_rows"] == int(test.sum())
     for row in results.table.values():
         assert len(row["rmse"]) == len(row["r2_test"]) == len(row["r2_train"]) == 4
@@ -305,3 +306,15 @@ def test_bad_inputs_say_what_to_do(data):
     odd.feature_names = odd.feature_names[:7]
     with pytest.raises(ValueError, match="has 7 feature columns"):
         run_study(odd, config=TINY, progress=False)
+
+
+def test_default_test_sessions_are_spread_over_the_session_order():
+    from handtool.report._study import _pick_sessions
+
+    six = make_hand_tool_dataset(
+        n_sessions=6, duration_s=2.0, rate=10.0, random_state=0
+    )
+    assert _pick_sessions(six, None, 2).tolist() == [1, 5]
+    assert _pick_sessions(six, None, 1).tolist() == [3]
+    named = six.session_names[2]
+    assert _pick_sessions(six, [named], 2).tolist() == [2]  # named sessions win

@@ -55,7 +55,11 @@ class StudyConfig:
         SVR's fit is quadratic in the rows: it is trained on at most this
         many training rows (evenly spaced); ``None`` for all.
     n_test_sessions : int, default=2
-        Sessions held out for testing (when the caller does not name them).
+        Sessions held out for testing when the caller does not name them,
+        spread evenly over the session order (with 6 sessions and 2 to test:
+        the 2nd and the 6th), so that a test session's surgeon usually has
+        other sessions in training; name ``test_sessions`` to hold out a
+        whole surgeon.
     n_validation_sessions : int, default=1
         Training sessions held out to choose the architecture in the sweep.
     n_select : int, default=5

@@ -134,7 +134,11 @@ def _pick_sessions(
                 "and one to train on. Record or simulate more sessions, or lower "
                 "n_test_sessions."
             )
-        return present[-n_test:]
+        # Spread over the session order rather than the last n: with a few
+        # surgeons, or days, the last sessions are often all one surgeon's, and
+        # the test would then measure a new surgeon, not a new session.
+        at = np.round(np.linspace(1, len(present) - 1, n_test)).astype(int)
+        return present[np.unique(at)]
     chosen = []
     for s in test_sessions:
         if isinstance(s, str):
