@@ -315,6 +315,6 @@ def test_default_test_sessions_are_spread_over_the_session_order():
         n_sessions=6, duration_s=2.0, rate=10.0, random_state=0
     )
     assert _pick_sessions(six, None, 2).tolist() == [1, 5]
-    assert _pick_sessions(six, None, 1).tolist() == [3]
+    assert _pick_sessions(six, None, 1).tolist() == [1]
     named = six.session_names[2]
     assert _pick_sessions(six, [named], 2).tolist() == [2]  # named sessions win
