@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import IO, Any
 
+from ..devices._emulation import add_transport_arguments, transport_options
 from ._common import add_command, status
 
 EXAMPLE = """\
@@ -33,19 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "device", choices=("imu-board", "polaris"), help="which device to emulate"
     )
-    where = p.add_mutually_exclusive_group()
-    where.add_argument(
-        "--pty", action="store_true", help="serve on a new pseudo-terminal (default)"
-    )
-    where.add_argument(
-        "--tcp", type=int, metavar="PORT", help="serve on a TCP port (0: any free one)"
-    )
-    p.add_argument(
-        "--host",
-        default="127.0.0.1",
-        help="address to bind with --tcp (default 127.0.0.1)",
-    )
-    p.add_argument("--link", help="with --pty: also make a symlink at this path")
+    add_transport_arguments(p)
     p.add_argument(
         "--seconds",
         type=float,
@@ -111,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
             for name, rom in synthetic_tools().items():
                 (folder / f"{name}.rom").write_bytes(rom)
             status(f"wrote {folder / 'wrist.rom'} and {folder / 'tool.rom'}")
-    transport = "tcp" if args.tcp is not None else "pty"
+    transport, options = transport_options(args)
 
     def hint(address: str) -> None:
         plugin = args.device
@@ -126,11 +115,6 @@ def run(args: argparse.Namespace) -> int:
             f"open it as {url}{extra}, e.g. 'handtool devices --probe {url}{extra}'. Ctrl-C stops."
         )
 
-    options: dict[str, Any] = (
-        {"port": args.tcp, "host": args.host}
-        if transport == "tcp"
-        else {"link": args.link}
-    )
     return serve_forever(
         emulator, transport, file=_FirstLine(sys.stdout, hint), **options
     )

@@ -98,6 +98,7 @@ unplugged until :meth:`~EmulatorServer.reconnect`).
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import itertools
 import os
@@ -429,6 +430,42 @@ def emulator_class(plugin: str) -> type[Emulator]:
             f"{plugin!r} names {target!r} as its emulator, which is not an Emulator."
         )
     return target
+
+
+def add_transport_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--pty`` / ``--tcp PORT`` / ``--host`` / ``--link`` to an emulator's command line.
+
+    :func:`transport_options` turns the parsed arguments back into the
+    ``(transport, options)`` that :func:`serve_forever` takes.
+
+    Examples
+    --------
+    >>> import argparse
+    >>> parser = argparse.ArgumentParser()
+    >>> add_transport_arguments(parser)
+    >>> transport_options(parser.parse_args(["--tcp", "8765"]))
+    ('tcp', {'port': 8765, 'host': '127.0.0.1'})
+    """
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument(
+        "--pty", action="store_true", help="serve on a new pseudo-terminal (default)"
+    )
+    where.add_argument(
+        "--tcp", type=int, metavar="PORT", help="serve on a TCP port (0: any free one)"
+    )
+    parser.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to bind with --tcp (default 127.0.0.1)",
+    )
+    parser.add_argument("--link", help="with --pty: also make a symlink at this path")
+
+
+def transport_options(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
+    """``(transport, options)`` for :func:`serve_forever` from :func:`add_transport_arguments`'s."""
+    if args.tcp is not None:
+        return "tcp", {"port": args.tcp, "host": args.host}
+    return "pty", {"link": args.link}
 
 
 def serve_forever(

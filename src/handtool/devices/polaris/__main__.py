@@ -13,7 +13,7 @@ import sys
 import numpy as np
 
 from ...timeseries import Stream
-from .._emulation import serve_forever
+from .._emulation import add_transport_arguments, serve_forever, transport_options
 from ._emulator import PolarisEmulator
 
 
@@ -32,19 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m handtool.devices.polaris", description=__doc__
     )
-    where = parser.add_mutually_exclusive_group()
-    where.add_argument(
-        "--pty", action="store_true", help="serve on a new pseudo-terminal (default)"
-    )
-    where.add_argument(
-        "--tcp", type=int, metavar="PORT", help="serve on a TCP port (0: any free one)"
-    )
-    parser.add_argument(
-        "--host",
-        default="127.0.0.1",
-        help="address to bind with --tcp (default 127.0.0.1)",
-    )
-    parser.add_argument("--link", help="with --pty: also make a symlink at this path")
+    add_transport_arguments(parser)
     parser.add_argument("--poses", help=".npz file of a 'polaris' stream to play back")
     parser.add_argument(
         "--firmware", default="Polaris Spectra Rev 010", help="VER freeze tag"
@@ -62,9 +50,8 @@ def main(argv: list[str] | None = None) -> int:
         frame_rate=args.frame_rate,
         reset_on_disconnect=not args.keep_state,
     )
-    if args.tcp is not None:
-        return serve_forever(emulator, "tcp", port=args.tcp, host=args.host)
-    return serve_forever(emulator, "pty", link=args.link)
+    transport, options = transport_options(args)
+    return serve_forever(emulator, transport, **options)
 
 
 if __name__ == "__main__":
