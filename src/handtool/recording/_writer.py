@@ -315,6 +315,13 @@ class SessionWriter:
             self._topics.add(topic)
         return self._channels[key]
 
+    def _write_foxglove(
+        self, topic: str, schema_name: str, meta: dict[str, str], host_ns: int, msg: Any
+    ) -> None:
+        """One message in one of Foxglove's own schemas."""
+        channel = self._channel(topic, schema_name, FOXGLOVE_SCHEMAS[schema_name], meta)
+        self._write(channel, int(host_ns), encode(msg))
+
     def _write(
         self, channel: int, log_time: int, data: bytes, sequence: int = 0
     ) -> None:
@@ -423,13 +430,13 @@ class SessionWriter:
         if msg is None:
             return
         self._next_skeleton_ns = host_ns + self.skeleton_period_ns
-        channel = self._channel(
+        self._write_foxglove(
             "/glove/tf",
             "foxglove.FrameTransforms",
-            FOXGLOVE_SCHEMAS["foxglove.FrameTransforms"],
             {"stream": "", "view": "skeleton"},
+            host_ns,
+            msg,
         )
-        self._write(channel, host_ns, encode(msg))
 
     def _write_polaris(
         self, key: tuple[str | None, str], host_ns: int, fields: Mapping[str, Any]
@@ -444,31 +451,25 @@ class SessionWriter:
             p = poses[self.wrist_tool]["pose"]["position"]
             self._origin_m = [p["x"], p["y"], p["z"]]
         for tool, msg in poses.items():
-            channel = self._channel(
+            self._write_foxglove(
                 f"/polaris/{tool}/pose",
                 "foxglove.PoseInFrame",
-                FOXGLOVE_SCHEMAS["foxglove.PoseInFrame"],
                 {"stream": "", "view": "pose", "tool": tool},
+                host_ns,
+                msg,
             )
-            self._write(channel, host_ns, encode(msg))
-        channel = self._channel(
+        self._write_foxglove(
             "/polaris/tf",
             "foxglove.FrameTransforms",
-            FOXGLOVE_SCHEMAS["foxglove.FrameTransforms"],
             {"stream": "", "view": "tools"},
+            host_ns,
+            tf,
         )
-        self._write(channel, host_ns, encode(tf))
 
     def write_log(
         self, device: str, host_ns: int, message: str, *, level: int = 2
     ) -> None:
         """Log an event of a device (errors, reconnections) as ``foxglove.Log``."""
-        channel = self._channel(
-            f"/{device}/log",
-            "foxglove.Log",
-            FOXGLOVE_SCHEMAS["foxglove.Log"],
-            {"device": device, "view": "log"},
-        )
         msg = {
             "timestamp": foxglove_time(host_ns),
             "level": int(level),
@@ -478,16 +479,16 @@ class SessionWriter:
             "line": 0,
             "host_ns": int(host_ns),
         }
-        self._write(channel, int(host_ns), encode(msg))
+        self._write_foxglove(
+            f"/{device}/log",
+            "foxglove.Log",
+            {"device": device, "view": "log"},
+            int(host_ns),
+            msg,
+        )
 
     def write_corrupt(self, device: str, host_ns: int, raw: bytes, reason: str) -> None:
         """Log one piece of input a device rejected (``foxglove.Log``)."""
-        channel = self._channel(
-            f"/{device}/corrupt",
-            "foxglove.Log",
-            FOXGLOVE_SCHEMAS["foxglove.Log"],
-            {"device": device, "view": "corrupt"},
-        )
         msg = {
             "timestamp": foxglove_time(host_ns),
             "level": 3,
@@ -499,7 +500,13 @@ class SessionWriter:
             "reason": str(reason),
             "raw_b64": base64.b64encode(bytes(raw)).decode(),
         }
-        self._write(channel, int(host_ns), encode(msg))
+        self._write_foxglove(
+            f"/{device}/corrupt",
+            "foxglove.Log",
+            {"device": device, "view": "corrupt"},
+            int(host_ns),
+            msg,
+        )
 
     def write_metadata(self, name: str, data: Mapping[str, Any]) -> None:
         """Write an MCAP metadata record; non-string values become JSON."""
