@@ -131,6 +131,7 @@ def test_bad_model_parameters_list_the_valid_ones(capsys):
         (["evaluate", "m.joblib", "--sim-seconds", "0"], ["--sim-seconds 0"]),
         (["teleop", "m.joblib", "--simulate", "--duration", "0"], ["--duration 0"]),
         (["teleop", "m.joblib", "--simulate", "--max-frames", "0"], ["--max-frames"]),
+        (["teleop", "m.joblib", "--simulate", "--start", "1,2"], ["--start '1,2'"]),
         (["demo", "--sessions", "0"], ["--sessions 0"]),
         (["demo", "--sim-seconds", "0"], ["--sim-seconds 0"]),
         (
@@ -440,6 +441,28 @@ def test_train_evaluate_sweep_and_teleop(tmp_path, capsys):
         ]
     assert len(sent) == stats["commands"]
     assert all(0.0 <= c["jaw"] <= 20.0 for c in sent)  # the instrument's limit holds
+    assert "first" in sent[0]["flags"]  # the instrument's pose was not given
+    # with --start the commands ramp from the instrument's pose instead
+    assert (
+        main(
+            [
+                *argv,
+                "--max-frames",
+                "5",
+                "--start",
+                "0,0,0,0",
+                "--max-rate",
+                "1,1,1,1",
+                "--log",
+                "",
+            ]
+        )
+        == 0
+    )
+    with open(commands, "rb") as fh:
+        ramp = [json.loads(m.data) for _, _, m in make_reader(fh).iter_messages()]
+    assert all(abs(c["jaw"]) <= 0.5 for c in ramp)
+    assert not any("first" in c["flags"] for c in ramp)
 
 
 def test_teleop_engage_key_needs_a_terminal(tmp_path, monkeypatch):

@@ -112,6 +112,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="largest change per second, deg/s (default 360,360,360,120)",
     )
     p.add_argument(
+        "--start",
+        help=(
+            "where the instrument is at start, roll,pitch,yaw,jaw in deg: the first "
+            "commands ramp from it under the rate limit (default: unknown, the first "
+            "command is sent as is, flagged 'first', for the robot to home to)"
+        ),
+    )
+    p.add_argument(
         "--stale-after",
         type=float,
         default=0.1,
@@ -210,13 +218,14 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"{flag} {value!r} must be > 0 seconds.")
     at_least("--max-frames", args.max_frames, 1)
     at_least("--port", args.port, 1)
-    model, meta = load_model(args.model)
+    start = _four("start", args.start) if args.start else None
     limits = SafetyLimits(
         low=_four("low", args.low),
         high=_four("high", args.high),
         max_rate=_four("max-rate", args.max_rate),
         stale_after_s=args.stale_after,
     )
+    model, meta = load_model(args.model)
     pose = None
     if args.pose:
         from ..calibration import StaticPose
@@ -266,6 +275,7 @@ def run(args: argparse.Namespace) -> int:
             stepper,
             sink,
             limits=limits,
+            start=start,
             engage=engage,
             log_path=args.log or None,
         )
