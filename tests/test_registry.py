@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import select
 import socket
 import subprocess
 import sys
@@ -25,6 +26,7 @@ from handtool.devices import (
     unregister,
 )
 from handtool.devices._emulation import emulator_class
+from handtool.devices._transport import _TCPSerial
 from handtool.exceptions import DeviceError
 
 
@@ -248,6 +250,40 @@ def test_tcp_transport_counts_waiting_bytes_and_closes_at_once():
     assert time.monotonic() - t0 < 0.2  # pyserial's own sleeps 0.3 s
     thread.join(2)
     server.close()
+
+
+def test_tcp_transport_keeps_what_the_device_sends_on_connect():
+    # pyserial's socket:// open flushes the input after connecting; a device
+    # that speaks first lost its opening bytes when they beat that flush.
+    # The subclass holds open() until the bytes are in, so the race is lost
+    # every time.
+    class WaitsForTheDevice(_TCPSerial):
+        def _reconfigure_port(self):
+            select.select([self._socket], [], [], 2)
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+
+    def serve():
+        conn, _ = server.accept()
+        conn.sendall(b"$hello\r\n")
+        conn.recv(1)
+        conn.close()
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    link = WaitsForTheDevice(None, timeout=1)
+    link.port = f"socket://127.0.0.1:{server.getsockname()[1]}"
+    try:
+        link.open()
+        assert link.read(9) == b"$hello\r\n"
+        link.reset_input_buffer()  # an explicit flush still flushes
+        link.write(b"x")
+    finally:
+        link.close()
+        thread.join(2)
+        server.close()
 
 
 def test_pyserial_loop_url():

@@ -30,9 +30,26 @@ class _TCPSerial(_SocketSerial):
     """pyserial's ``socket://`` port, with two fixes for device drivers.
 
     ``in_waiting`` counts the bytes queued (pyserial reports 0 or 1, so a
-    driver reading ``in_waiting`` bytes gets one byte per call), and
-    ``close()`` returns at once (pyserial sleeps 0.3 s there).
+    driver reading ``in_waiting`` bytes gets one byte per call),
+    ``open()`` keeps what the peer sent on connect (pyserial's open flushes
+    the input, so whatever a device sends first is lost when it arrives
+    before that flush), and ``close()`` returns at once (pyserial sleeps
+    0.3 s there).
     """
+
+    _opening = False
+
+    def open(self) -> None:
+        # Bytes on a fresh connection were sent after it opened: none are stale.
+        self._opening = True
+        try:
+            super().open()
+        finally:
+            self._opening = False
+
+    def reset_input_buffer(self) -> None:
+        if not self._opening:
+            super().reset_input_buffer()
 
     @property
     def in_waiting(self) -> int:
