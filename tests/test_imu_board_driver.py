@@ -262,6 +262,7 @@ def test_emulator_faults_are_counted_never_hidden(streams):
     # Frames were lost only to the injected faults, and each left a record.
     faulty = sum(emu.faults.counts[k] for k in ("truncate", "corrupt", "split"))
     assert 0 < board.stats.dropped <= faulty
+    assert emu.faults.counts["truncate"] > 0 and emu.counters["errors"] == 0
     assert board.stats.corrupt >= board.stats.dropped + 1  # + the garbage bursts
     assert any("garbage before a line" in r.reason for r in board.corrupt_log)
     valid = np.stack([f.valid for f in frames])

@@ -527,6 +527,7 @@ def test_a_faulty_line_never_yields_a_wrong_frame(tools, seed):
         np.testing.assert_allclose(f["tool"].quaternion, TOOL[0])
     assert dev.stats.corrupt > 0
     assert sum(emu.faults.counts.values()) > 0
+    assert emu.counters["errors"] == 0  # every fault was applied, none crashed
 
 
 def test_the_emulator_plays_a_simulated_session(tools):

@@ -151,7 +151,8 @@ class Faults:
     Attributes
     ----------
     drop_rate, corrupt_rate, split_rate, truncate_rate : float
-        Probability per message, 0 by default.
+        Probability per message, 0 by default. A random truncation keeps
+        a random leading part of the message (at least one byte).
     latency : float
         Seconds added before every message, 0 by default.
     counts : dict of str to int
@@ -168,6 +169,9 @@ class Faults:
     [b'ab', b'cd', b'ef']
     >>> f.counts["drop"], f.counts["split"]
     (1, 1)
+    >>> f.truncate_rate = 1.0
+    >>> [len(chunk) < 9 for _, chunk in f.apply(b"OKAYA896\\r")]
+    [True]
     """
 
     def __init__(self, *, seed: int | None = None) -> None:
@@ -245,7 +249,9 @@ class Faults:
                 buf[rng.randrange(len(buf))] ^= rng.randrange(1, 256)
                 data = bytes(buf)
             elif kind == "truncate":
-                data = data[: int(len(data) * opts["keep"])]
+                # at random: cut anywhere, keeping at least one byte
+                keep = opts["keep"] if opts else rng.random()
+                data = data[: max(int(len(data) * keep), 0 if opts else 1)]
             elif kind == "split" and len(data) > 1:
                 if opts:  # queued: even pieces
                     parts = min(opts["parts"], len(data))
