@@ -265,6 +265,30 @@ def test_dropped_and_split_replies(tools):
         assert dev.stats.corrupt >= 2
 
 
+def test_a_stalled_driver_thread_does_not_cut_a_reply_short(tools, monkeypatch):
+    # The rest of a split reply arrives while the driver is busy (a slow parse,
+    # a GC pause): the quiet time it then sees is its own, not the line's.
+    emu = make_emulator(seed=1)
+    with (
+        emu.serve_pyserial() as address,
+        Polaris(f"polaris+pyserial://{address}", tools=tools, **FAST) as dev,
+    ):
+        feed = dev._reader.feed
+        stalls = []
+
+        def slow_feed(data):
+            if data and not stalls:
+                stalls.append(data)
+                time.sleep(0.08)  # longer than the driver's idle gap
+            return feed(data)
+
+        monkeypatch.setattr(dev._reader, "feed", slow_feed)
+        emu.faults.split_next(1, parts=2, gap=0.005)
+        frame = dev.read(timeout=2)
+        assert stalls and frame is not None
+        assert dev.stats.corrupt == 0, [r.reason for r in dev.corrupt_log]
+
+
 def test_a_silent_device_counts_as_lost(tools):
     emu = make_emulator()
     with emu.serve_pyserial() as address:

@@ -546,15 +546,22 @@ class Polaris(Device):
                 left = min(left, deadline - time.monotonic())
             corrupt_before = self._reader.corrupt
             data = self._read_some(max(min(left, _IDLE_GAP), 0.0))
-            if data:
-                self._rx_at = time.monotonic()
             replies = self._reader.feed(data)
+            if data:  # stamped after parsing: a slow parse is not a silent line
+                self._rx_at = time.monotonic()
             if (
                 not replies
                 and self._reader.pending
                 and time.monotonic() - self._rx_at > _IDLE_GAP
             ):
-                replies = self._reader.finish()  # the rest of it is not coming
+                # A stall of this thread looks like a silent line too: take
+                # what has arrived meanwhile before cutting the reply short.
+                more = self._read_some(0.0)
+                if more:
+                    replies = self._reader.feed(more)
+                    self._rx_at = time.monotonic()
+                else:
+                    replies = self._reader.finish()  # the rest is not coming
             if not replies:
                 if self._reader.corrupt > corrupt_before and not self._reader.pending:
                     self._sent_at = None  # answered with bad bytes: ask again now
