@@ -323,6 +323,28 @@ def test_disconnect_and_reconnect(transport, tmp_path):
         assert not os.path.lexists(options["link"])  # stop() removes the link
 
 
+@pytest.mark.parametrize("transport", ["pty", "tcp", "pyserial"])
+def test_a_delayed_reply_dies_with_the_client_that_left(transport):
+    emu = Upper()
+    with emu.serve(transport) as address:
+        url = f"socket://{address}" if transport == "tcp" else address
+        first = serial.serial_for_url(url, timeout=1)
+        assert wait_until(lambda: emu.server.connected)
+        emu.faults.delay_next(0.4)
+        first.write(b"late\r")
+        assert wait_until(lambda: emu.server._heap)  # the reply waits its turn
+        first.close()
+        assert wait_until(lambda: not emu.server.connected)
+        second = serial.serial_for_url(url, timeout=0.6)
+        try:
+            assert wait_until(lambda: emu.server.connected)
+            second.write(b"now\r")
+            assert second.read(100) == b"NOW\r"  # and never the first's LATE
+        finally:
+            second.close()
+    assert emu.counters["discarded"] >= len(b"LATE\r")
+
+
 def test_pty_output_is_discarded_while_nobody_listens():
     emu = Upper()
     with emu.serve_pty() as path:

@@ -250,6 +250,11 @@ class EmulatorServer:
             emu.counters["connects"] += 1
             emu._call(emu.on_connect)
         elif before > 0 and n == 0:
+            # Output still queued (a delayed reply, a split's tail) was meant
+            # for the client that left, not for the next one.
+            with self._wlock:
+                emu.counters["discarded"] += sum(len(d) for _, _, d in self._heap)
+                self._heap.clear()
             emu.counters["disconnects"] += 1
             emu._call(emu.on_disconnect)
 
