@@ -11,6 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from device_helpers import wait_for_lines
 from handtool.calibration import (
     JawCalibration,
     StaticPose,
@@ -305,10 +306,10 @@ def test_capture_static_pose_discards_frames_from_before_the_call():
     emu = BoardEmulator(imu=first, rate_hz=1000.0)
     with emu.serve_pyserial(), IMUBoard(emu.server.device_url("imu-board")) as board:
         assert board.read(timeout=1.0) is not None
-        time.sleep(0.1)  # ~100 frames of the earlier pose wait in the driver
+        wait_for_lines(emu, 100)  # frames of the earlier pose wait in the driver
         emu.set_streams(imu=second)  # the operator now holds the static pose
         pose = capture_static_pose(board, 50)
-        time.sleep(0.1)
+        wait_for_lines(emu, 60)
         emu.set_streams(imu=first)
         stale = capture_static_pose(board, 50, discard_buffered=False)
     assert angle_to(pose, now) < 0.05  # the pose held during the call

@@ -240,12 +240,22 @@ def test_a_server_that_fails_to_start_leaks_no_descriptors(tmp_path):
 
 def test_fault_injection_over_a_real_stream(served):
     emu, server = served
-    port = serial.serial_for_url(client_url(server), timeout=0.15)
+    # A long timeout where bytes are due (a busy machine may be slow to relay
+    # them), a short one only where nothing must come.
+    port = serial.serial_for_url(client_url(server), timeout=1)
+
+    def nothing_more():
+        port.timeout = 0.15
+        try:
+            return port.read(5) == b""
+        finally:
+            port.timeout = 1
+
     try:
         assert wait_until(lambda: server.connected)
         emu.faults.drop_next()
         port.write(b"lost\r")
-        assert port.read(5) == b""
+        assert nothing_more()
         emu.faults.split_next(parts=3, gap=0.02)
         port.write(b"abcdef\r")
         assert port.read(1) == b"A"
@@ -256,11 +266,10 @@ def test_fault_injection_over_a_real_stream(served):
         assert len(got) == 6 and got != b"HELLO\r"
         emu.faults.truncate_next(keep=0.5)
         port.write(b"abcd\r")
-        assert port.read(5) == b"AB"
+        assert port.read(2) == b"AB" and nothing_more()
         emu.faults.delay_next(0.1)
         t0 = time.monotonic()
         port.write(b"late\r")
-        port.timeout = 1
         assert port.read(5) == b"LATE\r"
         assert time.monotonic() - t0 >= 0.09
     finally:

@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import handtool.devices
+from device_helpers import wait_for_lines
 from handtool.devices import parse_device_url
 from handtool.devices.imu_board import (
     BoardEmulator,
@@ -150,7 +151,7 @@ def test_frames_left_at_close_count_as_dropped_and_never_come_back():
         assert board.read(timeout=1.0) is not None
         while board.read_nowait() is not None:
             pass  # caught up
-        time.sleep(0.05)  # ~50 lines arrive; the next read parses them all
+        wait_for_lines(emu, 20)  # they wait in the port; the next read parses all
         assert board.read(timeout=1.0) is not None
         board.close()
         # Every frame parsed was either read or counted when close() cut it.
@@ -330,7 +331,7 @@ def test_emulator_plays_a_simulated_session(dialect):
 
     session = simulate_session(duration_s=5.0, random_state=0, imu_dropout_per_min=30)
     imu, hx = session.streams["imu"], session.streams["hx711"]
-    emu = BoardEmulator(imu=imu, hx711=hx, dialect=dialect, rate_hz=2000.0, loop=False)
+    emu = BoardEmulator(imu=imu, hx711=hx, dialect=dialect, rate_hz=1000.0, loop=False)
     with emu.serve_pyserial(), IMUBoard(emu.server.device_url("imu-board")) as board:
         frames = read_n(board, 300)
         corrupt = board.stats.corrupt  # before close() reports the line it cuts

@@ -496,9 +496,9 @@ def test_close_with_a_poll_in_flight_takes_its_reply_quietly(tools):
         )
         assert dev.read() is not None
         time.sleep(0.03)  # the next poll is due
-        emu.faults.delay_next(0.01)
+        emu.faults.delay_next(0.1)
         assert dev.read_nowait() is None  # polled; the answer is on its way
-        time.sleep(0.05)  # ... and waiting in the socket when close() comes
+        time.sleep(0.15)  # ... and waiting in the socket when close() comes
         dev.close()
         assert emu.commands[-1].startswith("TSTOP") and not emu.tracking
     assert dev.stats.corrupt == 0, [r.reason for r in dev.corrupt_log]

@@ -283,7 +283,9 @@ from recording_helpers import StreamPlayer, make_streams
 from handtool.recording import Recorder
 {setup}
 dev = StreamPlayer(make_streams(30.0), speed=1.0)
-rec = Recorder({{"glove": dev}}, {path!r}, flush_interval=0.5)
+# fsync=False: a killed process keeps what it wrote in the page cache, and a
+# busy disk's slow fsync would only delay the flushes this test counts on.
+rec = Recorder({{"glove": dev}}, {path!r}, flush_interval=0.5, fsync=False)
 rec.start()
 print("started", flush=True)
 {body}

@@ -113,7 +113,10 @@ imu, hx = board_streams(sim, t_first + (time.monotonic() - a) + 0.01)
 glove_emu = BoardEmulator(imu=imu, hx711=hx, loop=False)
 glove_srv = glove_emu.serve_pty()
 glove = IMUBoard(glove_srv.device_url("imu-board")).open()
+# fsync=False: the page cache outlives SIGKILL; a slow fsync on a busy disk
+# would only delay the flushes the test counts on.
 rec = Recorder({{"glove": glove, "camera": camera}}, {path!r}, flush_interval=0.5,
+               fsync=False,
                calibrations={{"jaw": jaw_for(sim)}}, notes="end to end")
 rec.start()
 print("recording", flush=True)
