@@ -42,6 +42,14 @@ class Constant:
         return self.value
 
 
+#: Limits whose staleness a busy machine's scheduling cannot reach, for the
+#: tests about something else.
+RELAXED = SafetyLimits(stale_after_s=5.0)
+#: Frames stamped this far ahead stay fresh while a test runs (where the
+#: stale limit itself is part of the test).
+AHEAD_NS = 10**9
+
+
 def frame(counter, *, valid=True, age_s=0.0, t_ns=None):
     v = np.ones(12, bool)
     if not valid:
@@ -84,11 +92,11 @@ def test_limits_reject_nonsense(kwargs, message):
 
 def test_sensor_loss_and_stale_frames_hold_the_last_command():
     sink = Collect()
-    op = Teleoperator(None, Constant([1.0, 2.0, 3.0, 4.0]), sink)
+    op = Teleoperator(None, Constant([1.0, 2.0, 3.0, 4.0]), sink, limits=RELAXED)
     assert op.process(frame(0, valid=False)) is None  # nothing to hold yet
     good = op.process(frame(1))
     held = op.process(frame(2, valid=False))
-    stale = op.process(frame(3, age_s=1.0))
+    stale = op.process(frame(3, age_s=30.0))
     quiet = op.tick()
     assert not good.held
     for cmd, reason in ((held, "sensor_loss"), (stale, "stale"), (quiet, "stale")):
@@ -103,7 +111,7 @@ def test_sensor_loss_and_stale_frames_hold_the_last_command():
 
 def test_non_finite_prediction_is_never_sent():
     sink = Collect()
-    op = Teleoperator(None, Constant([0.0, 0.0, 0.0, 5.0]), sink)
+    op = Teleoperator(None, Constant([0.0, 0.0, 0.0, 5.0]), sink, limits=RELAXED)
     op.process(frame(0))
     op.stepper = Constant([np.nan, 0.0, 0.0, 5.0])
     cmd = op.process(frame(1))
@@ -115,7 +123,7 @@ def test_non_finite_prediction_is_never_sent():
 def test_engage_signal_gates_motion():
     engaged = {"on": False}
     sink = Collect()
-    limits = SafetyLimits(max_rate=(100.0, 100.0, 100.0, 100.0))
+    limits = SafetyLimits(max_rate=(100.0, 100.0, 100.0, 100.0), stale_after_s=5.0)
     op = Teleoperator(
         None,
         Constant([50.0, 0.0, 0.0, 20.0]),
@@ -145,7 +153,7 @@ def test_rate_limit_ramps_from_the_start_pose_and_after_a_hold():
     op = Teleoperator(
         None, stepper, Collect(), limits=limits, start=(0.0, 0.0, 0.0, 0.0)
     )
-    t0 = time.monotonic_ns()
+    t0 = time.monotonic_ns() + AHEAD_NS
     first = op.process(frame(0, t_ns=t0))
     assert (first.roll, first.jaw) == (0.0, 0.0)  # no time has passed yet
     second = op.process(frame(1, t_ns=t0 + 20_000_000))
@@ -172,7 +180,7 @@ def test_narrow_limits_are_never_crossed_the_short_way():
         limits=limits,
         start=(160.0, 0, 0, 0),
     )
-    t0 = time.monotonic_ns()
+    t0 = time.monotonic_ns() + AHEAD_NS
     rolls = [op.process(frame(i, t_ns=t0 + i * 20_000_000)).roll for i in range(40)]
     assert rolls[-1] == -160.0  # it arrives...
     assert all(-170.0 <= r <= 170.0 for r in rolls)  # ...inside the limits
@@ -204,7 +212,7 @@ def test_udp_sink_delivers_json_datagrams_and_counts_refusals():
     rx.bind(("127.0.0.1", 0))
     rx.settimeout(2.0)
     sink = UDPSink(port=rx.getsockname()[1])
-    op = Teleoperator(None, Constant([1.0, -2.0, 3.0, 4.0]), sink)
+    op = Teleoperator(None, Constant([1.0, -2.0, 3.0, 4.0]), sink, limits=RELAXED)
     op.process(frame(42))
     msg = json.loads(rx.recv(4096))
     assert msg["frame_counter"] == 42
@@ -273,7 +281,9 @@ def test_session_log_and_status_line(tmp_path):
         Constant([0.0, 0.0, 0.0, 1.0]),
         Collect(),
         log_path=log,
-        limits=SafetyLimits(stale_after_s=0.01),
+        # generous: a frame this test makes must not turn stale while a busy
+        # machine schedules something else
+        limits=SafetyLimits(stale_after_s=1.0),
     )
     stats = op.run(max_frames=5)
     summary = json.loads(log.read_text())
