@@ -203,12 +203,12 @@ def test_error_reply_raises_with_code_then_polling_goes_on(tools):
         assert info.value.code == "F1"
         assert dev.read() is not None
         emu.inject_error("F1", command="BX", n=50)
+        t0 = time.monotonic()  # before both: the back-off starts at the first error
         with pytest.raises(ProtocolError):
             dev.read()
-        t0 = time.monotonic()
         with pytest.raises(ProtocolError):
             dev.read()  # the repeat waits about a frame: no busy polling
-        assert time.monotonic() - t0 >= 0.5 / 60
+        assert time.monotonic() - t0 >= 1 / 60 - 1e-3
 
 
 def test_error_during_open_names_the_command(tools):

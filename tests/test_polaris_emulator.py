@@ -197,12 +197,16 @@ def test_frame_counter_runs_at_the_frame_rate_whatever_the_polling(client):
     c("TSTART", "80")
     t0 = time.monotonic()
     frames = []
-    while time.monotonic() - t0 < 0.2:
+    while True:
+        asked = time.monotonic()  # the last frame was shown between these two
         frames.append(parse_bx(c("BX", "0801").payload).tools[0].frame)
-    elapsed = time.monotonic() - t0
+        answered = time.monotonic()
+        if answered - t0 >= 0.2:
+            break
     assert len(frames) > 20  # polled much faster than 60 Hz ...
     assert frames == sorted(frames)
-    assert abs(frames[-1] - 60 * elapsed) <= 2  # ... yet 60 frames per second
+    # ... yet 60 frames per second
+    assert 60 * (asked - t0) - 2 <= frames[-1] <= 60 * (answered - t0) + 2
     assert len(set(frames)) < len(frames)  # so frames repeat
 
 
