@@ -27,7 +27,7 @@ PORT_CHECKLIST = (
 
 
 class _TCPSerial(_SocketSerial):
-    """pyserial's ``socket://`` port, with two fixes for device drivers.
+    """pyserial's ``socket://`` port, with three fixes for device drivers.
 
     ``in_waiting`` counts the bytes queued (pyserial reports 0 or 1, so a
     driver reading ``in_waiting`` bytes gets one byte per call),
