@@ -339,12 +339,12 @@ def test_a_delayed_reply_dies_with_the_client_that_left(transport):
         url = f"socket://{address}" if transport == "tcp" else address
         first = serial.serial_for_url(url, timeout=1)
         assert wait_until(lambda: emu.server.connected)
-        emu.faults.delay_next(0.4)
+        emu.faults.delay_next(1.0)  # long enough to leave before it is due
         first.write(b"late\r")
         assert wait_until(lambda: emu.server._heap)  # the reply waits its turn
         first.close()
         assert wait_until(lambda: not emu.server.connected)
-        second = serial.serial_for_url(url, timeout=0.6)
+        second = serial.serial_for_url(url, timeout=1.2)
         try:
             assert wait_until(lambda: emu.server.connected)
             second.write(b"now\r")
