@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 import time
 import tomllib
 from pathlib import Path
@@ -13,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import handtool.devices
-from device_helpers import wait_for_lines
+from device_helpers import close_while_iterating, wait_for_lines
 from handtool.devices import parse_device_url
 from handtool.devices.imu_board import (
     BoardEmulator,
@@ -169,22 +168,8 @@ def test_closing_from_another_thread_ends_iteration(transport):
     emu = BoardEmulator(rate_hz=500.0)
     with emu.serve(transport):
         board = IMUBoard(emu.server.device_url("imu-board")).open()
-        frames, errors = [], []
-
-        def consume():
-            try:
-                frames.extend(board)
-            except Exception as err:  # the failure this test is about
-                errors.append(err)
-
-        reader = threading.Thread(target=consume, daemon=True)
-        reader.start()
-        deadline = time.monotonic() + 5
-        while len(frames) < 5 and time.monotonic() < deadline:
-            time.sleep(0.005)
-        board.close()
-        reader.join(5)
-    assert not reader.is_alive()
+        frames, errors, alive = close_while_iterating(board, 5)
+    assert not alive
     assert errors == [] and len(frames) >= 5
     assert board.connection_lost is None and not board.is_open
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import itertools
-import threading
 import time
 import traceback
 import warnings
@@ -12,6 +11,7 @@ import numpy as np
 import pytest
 
 import handtool.devices
+from device_helpers import close_while_iterating
 from handtool.devices.polaris import (
     Polaris,
     PolarisEmulator,
@@ -511,22 +511,8 @@ def test_closing_from_another_thread_ends_iteration(transport, tools):
         dev = handtool.devices.open(
             emu.server.device_url("polaris"), tools=tools, **FAST
         )
-        frames, errors = [], []
-
-        def consume():
-            try:
-                frames.extend(dev)
-            except Exception as err:  # the failure this test is about
-                errors.append(err)
-
-        reader = threading.Thread(target=consume, daemon=True)
-        reader.start()
-        deadline = time.monotonic() + 5
-        while len(frames) < 3 and time.monotonic() < deadline:
-            time.sleep(0.005)
-        dev.close()
-        reader.join(5)
-        assert not reader.is_alive()
+        frames, errors, alive = close_while_iterating(dev, 3)
+        assert not alive
         assert errors == [] and len(frames) >= 3
         assert not dev.is_open
         assert emu.commands[-1].startswith("TSTOP")  # closed in order
