@@ -28,6 +28,7 @@ _COMMAND_MODULES = (
     "_train",
     "_reproduce",
     "_teleop",
+    "_model",
 )
 
 

@@ -18,15 +18,15 @@ __all__ = [
     "load_dataset",
     "load_model",
     "make_device",
+    "model_arguments",
     "needs_terminal",
     "operator_prompt",
     "parse_tools",
     "progress",
+    "refuse_overwrite",
     "save_model",
     "status",
 ]
-
-MODEL_FORMAT = "handtool.model/1"
 
 
 def add_command(
@@ -151,51 +151,70 @@ def load_dataset(path: str | Path) -> Any:
         ) from err
 
 
-def save_model(model: Any, path: str | Path, meta: Mapping[str, Any]) -> Path:
-    """Write a fitted model with what it was trained on (joblib pickle)."""
-    import joblib
+def refuse_overwrite(flag: str, path: str | Path | None, overwrite: bool) -> None:
+    """An existing output file is an error unless ``--overwrite`` was given.
 
-    from .. import __version__
+    Called before any work starts, so a long run never ends in a refusal.
 
+    Examples
+    --------
+    >>> refuse_overwrite("-o", None, False)  # nothing asked for, nothing to check
+    """
+    if path is None or overwrite:
+        return
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    joblib.dump(
-        {
-            "format": MODEL_FORMAT,
-            "handtool": __version__,
-            "meta": dict(meta),
-            "model": model,
-        },
-        p,
-    )
-    return p
-
-
-def load_model(path: str | Path) -> tuple[Any, dict[str, Any]]:
-    """Read a file written by :func:`save_model` (only load files you trust: it is a pickle)."""
-    import joblib
-
-    p = Path(path)
-    if not p.exists():
-        raise FileNotFoundError(
-            f"model {str(path)!r}: no such file; write one with 'handtool train -o {p.name}'."
+    if p.exists():
+        raise FileExistsError(
+            f"{flag} {str(path)!r} exists; pass --overwrite to replace it, or "
+            "choose another name."
         )
-    not_model = (
-        f"{str(path)!r} is not a handtool model file (written by 'handtool train'); "
-        "load other models in Python and use handtool.streaming.make_stepper"
+
+
+def save_model(
+    model: Any, path: str | Path, card: Mapping[str, Any], *, overwrite: bool = False
+) -> Path:
+    """:func:`handtool.save_model`, refusing in CLI flags to replace a file."""
+    from ..estimators import save_model as save
+
+    refuse_overwrite("-o", path, overwrite)
+    return save(model, path, overwrite=True, **dict(card))
+
+
+def model_arguments(p: argparse.ArgumentParser) -> None:
+    """The model file argument and the two ways to trust more than the allow-list."""
+    p.add_argument(
+        "model", help="a model file (from 'handtool train' or handtool.save_model)"
     )
-    if p.is_dir():
-        raise ValueError(f"{not_model}: it is a folder.")
-    try:
-        data = joblib.load(p)
-    except Exception as err:  # a pickle of anything fails in any way
-        reason = " ".join(f"{type(err).__name__}: {err}".split())
-        raise ValueError(
-            f"{not_model} (it does not unpickle: {reason[:200]})."
-        ) from err
-    if not isinstance(data, dict) or data.get("format") != MODEL_FORMAT:
-        raise ValueError(f"{not_model}.")
-    return data["model"], dict(data.get("meta", {}))
+    p.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help=(
+            "load an old pickle/joblib model file: it can run any code while it "
+            "loads, so only for a file whose origin you trust"
+        ),
+    )
+    p.add_argument(
+        "--trust-type",
+        action="append",
+        default=[],
+        metavar="TYPE",
+        help="allow this type (module.Class) in the model file (repeatable)",
+    )
+
+
+def load_model(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
+    """The model named on the command line and its card; errors name CLI flags."""
+    import warnings
+
+    from ..estimators._model_file import load_model_and_card
+
+    trusted: bool | list[str] = True if args.trust_pickle else list(args.trust_type)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
+        model, card = load_model_and_card(args.model, trusted=trusted, cli=True)
+    for w in caught:
+        status(f"WARNING: {w.message}")
+    return model, card
 
 
 # -------------------------------------------------------------- devices

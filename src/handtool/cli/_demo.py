@@ -409,16 +409,21 @@ def run(args: argparse.Namespace) -> int:
     for label, key in (("DFNN", "dfnn"), ("LSTM", "lstm")):
         save_model(
             results.models[label],
-            out / f"{key}.joblib",
+            out / f"{key}.handtool",
             {
                 "estimator": key,
-                "input": "joint_angles",
+                "representation": "joint_angles",
                 "feature_names": results.data["feature_names"],
                 "target_names": results.data["target_names"],
+                "target_units": ["deg"] * len(results.data["target_names"]),
                 "train_sessions": results.data["train_sessions"],
-                "sequence_model": key == "lstm",
+                "held_out_scores": {
+                    **results.table.get(label, {}),
+                    "sessions": list(tests),
+                },
                 "data": "handtool demo",
             },
+            overwrite=True,  # the demo's own folder, rewritten on every run
         )
     preamble = "Where the data came from:\n\n" + "\n".join(provenance)
     path = write_report(
@@ -439,10 +444,10 @@ def run(args: argparse.Namespace) -> int:
         f"best architectures: DFNN l={results.sweep['best']['dfnn'][0]} n={results.sweep['best']['dfnn'][1]}, LSTM l={results.sweep['best']['lstm'][0]} n={results.sweep['best']['lstm'][1]}"
     )
     print(
-        f"report: {path}; models: {out / 'dfnn.joblib'}, {out / 'lstm.joblib'}; recordings: {rec_dir}/"
+        f"report: {path}; models: {out / 'dfnn.handtool'}, {out / 'lstm.handtool'}; recordings: {rec_dir}/"
     )
     print(
-        f"next: handtool teleop {out / 'dfnn.joblib'} --simulate --sink stdout --duration 5"
+        f"next: handtool teleop {out / 'dfnn.handtool'} --simulate --sink stdout --duration 5"
     )
     status(f"demo finished in {time.perf_counter() - started:.0f} s")
     return 0

@@ -12,13 +12,21 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from ._common import add_command, at_least, load_model, make_device, status
+from ._common import (
+    add_command,
+    at_least,
+    load_model,
+    make_device,
+    model_arguments,
+    refuse_overwrite,
+    status,
+)
 
 EXAMPLE = """\
-handtool teleop dfnn.joblib --board imu-board:///dev/ttyACM0 --pose pose.json \\
+handtool teleop dfnn.handtool --board imu-board:///dev/ttyACM0 --pose pose.json \\
     --sink udp --port 9870 --engage key
-handtool teleop dfnn.joblib --simulate --sink stdout --duration 5   # no hardware
-handtool teleop dfnn.joblib --board imu-board:///dev/ttyACM0 --sink mcap --out commands.mcap
+handtool teleop dfnn.handtool --simulate --sink stdout --duration 5   # no hardware
+handtool teleop dfnn.handtool --board imu-board:///dev/ttyACM0 --sink mcap --out commands.mcap
 """
 
 
@@ -40,7 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
         example=EXAMPLE,
     )
-    p.add_argument("model", help="a model file from 'handtool train'")
+    model_arguments(p)
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument(
         "--board", metavar="URL", help="the glove board, e.g. imu-board:///dev/ttyACM0"
@@ -76,8 +84,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--out",
-        default="commands.mcap",
-        help="mcap: the file to write (default commands.mcap)",
+        help="with --sink mcap: the file to write, e.g. commands.mcap",
     )
     p.add_argument(
         "--engage",
@@ -127,8 +134,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--log",
-        default="teleop.json",
-        help="session log with the statistics (default teleop.json; '' for none)",
+        help="also write a session log with the statistics to this JSON file",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing --log or --out file",
     )
     p.set_defaults(func=run)
 
@@ -204,7 +215,31 @@ def _sink(args: argparse.Namespace) -> Any:
         return UDPSink(host=args.host, port=args.port)
     if args.sink == "stdout":
         return StreamSink(sys.stdout)
-    return MCAPSink(args.out)
+    return MCAPSink(args.out, overwrite=args.overwrite)
+
+
+def _takes_quaternions(model: Any, card: dict[str, Any], name: str) -> bool:
+    """Whether the model takes the glove's quaternions (else its joint angles).
+
+    Anything else cannot take glove frames: an error that says what can.
+    """
+    from ..hand import default_hand_model
+
+    hand = default_hand_model()
+    n_in = getattr(model, "n_features_in_", None)
+    if n_in == 4 * hand.n_sensors:
+        return True
+    if n_in == hand.n_joints:
+        return False
+    what = card.get("representation") or "unknown"
+    raise ValueError(
+        f"model {name!r} takes {n_in!r} input columns ({what}); teleop feeds it the "
+        f"glove's frames, so it needs a model of the {hand.n_joints} joint angles "
+        f"(as 'handtool train' writes) or of the {4 * hand.n_sensors} quaternion "
+        "columns (a pipeline that starts with JointAngles). Train one with "
+        "'handtool train', or step this model yourself in Python "
+        "(handtool.streaming.make_stepper)."
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -218,6 +253,12 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"{flag} {value!r} must be > 0 seconds.")
     at_least("--max-frames", args.max_frames, 1)
     at_least("--port", args.port, 1)
+    if args.sink == "mcap" and not args.out:
+        raise ValueError("--sink mcap needs --out FILE, the MCAP file to write.")
+    if args.out and args.sink != "mcap":
+        raise ValueError(f"--out is for --sink mcap, not --sink {args.sink}.")
+    refuse_overwrite("--out", args.out, args.overwrite)
+    refuse_overwrite("--log", args.log, args.overwrite)
     start = _four("start", args.start) if args.start else None
     limits = SafetyLimits(
         low=_four("low", args.low),
@@ -225,9 +266,17 @@ def run(args: argparse.Namespace) -> int:
         max_rate=_four("max-rate", args.max_rate),
         stale_after_s=args.stale_after,
     )
-    model, meta = load_model(args.model)
+    model, card = load_model(args)
+    quaternion_model = _takes_quaternions(model, card, args.model)
     pose = None
     if args.pose:
+        if quaternion_model:
+            raise ValueError(
+                f"--pose {args.pose!r}: model {args.model!r} takes the glove's "
+                "quaternions itself (its pipeline starts with JointAngles, which holds "
+                "its own calibration); leave --pose out, or train the model on joint "
+                "angles ('handtool train') to apply each session's pose."
+            )
         from ..calibration import StaticPose
 
         pose = StaticPose.load(args.pose)
@@ -246,21 +295,20 @@ def run(args: argparse.Namespace) -> int:
             status(
                 f"emulated board at {rig.urls['board']}, playing a simulated surgeon"
             )
-            if pose is None:
+            if pose is None and not quaternion_model:
                 from ..calibration import capture_static_pose
 
                 status("capturing the simulated surgeon's static pose (1.5 s)")
                 pose = capture_static_pose(board, 150)
         else:
             board = stack.enter_context(make_device(args.board))
-        if pose is None and meta.get("input", "joint_angles") == "joint_angles":
+        if pose is None and not quaternion_model:
             status(
                 "no --pose: taking every IMU as aligned with its segment; capture the "
                 "session's static pose with 'handtool calibrate pose' for real use"
             )
         from ..streaming import make_glove_stepper
 
-        quaternion_model = meta.get("input", "joint_angles") != "joint_angles"
         stepper = make_glove_stepper(
             model, static_pose=None if quaternion_model else pose
         )
@@ -277,7 +325,7 @@ def run(args: argparse.Namespace) -> int:
             limits=limits,
             start=start,
             engage=engage,
-            log_path=args.log or None,
+            log_path=args.log,
         )
         previous = None
         if threading.current_thread() is threading.main_thread():
@@ -289,7 +337,7 @@ def run(args: argparse.Namespace) -> int:
             "mcap": args.out,
         }[args.sink]
         status(
-            f"teleoperating: {meta.get('estimator', 'model')} -> {where}; Ctrl-C stops"
+            f"teleoperating: {card.get('estimator', card.get('model_class', 'model'))} -> {where}; Ctrl-C stops"
         )
         while (
             board.read_nowait() is not None

@@ -18,20 +18,22 @@ from ._common import (
     at_least,
     load_dataset,
     load_model,
+    model_arguments,
     progress,
+    refuse_overwrite,
     save_model,
     status,
 )
 
 TRAIN_EXAMPLE = """\
-handtool train --data data.npz --model dfnn --layers 2 --units 20 --epochs 200 -o dfnn.joblib
+handtool train --data data.npz --model dfnn --layers 2 --units 20 --epochs 200 -o dfnn.handtool
 handtool train --config train.toml          # the same from a file (flags override it)
-handtool train --model lstm --epochs 30 --test-sessions 1 -o lstm.joblib   # simulated data
+handtool train --model lstm --epochs 30 --test-sessions 1 -o lstm.handtool   # simulated data
 
 train.toml:
   model = "dfnn"            # dfnn, lstm, tree, svr, linear, mlp
   data = "data.npz"         # leave out for the simulator
-  output = "dfnn.joblib"
+  output = "dfnn.handtool"
   select = 5                # optional: keep the 5 most important joints
   [params]                  # the estimator's constructor parameters
   n_layers = 2
@@ -40,8 +42,8 @@ train.toml:
 """
 
 EVALUATE_EXAMPLE = """\
-handtool evaluate dfnn.joblib --data held_out.npz
-handtool evaluate dfnn.joblib                 # on freshly simulated sessions
+handtool evaluate dfnn.handtool --data held_out.npz
+handtool evaluate dfnn.handtool               # on freshly simulated sessions
 """
 
 SWEEP_EXAMPLE = """\
@@ -113,7 +115,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=0,
         help="hold out the last N sessions and report Table 1 on them",
     )
-    p.add_argument("-o", "--output", help="model file to write (default model.joblib)")
+    p.add_argument(
+        "-o", "--output", help="model file to write (default model.handtool)"
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace an existing output file"
+    )
+    p.add_argument(
+        "--notes", help="free-form notes for the model card ('handtool model show')"
+    )
     p.add_argument(
         "--verbose", action="store_true", help="print the networks' per-epoch losses"
     )
@@ -130,11 +140,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
         example=EVALUATE_EXAMPLE,
     )
-    e.add_argument("model", help="a model file from 'handtool train'")
+    model_arguments(e)
     _data_arguments(e)
     e.set_defaults(sim_sessions=2, seed=1)
     e.add_argument(
         "--json", dest="json_out", help="also write the scores to this JSON file"
+    )
+    e.add_argument(
+        "--overwrite", action="store_true", help="replace an existing --json file"
     )
     e.set_defaults(func=run_evaluate)
 
@@ -196,6 +209,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "-o", "--output", default="sweep.json", help="results file (default sweep.json)"
     )
     s.add_argument("--figure", help="also draw the sweep figure to this PNG")
+    s.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing results file or figure",
+    )
     s.set_defaults(func=run_sweep)
 
 
@@ -333,7 +351,10 @@ def run_train(args: argparse.Namespace) -> int:
         params.setdefault("verbose", 1)
     select = args.select if args.select is not None else conf.get("select")
     pca = args.pca if args.pca is not None else conf.get("pca")
-    output = args.output or conf.get("output", "model.joblib")
+    output = args.output or conf.get("output", "model.handtool")
+    refuse_overwrite(
+        "-o" if args.output else "the config's output", output, args.overwrite
+    )
     n_test = args.test_sessions or int(conf.get("test_sessions", 0))
     at_least("test_sessions", n_test, 0, "the number of sessions to hold out")
     # The model first: a bad parameter is an error before the data are read.
@@ -366,34 +387,56 @@ def run_train(args: argparse.Namespace) -> int:
         fit_model(model, Xtr, ytr, gtr)
     fit_s = time.perf_counter() - start
     status(f"trained in {fit_s:.1f} s")
+    scores = None
     if n_test:
-        print(
-            _table(
-                model,
-                X[test],
-                data.y[test],
-                data.groups[test],
-                data.target_names,
-                (Xtr, ytr, gtr),
-            )
+        table, scores = _table(
+            model,
+            X[test],
+            data.y[test],
+            data.groups[test],
+            data.target_names,
+            (Xtr, ytr, gtr),
         )
-    meta = {
+        print(table)
+        scores["sessions"] = [
+            data.session_names[g] for g in np.unique(data.groups[test])
+        ]
+    card = {
         "estimator": name,
         "params": params,
         "select": select,
         "pca": pca,
-        "input": "joint_angles",
+        "representation": "joint_angles",
+        "hand_model": data.meta.get("hand_model"),
         "feature_names": list(feature_names),
         "target_names": list(data.target_names),
+        "target_units": ["deg"] * len(data.target_names),
         "train_sessions": [data.session_names[g] for g in np.unique(gtr)],
+        "train_session_digests": session_digests(Xtr, gtr, data.session_names),
         "train_rows": len(Xtr),
         "fit_s": fit_s,
         "data": str(conf.get("data") or args.data or "simulator"),
-        "sequence_model": _is_sequence(model),
+        "held_out_scores": scores,
+        "notes": args.notes or "",
     }
-    path = save_model(model, output, meta)
+    path = save_model(model, output, card, overwrite=args.overwrite)
     print(path)
     return 0
+
+
+def session_digests(X: Any, groups: Any, names: Any) -> dict[str, str]:
+    """A short content hash of each session's rows: the same rows, the same hash.
+
+    ``evaluate`` compares them to tell whether its data include the model's
+    training sessions, whatever the sessions are called.
+    """
+    import hashlib
+
+    out = {}
+    for g in np.unique(groups):
+        rows = np.ascontiguousarray(X[groups == g], dtype=np.float64)
+        out[str(names[g])] = hashlib.sha256(rows.tobytes()).hexdigest()[:16]
+    return out
 
 
 def _table(
@@ -403,21 +446,22 @@ def _table(
     groups: Any,
     names: Any,
     train: tuple[Any, Any, Any] | None = None,
-) -> str:
-    """Table 1 of one model on (X, y), optionally with the train r2."""
+) -> tuple[str, dict[str, Any]]:
+    """Table 1 of one model on (X, y), optionally with the train r2, and its scores."""
     from ..metrics import regression_report
-    from ..report._models import predict_model, timed_predict
+    from ..report._models import predict_model, score, timed_predict
 
     pred, per_row = timed_predict(model, X, groups)
     kwargs: dict[str, Any] = {}
     if train is not None:
         Xtr, ytr, gtr = train
         kwargs = {"y_train": ytr, "y_train_pred": predict_model(model, Xtr, gtr)}
-    return str(
+    table = str(
         regression_report(
             y, pred, target_names=list(names), predict_time=per_row / 1e6, **kwargs
         )
     )
+    return table, {**score(y, pred), "predict_us": per_row}
 
 
 # ------------------------------------------------------------- evaluate
@@ -426,11 +470,15 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from ..report._models import score, step_time_us, timed_predict
 
     check_data_arguments(args)
-    model, meta = load_model(args.model)
+    refuse_overwrite("--json", args.json_out, args.overwrite)
+    model, card = load_model(args)
     data = get_data(args)
     X, _ = study_arrays(data)
+    seen = _training_sessions_in(card, X, data)
+    if seen:
+        print(_seen_warning(seen, card))
     status(
-        f"evaluating {meta.get('estimator', 'model')} on {len(X):,} rows of {data.n_sessions} sessions"
+        f"evaluating {card.get('estimator', card.get('model_class', 'model'))} on {len(X):,} rows of {data.n_sessions} sessions"
     )
     from ..metrics import regression_report
 
@@ -456,10 +504,34 @@ def run_evaluate(args: argparse.Namespace) -> int:
             {
                 "model": str(args.model),
                 "target_names": list(data.target_names),
+                "training_sessions_in_data": seen,
                 **result,
             },
         )
     return 0
+
+
+def _training_sessions_in(card: dict[str, Any], X: Any, data: Any) -> list[str]:
+    """The data's sessions the model was trained on: same rows, or same name."""
+    digests = card.get("train_session_digests")
+    names = [str(n) for n in data.session_names]
+    if digests:
+        here = session_digests(X, data.groups, names)
+        known = set(digests.values())
+        return [n for n, d in here.items() if d in known]
+    trained = {str(n) for n in card.get("train_sessions") or ()}
+    return [n for n in names if n in trained]
+
+
+def _seen_warning(seen: list[str], card: dict[str, Any]) -> str:
+    line = "!" * 78
+    return (
+        f"{line}\nWARNING: the data include {len(seen)} of the model's training "
+        f"sessions ({', '.join(seen)}); scores on them flatter the model. Evaluate "
+        "on sessions it was not trained on ('handtool train --test-sessions N' "
+        "holds some out; 'handtool model show MODEL' lists its training "
+        f"sessions).\n{line}"
+    )
 
 
 # ---------------------------------------------------------------- sweep
@@ -506,6 +578,8 @@ def run_sweep(args: argparse.Namespace) -> int:
 
     check_data_arguments(args)
     at_least("--cv", args.cv, 2, "GroupKFold needs at least two folds")
+    refuse_overwrite("-o", args.output, args.overwrite)
+    refuse_overwrite("--figure", args.figure, args.overwrite)
     config = StudyConfig(
         layers=args.layers,
         units=args.units,

@@ -10,6 +10,9 @@ either, and both implement the stepper protocol of :mod:`handtool.streaming`.
   (standardised, optionally sin/cos-encoded angles) as one estimator.
 - :func:`make_baseline`: the regressors a user compares against (tree, SVR,
   linear, scikit-learn's MLP).
+- :func:`save_model` / :func:`load_model` / :func:`read_model_card`: the
+  model file (any fitted estimator and its model card, loaded without
+  running code from the file; also ``handtool.save_model``).
 - :func:`save_weights` / :func:`load_weights`: weights-only persistence
   (``torch.load(weights_only=True)``), GPU-trained models load on a CPU.
 - :func:`export_onnx`: the DFNN, or one LSTM step, as an ONNX graph.
@@ -17,15 +20,25 @@ either, and both implement the stepper protocol of :mod:`handtool.streaming`.
 
 from ._dfnn import DFNNRegressor
 from ._lstm import LSTMRegressor
+from ._model_file import (
+    UntrustedModelError,
+    load_model,
+    read_model_card,
+    save_model,
+)
 from ._persist import export_onnx, load_weights, save_weights
 from ._pipeline import make_baseline, make_study_pipeline
 
 __all__ = [
     "DFNNRegressor",
     "LSTMRegressor",
+    "UntrustedModelError",
     "export_onnx",
+    "load_model",
     "load_weights",
     "make_baseline",
     "make_study_pipeline",
+    "read_model_card",
+    "save_model",
     "save_weights",
 ]

@@ -18,7 +18,6 @@ from sklearn.utils.validation import check_is_fitted
 from ._dfnn import DFNNRegressor
 from ._lstm import LSTMRegressor
 from ._modules import LSTMStep
-from ._torch import predict_module
 
 __all__ = ["export_onnx", "load_weights", "save_weights"]
 
@@ -42,7 +41,7 @@ def _check_torch_estimator(estimator, what: str) -> None:
     ):
         raise TypeError(
             f"{what} takes a fitted DFNNRegressor or LSTMRegressor, got "
-            f"{type(estimator).__name__!r}; pickle or joblib.dump a Pipeline instead."
+            f"{type(estimator).__name__!r}; save a Pipeline with handtool.save_model."
         )
     check_is_fitted(estimator)
 
@@ -58,7 +57,7 @@ def save_weights(estimator, path: str | os.PathLike) -> None:
     Parameters
     ----------
     estimator : DFNNRegressor or LSTMRegressor
-        A fitted estimator (for a whole Pipeline use pickle or joblib).
+        A fitted estimator (for a whole Pipeline use :func:`handtool.save_model`).
     path : str or path-like
         Where to write (conventionally ``*.pt``).
 
@@ -102,7 +101,7 @@ def save_weights(estimator, path: str | os.PathLike) -> None:
     except TypeError as err:
         raise TypeError(
             f"save_weights stores parameters as JSON, but {params!r} has a value "
-            "JSON cannot hold; pickle the estimator instead."
+            "JSON cannot hold; use handtool.save_model instead."
         ) from err
     torch.save(blob, path)
 
@@ -165,25 +164,13 @@ def load_weights(path: str | os.PathLike, *, device: str = "cpu"):
             f"{os.fspath(path)!r} holds an unknown class {blob['class']!r}."
         )
     params = json.loads(blob["params"])
-    params["device"] = device
     estimator = cls(**params)
     fitted = json.loads(blob["fitted"])
-    n_in, n_out = fitted["n_features_in_"], fitted["n_outputs_"]
-    module, module_kwargs, criterion = estimator._module_spec(n_in, n_out)
-    torch_device = estimator._torch_device()
-    with estimator._seeded(0, torch_device):
-        net = estimator._make_net(
-            module, module_kwargs, criterion, seed=0, device=torch_device
-        )
-        net.initialize()
-    net.module_.load_state_dict(blob["state_dict"])
-    net.module_.eval()
     for key, value in fitted.items():
         if key == "feature_names_in_":
             value = np.asarray(value, dtype=object)
         setattr(estimator, key, value)
-    estimator._predict_module_ = predict_module(net.module_)
-    estimator.net_ = net
+    estimator._restore_net(blob["state_dict"], device=device)
     return estimator
 
 

@@ -415,6 +415,65 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
         net.module_.eval()
         self._predict_module_ = predict_module(net.module_)
 
+    # -- persistence ------------------------------------------------------------
+
+    def __getstate__(self):
+        """Parameters, fitted attributes and the weights as float32 numpy arrays.
+
+        The skorch net (and its optimizer, callbacks and history) is not
+        part of the state: it is rebuilt from the weights on load, on the
+        CPU where the saved ``device`` is not available here. So a pickle, a
+        deepcopy and :func:`handtool.save_model` all hold plain data, and a
+        model trained on a GPU loads on a CPU.
+        """
+        state = dict(super().__getstate__())
+        net = state.pop("net_", None)
+        state.pop("_predict_module_", None)
+        if net is not None:
+            state["_weights_"] = {
+                k: v.detach().to("cpu", torch.float32).numpy().copy()
+                for k, v in net.module_.state_dict().items()
+            }
+        return state
+
+    def __setstate__(self, state):
+        state = dict(state)
+        weights = state.pop("_weights_", None)
+        super().__setstate__(state)
+        if weights is not None:
+            self._restore_net(weights)
+
+    def _restore_net(self, weights: dict[str, Any], device: str | None = None) -> None:
+        """Rebuild ``net_`` and the predict module from a state dict (arrays or tensors)."""
+        if device is None:
+            device = self.device
+            if torch.device(device).type == "cuda" and not torch.cuda.is_available():
+                import warnings
+
+                warnings.warn(
+                    f"{type(self).__name__} was trained on device={self.device!r}, which "
+                    "this machine lacks; it is loaded on the CPU (device='cpu').",
+                    UserWarning,
+                    stacklevel=3,
+                )
+                device = "cpu"
+        self.device = device
+        module, module_kwargs, criterion = self._module_spec(
+            self.n_features_in_, self.n_outputs_
+        )
+        torch_device = self._torch_device()
+        with self._seeded(0, torch_device):
+            net = self._make_net(
+                module, module_kwargs, criterion, seed=0, device=torch_device
+            )
+            net.initialize()
+        net.module_.load_state_dict(
+            {k: torch.as_tensor(np.asarray(v)) for k, v in weights.items()}
+        )
+        net.module_.eval()
+        self._predict_module_ = predict_module(net.module_)
+        self.net_ = net
+
     # -- shared API -------------------------------------------------------------
 
     def __sklearn_tags__(self):

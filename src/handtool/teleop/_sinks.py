@@ -155,7 +155,9 @@ class MCAPSink(CommandSink):
     Parameters
     ----------
     path : str or Path
-        File to create (overwritten).
+        File to create.
+    overwrite : bool, default=False
+        Replace an existing file; without it an existing file is an error.
 
     Examples
     --------
@@ -171,12 +173,17 @@ class MCAPSink(CommandSink):
     [6]
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, overwrite: bool = False) -> None:
         from mcap.writer import Writer
 
         self.path = Path(path)
         try:
-            self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+            # closed in close()
+            self._file = open(self.path, "wb" if overwrite else "xb")  # noqa: SIM115
+        except FileExistsError:
+            raise FileExistsError(
+                f"{str(self.path)!r} exists; pass overwrite=True to replace it."
+            ) from None
         except OSError as err:
             raise RecordingError(
                 f"cannot write teleop commands to {str(self.path)!r} ({err})."
