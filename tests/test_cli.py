@@ -357,7 +357,7 @@ def test_calibrate_record_align_on_the_emulators(tmp_path, capsys):
 def test_train_evaluate_sweep_and_teleop(tmp_path, capsys):
     from mcap.reader import make_reader
 
-    model = tmp_path / "m.joblib"
+    model = tmp_path / "m.handtool"
     config = tmp_path / "train.toml"
     config.write_text(
         f'model = "dfnn"\noutput = "{model}"\n[params]\nn_units = 6\nmax_epochs = 2\n'
@@ -453,8 +453,7 @@ def test_train_evaluate_sweep_and_teleop(tmp_path, capsys):
                 "0,0,0,0",
                 "--max-rate",
                 "1,1,1,1",
-                "--log",
-                "",
+                "--overwrite",
             ]
         )
         == 0
@@ -473,7 +472,7 @@ def test_teleop_engage_key_needs_a_terminal(tmp_path, monkeypatch):
     model = make_study_pipeline("linear").fit(
         rng.normal(size=(50, 15)), rng.normal(size=(50, 4))
     )
-    path = save_model(model, tmp_path / "lin.joblib", {"input": "joint_angles"})
+    path = save_model(model, tmp_path / "lin.handtool", {})
     monkeypatch.setattr(sys, "stdin", open(os.devnull))  # noqa: SIM115
     assert (
         main(
@@ -503,7 +502,7 @@ def test_demo_quick_end_to_end(tmp_path, capsys):
     assert "[6/6]" in out.err and "drops" in out.err
     report = (tmp_path / "report.md").read_text()
     assert "Where the data came from" in report and "## 6." in report
-    assert (tmp_path / "sweep.png").exists() and (tmp_path / "dfnn.joblib").exists()
+    assert (tmp_path / "sweep.png").exists() and (tmp_path / "dfnn.handtool").exists()
     assert len(list((tmp_path / "recordings").glob("*.mcap"))) == 2
 
 

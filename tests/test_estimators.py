@@ -561,7 +561,7 @@ def test_weights_file_errors(tmp_path, data):
         load_weights(tmp_path / "missing.pt")
     with pytest.raises(NotFittedError):
         save_weights(DFNNRegressor(), tmp_path / "x.pt")
-    with pytest.raises(TypeError, match="pickle or joblib.dump a Pipeline"):
+    with pytest.raises(TypeError, match="handtool.save_model"):
         save_weights(
             make_study_pipeline("dfnn", **FAST_DFNN).fit(X, y), tmp_path / "x.pt"
         )

@@ -133,5 +133,12 @@ def error_paragraph(command: str, err: BaseException) -> str:
     head = f"handtool {command}: {type(err).__name__}:"
     if "\n" in text.strip():
         first, rest = text.strip().split("\n", 1)
-        return textwrap.fill(f"{head} {first}", width=100) + "\n" + rest
-    return textwrap.fill(f"{head} {' '.join(text.split())}", width=100)
+        return _fill(f"{head} {first}") + "\n" + rest
+    return _fill(f"{head} {' '.join(text.split())}")
+
+
+def _fill(text: str) -> str:
+    # never break inside a flag (--trust-pickle) or a path
+    return textwrap.fill(
+        text, width=100, break_on_hyphens=False, break_long_words=False
+    )

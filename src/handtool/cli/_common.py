@@ -23,6 +23,7 @@ __all__ = [
     "operator_prompt",
     "parse_tools",
     "progress",
+    "read_model_card",
     "refuse_overwrite",
     "save_model",
     "status",
@@ -206,15 +207,35 @@ def load_model(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
     """The model named on the command line and its card; errors name CLI flags."""
     import warnings
 
-    from ..estimators._model_file import load_model_and_card
+    from ..estimators import ModelFileError, PickleLoadWarning
+    from ..estimators import load_model as load
 
     trusted: bool | list[str] = True if args.trust_pickle else list(args.trust_type)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", UserWarning)
-        model, card = load_model_and_card(args.model, trusted=trusted, cli=True)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", UserWarning)
+            model, card = load(args.model, trusted=trusted, return_card=True)
+    except ModelFileError as err:
+        err.args = (err.cli_message,)
+        raise
     for w in caught:
-        status(f"WARNING: {w.message}")
+        message = w.message
+        if isinstance(message, PickleLoadWarning):
+            message = message.cli_message
+        status(f"WARNING: {message}")
     return model, card
+
+
+def read_model_card(path: str) -> dict[str, Any]:
+    """:func:`handtool.read_model_card`; errors name CLI flags."""
+    from ..estimators import ModelFileError
+    from ..estimators import read_model_card as read
+
+    try:
+        return read(path)
+    except ModelFileError as err:
+        err.args = (err.cli_message,)
+        raise
 
 
 # -------------------------------------------------------------- devices

@@ -6,7 +6,13 @@ import argparse
 import json
 from typing import Any
 
-from ._common import add_command, load_model, model_arguments, save_model
+from ._common import (
+    add_command,
+    load_model,
+    model_arguments,
+    read_model_card,
+    save_model,
+)
 
 EXAMPLE = """\
 handtool model show dfnn.handtool            # the model card
@@ -140,8 +146,6 @@ def _scores(scores: dict[str, Any], targets: list[str]) -> str:
 
 
 def run_show(args: argparse.Namespace) -> int:
-    from ..estimators import read_model_card
-
     card = read_model_card(args.model)
     if args.json:
         print(json.dumps(card, indent=2, default=str))
@@ -151,7 +155,7 @@ def run_show(args: argparse.Namespace) -> int:
 
 
 def run_convert(args: argparse.Namespace) -> int:
-    from ..estimators._model_file import FORMAT_VERSION
+    from ..estimators import MODEL_FORMAT_VERSION
 
     model, card = load_model(args)
     keep = {
@@ -164,5 +168,5 @@ def run_convert(args: argparse.Namespace) -> int:
     if args.notes:
         keep["notes"] = " ".join(filter(None, [keep.get("notes", ""), args.notes]))
     path = save_model(model, args.output, keep, overwrite=args.overwrite)
-    print(f"{path} (model file format {FORMAT_VERSION})")
+    print(f"{path} (model file format {MODEL_FORMAT_VERSION})")
     return 0

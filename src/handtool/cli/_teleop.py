@@ -258,6 +258,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out and args.sink != "mcap":
         raise ValueError(f"--out is for --sink mcap, not --sink {args.sink}.")
     refuse_overwrite("--out", args.out, args.overwrite)
+    args.log = args.log or None
     refuse_overwrite("--log", args.log, args.overwrite)
     start = _four("start", args.start) if args.start else None
     limits = SafetyLimits(

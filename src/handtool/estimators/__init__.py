@@ -21,6 +21,11 @@ either, and both implement the stepper protocol of :mod:`handtool.streaming`.
 from ._dfnn import DFNNRegressor
 from ._lstm import LSTMRegressor
 from ._model_file import (
+    FORMAT_VERSION as MODEL_FORMAT_VERSION,
+)
+from ._model_file import (
+    ModelFileError,
+    PickleLoadWarning,
     UntrustedModelError,
     load_model,
     read_model_card,
@@ -30,8 +35,11 @@ from ._persist import export_onnx, load_weights, save_weights
 from ._pipeline import make_baseline, make_study_pipeline
 
 __all__ = [
+    "MODEL_FORMAT_VERSION",
     "DFNNRegressor",
     "LSTMRegressor",
+    "ModelFileError",
+    "PickleLoadWarning",
     "UntrustedModelError",
     "export_onnx",
     "load_model",

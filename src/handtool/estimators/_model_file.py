@@ -34,6 +34,8 @@ from ..exceptions import HandtoolError
 
 __all__ = [
     "FORMAT_VERSION",
+    "ModelFileError",
+    "PickleLoadWarning",
     "UntrustedModelError",
     "load_model",
     "read_model_card",
@@ -60,15 +62,34 @@ CARD_KEYS = (
 )
 
 
-class UntrustedModelError(HandtoolError, ValueError):
-    """A model file holds types outside the allow-list, or is a pickle.
+class ModelFileError(HandtoolError, ValueError):
+    """A file that is not a model file handtool can load, and why.
 
-    ``types`` lists the refused type names (empty for a pickle).
+    ``cli_message`` says the same in the command line's flags.
     """
 
-    def __init__(self, message: str, types: Sequence[str] = ()) -> None:
+    def __init__(self, message: str, cli_message: str | None = None) -> None:
         super().__init__(message)
+        self.cli_message = message if cli_message is None else cli_message
+
+
+class UntrustedModelError(ModelFileError):
+    """A model file names types outside the allow-list; ``types`` lists them."""
+
+    def __init__(
+        self, message: str, cli_message: str, types: Sequence[str] = ()
+    ) -> None:
+        super().__init__(message, cli_message)
         self.types = list(types)
+
+
+class PickleLoadWarning(UserWarning):
+    """A pickle was loaded (the user trusted it): it could have run any code.
+
+    ``cli_message`` says the same in the command line's flags.
+    """
+
+    cli_message = ""
 
 
 def _versions() -> dict[str, str]:
@@ -265,40 +286,45 @@ def _is_model_file(p: Path) -> bool:
         return _CARD in zf.namelist()
 
 
-def _not_model(p: Path, why: str, cli: bool = False) -> ValueError:
-    write = "'handtool train -o FILE'" if cli else "handtool.save_model(model, path)"
-    trust = "--trust-pickle" if cli else "load_model(path, trusted=True)"
-    return ValueError(
-        f"{str(p)!r} is not a handtool model file ({why}); write one with {write}. "
-        "A pickle or joblib file from an older handtool loads only if you trust "
-        f"it, with {trust}."
+def _not_model(p: Path, why: str) -> ModelFileError:
+    def text(write: str, trust: str) -> str:
+        return (
+            f"{str(p)!r} is not a handtool model file ({why}); write one with "
+            f"{write}. A pickle or joblib file from an older handtool loads only if "
+            f"you trust it, with {trust}."
+        )
+
+    return ModelFileError(
+        text("handtool.save_model(model, path)", "load_model(path, trusted=True)"),
+        text("'handtool train -o FILE'", "--trust-pickle"),
     )
 
 
-def _manifest(p: Path, cli: bool = False) -> dict[str, Any]:
+def _manifest(p: Path) -> dict[str, Any]:
     if not p.exists():
-        raise FileNotFoundError(f"model file {str(p)!r}: no such file.")
+        raise FileNotFoundError(
+            f"model file {str(p)!r}: no such file; write one with 'handtool train "
+            "-o FILE' or handtool.save_model."
+        )
     if p.is_dir():
-        raise _not_model(p, "it is a folder", cli)
+        raise _not_model(p, "it is a folder")
     if not _is_model_file(p):
-        raise _not_model(p, "not a zip archive with a model card", cli)
+        raise _not_model(p, "not a zip archive with a model card")
     with zipfile.ZipFile(p) as zf:
         try:
             manifest = json.loads(zf.read(_CARD))
         except (ValueError, UnicodeDecodeError) as err:
-            raise _not_model(p, f"its {_CARD} is not JSON: {err}", cli) from None
+            raise _not_model(p, f"its {_CARD} is not JSON: {err}") from None
     if not isinstance(manifest, dict) or manifest.get("format") != _FORMAT:
-        raise _not_model(p, f"its {_CARD} is not a handtool model card", cli)
+        raise _not_model(p, f"its {_CARD} is not a handtool model card")
     version = manifest.get("format_version")
     if not isinstance(version, int) or version < 1:
-        raise _not_model(
-            p, f"format version {version!r} is not one handtool wrote", cli
-        )
+        raise _not_model(p, f"format version {version!r} is not one handtool wrote")
     if version > FORMAT_VERSION:
         written = manifest.get("card", {}).get("versions", {}).get("handtool", "?")
         from .. import __version__
 
-        raise ValueError(
+        raise ModelFileError(
             f"{str(p)!r} is a model file of format version {version}, written by "
             f"handtool {written}; this handtool ({__version__}) reads format "
             f"{FORMAT_VERSION} and older. Upgrade handtool to load it "
@@ -325,8 +351,7 @@ def read_model_card(path: str | os.PathLike) -> dict[str, Any]:
     --------
     See :func:`save_model`.
     """
-    p = Path(path)
-    manifest = _manifest(p)
+    manifest = _manifest(Path(path))
     return {**manifest.get("card", {}), "format_version": manifest["format_version"]}
 
 
@@ -335,7 +360,10 @@ def _root(type_name: str) -> str:
 
 
 def load_model(
-    path: str | os.PathLike, *, trusted: bool | Sequence[str] = False
+    path: str | os.PathLike,
+    *,
+    trusted: bool | Sequence[str] = False,
+    return_card: bool = False,
 ) -> Any:
     """Load a model written by :func:`save_model`; nothing in the file is run.
 
@@ -351,17 +379,22 @@ def load_model(
         Further type names to allow (e.g. ``["xgboost.sklearn.XGBRegressor"]``),
         or True to allow every type, and to load a pickle or joblib file
         from an older handtool (which can run any code: only for a file
-        whose origin you trust; a warning says so).
+        whose origin you trust; a :class:`PickleLoadWarning` says so).
+    return_card : bool, default=False
+        Also return the model card (:func:`read_model_card`; for an old
+        pickle, what its file held).
 
     Returns
     -------
     model : fitted estimator
+    card : dict
+        Only with ``return_card=True``.
 
     Raises
     ------
     UntrustedModelError
         The file names types outside the allow-list.
-    ValueError
+    ModelFileError
         The file is not a model file (a pickle without ``trusted=True``), or
         is from a newer handtool.
 
@@ -369,41 +402,28 @@ def load_model(
     --------
     See :func:`save_model`.
     """
-    return load_model_and_card(path, trusted=trusted)[0]
-
-
-def load_model_and_card(
-    path: str | os.PathLike,
-    *,
-    trusted: bool | Sequence[str] = False,
-    cli: bool = False,
-) -> tuple[Any, dict[str, Any]]:
-    """:func:`load_model` and :func:`read_model_card` in one.
-
-    ``cli=True`` words the errors in the command line's flags. An old
-    pickle's card is what its file held (``{}`` for a bare estimator).
-    """
     p = Path(path)
     if p.is_file() and not _is_model_file(p) and trusted is True:
-        return _load_pickle(p, cli)
-    manifest = _manifest(p, cli)
-    card = {**manifest.get("card", {}), "format_version": manifest["format_version"]}
-    return _load_skops(p, trusted, cli), card
+        model, card = _load_pickle(p)
+    else:
+        card = read_model_card(p)
+        model = _load_skops(p, trusted)
+    return (model, card) if return_card else model
 
 
-def _load_skops(p: Path, trusted: bool | Sequence[str], cli: bool) -> Any:
+def _load_skops(p: Path, trusted: bool | Sequence[str]) -> Any:
     import skops.io as sio
 
     with zipfile.ZipFile(p) as zf:
         try:
             blob = zf.read(_MODEL)
         except KeyError:
-            raise _not_model(p, f"it has no {_MODEL}", cli) from None
+            raise _not_model(p, f"it has no {_MODEL}") from None
     try:
         untrusted = sio.get_untrusted_types(data=blob)
     except (zipfile.BadZipFile, KeyError, ValueError, TypeError) as err:
         raise _not_model(
-            p, f"its model does not read: {type(err).__name__}: {err}", cli
+            p, f"its model does not read: {type(err).__name__}: {err}"
         ) from None
     extra = [] if isinstance(trusted, bool) else [str(t) for t in trusted]
     refused = [
@@ -412,42 +432,44 @@ def _load_skops(p: Path, trusted: bool | Sequence[str], cli: bool) -> Any:
         if _root(t) not in TRUSTED_PACKAGES and t not in extra and trusted is not True
     ]
     if refused:
-        how = (
-            " ".join(f"--trust-type {t}" for t in refused)
-            if cli
-            else f"load_model(path, trusted={refused!r})"
-        )
+
+        def text(how: str) -> str:
+            return (
+                f"{str(p)!r} holds {'a type' if len(refused) == 1 else 'types'} "
+                f"outside handtool's allow-list ({', '.join(TRUSTED_PACKAGES)}): "
+                f"{', '.join(refused)}. Loading builds these types, so allow them "
+                f"only if you trust the file: {how}."
+            )
+
         raise UntrustedModelError(
-            f"{str(p)!r} holds {'a type' if len(refused) == 1 else 'types'} outside "
-            f"handtool's allow-list ({', '.join(TRUSTED_PACKAGES)}): "
-            f"{', '.join(refused)}. Loading builds these types, so allow them only "
-            f"if you trust the file: {how}.",
+            text(f"load_model(path, trusted={refused!r})"),
+            text(" ".join(f"--trust-type {t}" for t in refused)),
             refused,
         )
     return sio.loads(blob, trusted=list(untrusted))
 
 
-def _load_pickle(p: Path, cli: bool = False) -> tuple[Any, dict[str, Any]]:
+def _load_pickle(p: Path) -> tuple[Any, dict[str, Any]]:
     """An old pickle/joblib model, with the user's explicit say-so."""
     import joblib
 
-    said = "--trust-pickle" if cli else "trusted=True"
-    resave = (
-        "'handtool model convert OLD NEW --trust-pickle'"
-        if cli
-        else "handtool.save_model"
+    def text(said: str, resave: str) -> str:
+        return (
+            f"loading {str(p)!r} as a pickle ({said}): a pickle can run any code "
+            f"while it loads. Re-save it with {resave} to get a file that loads "
+            "safely."
+        )
+
+    warning = PickleLoadWarning(text("trusted=True", "handtool.save_model"))
+    warning.cli_message = text(
+        "--trust-pickle", "'handtool model convert OLD NEW --trust-pickle'"
     )
-    warnings.warn(
-        f"loading {str(p)!r} as a pickle ({said}): a pickle can run any code while "
-        f"it loads. Re-save it with {resave} to get a file that loads safely.",
-        UserWarning,
-        stacklevel=3,
-    )
+    warnings.warn(warning, stacklevel=3)
     try:
         data = joblib.load(p)
     except Exception as err:  # a pickle of anything fails in any way
         reason = " ".join(f"{type(err).__name__}: {err}".split())
-        raise ValueError(
+        raise ModelFileError(
             f"{str(p)!r} is neither a handtool model file nor a pickle or joblib file "
             f"that loads ({reason[:200]})."
         ) from err
@@ -457,7 +479,7 @@ def _load_pickle(p: Path, cli: bool = False) -> tuple[Any, dict[str, Any]]:
             meta.setdefault("representation", meta.pop("input"))
         return data["model"], meta
     if not hasattr(data, "predict"):
-        raise ValueError(
+        raise ModelFileError(
             f"{str(p)!r} unpickles to a {type(data).__name__}, not a model (no predict)."
         )
     return data, {}
