@@ -9,7 +9,7 @@ also ships UDP, stdout and MCAP sinks.
 Real board and a model from ``handtool train``::
 
     python examples/teleoperate.py --board imu-board:///dev/ttyACM0 \
-        --model dfnn.joblib --pose pose.json --seconds 60
+        --model dfnn.handtool --pose pose.json --seconds 60
 
 No hardware: a small model is trained on the simulator, and the emulated
 board plays a simulated surgeon::
@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 
-import joblib
 import numpy as np
 
 import handtool.devices
@@ -100,9 +99,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             url = rig.board_url
         else:
-            model = joblib.load(args.model)[
-                "model"
-            ]  # handtool train's file: {"model", "meta", ...}
+            model = handtool.load_model(args.model)  # runs nothing from the file
             url = args.board
         board = stack.enter_context(handtool.devices.open(url))
         if args.pose:

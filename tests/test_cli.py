@@ -27,6 +27,7 @@ ALL = [
     "devices",
     "emulate",
     "evaluate",
+    "model",
     "record",
     "reproduce",
     "sweep",
@@ -42,7 +43,12 @@ def _quiet(monkeypatch):
 
 def test_every_command_is_there_and_has_help_with_an_example(capsys):
     assert _commands() == ALL
-    for argv in [[c] for c in ALL] + [["calibrate", "jaw"], ["calibrate", "pose"]]:
+    for argv in [[c] for c in ALL] + [
+        ["calibrate", "jaw"],
+        ["calibrate", "pose"],
+        ["model", "show"],
+        ["model", "convert"],
+    ]:
         with pytest.raises(SystemExit) as exit_:
             main([*argv, "--help"])
         assert exit_.value.code == 0

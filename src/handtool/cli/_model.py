@@ -39,11 +39,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     sub = p.add_subparsers(dest="model_command", metavar="<show|convert>")
     sub.required = True
-    show = sub.add_parser("show", help="print the model card")
+    show = add_command(
+        sub,
+        "show",
+        help="print the model card",
+        description="Print a model file's card, without loading the model.",
+        example="handtool model show dfnn.handtool\nhandtool model show dfnn.handtool --json",
+    )
     show.add_argument("model", help="a model file")
     show.add_argument("--json", action="store_true", help="print the card as JSON")
     show.set_defaults(func=run_show)
-    conv = sub.add_parser("convert", help="re-save a model file or old pickle")
+    conv = add_command(
+        sub,
+        "convert",
+        help="re-save a model file or an old pickle as a model file",
+        description=(
+            "Load a model file, or an old pickle/joblib model file with "
+            "--trust-pickle, and write it as a model file (card kept, versions "
+            "updated)."
+        ),
+        example="handtool model convert old.joblib dfnn.handtool --trust-pickle",
+    )
     model_arguments(conv)
     conv.add_argument("output", help="the model file to write")
     conv.add_argument(
