@@ -76,7 +76,7 @@ def format_card(card: dict[str, Any]) -> str:
     --------
     >>> print(format_card({"model_class": "Ridge", "target_names": ["roll", "jaw"],
     ...                    "target_units": ["deg", "deg"], "notes": ""}))
-    model: Ridge
+    model:   Ridge
     targets: roll (deg), jaw (deg)
     """
     lines: list[tuple[str, str]] = []
@@ -84,9 +84,9 @@ def format_card(card: dict[str, Any]) -> str:
 
     def add(label: str, key: str, value: Any = None) -> None:
         shown.add(key)
-        value = card.get(key) if value is None else value
-        if value in (None, "", [], {}):
+        if card.get(key) in (None, "", [], {}):
             return
+        value = card[key] if value is None else value
         lines.append((label, value if isinstance(value, str) else _text(value)))
 
     add("model", "model_class")
