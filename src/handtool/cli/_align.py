@@ -67,7 +67,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="estimate",
         help="glove-tracker lag: 'estimate' (default), seconds, or 'none'",
     )
-    p.add_argument("--csv", help="also export the rows as CSV")
+    p.add_argument(
+        "--csv", help="also export the rows as CSV (reads back with --data FILE.csv)"
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace existing -o / --csv files"
+    )
     p.set_defaults(func=run)
 
 
@@ -88,9 +93,13 @@ def run(args: argparse.Namespace) -> int:
     from ..alignment import align_session, to_dataset
     from ..calibration import JawCalibration, StaticPose
     from ..datasets import Dataset
+    from ..exceptions import CalibrationError
     from ..recording import read_session
-    from ._common import progress
+    from ._common import progress, refuse_overwrite
 
+    npz = args.output if args.output.endswith(".npz") else args.output + ".npz"
+    refuse_overwrite("-o", npz, args.overwrite)  # Dataset.save adds .npz
+    refuse_overwrite("--csv", args.csv, args.overwrite)
     jaw = JawCalibration.load(args.jaw) if args.jaw else None
     pose = StaticPose.load(args.pose) if args.pose else None
     aligned, jaws, poses = [], [], []
@@ -99,6 +108,13 @@ def run(args: argparse.Namespace) -> int:
         if not p.exists():
             raise FileNotFoundError(f"session file {path!r} does not exist.")
         rec = read_session(p)
+        if jaw is None and _stored(rec, "jaw") is None:
+            raise CalibrationError(
+                f"{path!r} holds no jaw calibration, so its gauge counts cannot "
+                "become jaw angles; give one with --jaw jaw.json (from 'handtool "
+                "calibrate jaw --board URL -o jaw.json'), or record with "
+                "'handtool record --calibration jaw.json'."
+            )
         if not rec.report.complete:
             status(f"{p.name}: {rec.report}")
         a = align_session(rec, rate=args.rate, lag=_lag(args.lag), name=p.stem)

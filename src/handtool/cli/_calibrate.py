@@ -6,7 +6,14 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from ._common import add_command, at_least, make_device, operator_prompt, status
+from ._common import (
+    add_command,
+    at_least,
+    make_device,
+    operator_prompt,
+    refuse_overwrite,
+    status,
+)
 
 EXAMPLE = """\
 handtool calibrate jaw --board imu-board:///dev/ttyACM0 -o jaw.json
@@ -59,6 +66,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "--seed", type=int, default=0, help="with --simulate: simulation seed"
         )
         q.add_argument("-o", "--output", required=True, help="JSON file to write")
+        q.add_argument(
+            "--overwrite", action="store_true", help="replace an existing -o file"
+        )
         q.set_defaults(func=run)
     jaw.add_argument(
         "--angles",
@@ -97,6 +107,7 @@ def _angles(text: str) -> list[float]:
 def run(args: argparse.Namespace) -> int:
     at_least("--samples", getattr(args, "samples", None), 1)
     at_least("--frames", getattr(args, "frames", None), 1)
+    refuse_overwrite("-o", args.output, args.overwrite)  # before the operator works
     if args.what == "jaw":
         cal = _jaw(args)
         path = cal.save(args.output)

@@ -129,7 +129,7 @@ def progress(
 
 # ---------------------------------------------------------------- files
 def load_dataset(path: str | Path) -> Any:
-    """A :class:`~handtool.datasets.Dataset` from a ``.npz`` file, with a clear error."""
+    """A :class:`~handtool.datasets.Dataset` from a ``.npz`` (or ``.csv``) file, with a clear error."""
     from ..datasets import Dataset
 
     p = Path(path)
@@ -138,6 +138,11 @@ def load_dataset(path: str | Path) -> Any:
             f"--data {str(path)!r}: no such file; make one with 'handtool align "
             "SESSION.mcap ... -o data.npz', or leave --data out to use the simulator."
         )
+    if p.suffix.lower() == ".csv":
+        try:
+            return Dataset.from_csv(p)
+        except (ValueError, UnicodeDecodeError) as err:
+            raise ValueError(f"--data {str(path)!r}: {err}") from None
     try:
         return Dataset.load(p)
     except FileNotFoundError:
@@ -164,7 +169,7 @@ def refuse_overwrite(flag: str, path: str | Path | None, overwrite: bool) -> Non
     if path is None or overwrite:
         return
     p = Path(path)
-    if p.exists():
+    if p.is_file():  # a device (/dev/stdout) or a folder is not replaced
         raise FileExistsError(
             f"{flag} {str(path)!r} exists; pass --overwrite to replace it, or "
             "choose another name."

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from ..devices._emulation import add_transport_arguments, transport_options
-from ._common import add_command, status
+from ._common import add_command, refuse_overwrite, status
 
 EXAMPLE = """\
 handtool emulate imu-board --pty            # prints /dev/pts/N, then serves
@@ -53,6 +53,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="DIR",
         help="polaris: write wrist.rom and tool.rom, the tool files the emulator recognises",
     )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="with --write-roms: replace existing wrist.rom and tool.rom",
+    )
     p.set_defaults(func=run)
 
 
@@ -96,8 +101,11 @@ def run(args: argparse.Namespace) -> int:
             from ._rig import synthetic_tools
 
             folder = Path(args.write_roms)
+            roms = synthetic_tools()
+            for name in roms:
+                refuse_overwrite("--write-roms", folder / f"{name}.rom", args.overwrite)
             folder.mkdir(parents=True, exist_ok=True)
-            for name, rom in synthetic_tools().items():
+            for name, rom in roms.items():
                 (folder / f"{name}.rom").write_bytes(rom)
             status(f"wrote {folder / 'wrist.rom'} and {folder / 'tool.rom'}")
     transport, options = transport_options(args)

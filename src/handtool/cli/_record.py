@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ._common import add_command, make_device, progress, status
+from ._common import add_command, make_device, progress, refuse_overwrite, status
 
 EXAMPLE = """\
 handtool record --board imu-board:///dev/ttyACM0 --tracker polaris:///dev/ttyUSB0 \\
@@ -156,6 +156,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(
             f"--duration {args.duration!r} must be a positive number of seconds."
         )
+    refuse_overwrite("-o", args.output, args.overwrite)
     calibrations = load_calibrations(args.calibration)
     metadata = _meta(args.meta)
     if args.simulate:

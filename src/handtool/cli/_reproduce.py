@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from ._common import add_command, load_dataset, status
+from ._common import add_command, load_dataset, refuse_overwrite, status
 
 EXAMPLE = """\
 handtool reproduce --quick -o report/          # a first look, under a minute
@@ -36,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--data",
-        help="a data set file (.npz from 'handtool align'); default: the simulator",
+        help="a data set file (.npz or --csv from 'handtool align'); default: the simulator",
     )
     p.add_argument(
         "-o",
@@ -81,6 +82,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--no-figures", action="store_true", help="write the Markdown and JSON only"
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace a report already in the output folder",
+    )
     p.set_defaults(func=run)
 
 
@@ -100,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
         if value is not None:
             changes[key] = value
     config = StudyConfig.quick(**changes) if args.quick else StudyConfig(**changes)
+    for name in ("report.md", "results.json"):  # checked before the study runs
+        refuse_overwrite("-o", Path(args.output) / name, args.overwrite)
     data = load_dataset(args.data) if args.data else None
     tests = None
     if args.test_sessions:

@@ -55,7 +55,7 @@ handtool sweep --scheduler tcp://10.0.0.5:8786 --n-jobs -1    # on a dask cluste
 def _data_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--data",
-        help="a data set file (.npz from 'handtool align'); default: the simulator",
+        help="a data set file (.npz or --csv from 'handtool align'); default: the simulator",
     )
     p.add_argument(
         "--sim-sessions",

@@ -450,6 +450,129 @@ class Dataset:
                 fh.write(",".join(cells) + "\n")
         return path
 
+    @classmethod
+    def from_csv(
+        cls,
+        path: str | Path,
+        *,
+        target_names: Sequence[str] = TARGET_NAMES,
+        feature_names: Sequence[str] | None = None,
+    ) -> Dataset:
+        """Read a CSV written by :meth:`to_csv` (``handtool align --csv``).
+
+        Columns: ``t``, ``session`` (the session's name), the features, the
+        targets, and optionally the true targets (``<target>_true``).
+        Sessions are numbered in the order they first appear.
+
+        Parameters
+        ----------
+        path : str or Path
+        target_names : sequence of str, default=("roll", "pitch", "yaw", "jaw")
+            The target columns.
+        feature_names : sequence of str or None, default=None
+            The feature columns, in order; None takes every column between
+            ``session`` and the first target.
+
+        Returns
+        -------
+        dataset : Dataset
+            ``meta`` holds the session names and the source; calibrations
+            (static poses) and the rest of ``meta`` are not part of a CSV:
+            use :meth:`save` / :meth:`load` to keep them.
+
+        Raises
+        ------
+        ValueError
+            A column is missing, one is not expected, or a cell is not a number.
+
+        Examples
+        --------
+        >>> import tempfile, pathlib
+        >>> ds = Dataset(X=[[1.5], [2.5]], y=[[1, 2, 3, 4]] * 2, groups=[0, 1],
+        ...              t=[0.25, 0.0], feature_names=["ff_j1"],
+        ...              meta={"session_names": ["a", "b"]})
+        >>> with tempfile.TemporaryDirectory() as d:
+        ...     back = Dataset.from_csv(ds.to_csv(pathlib.Path(d) / "ds.csv"))
+        >>> back.X.tolist(), back.session_names, back.feature_names
+        ([[1.5], [2.5]], ('a', 'b'), ('ff_j1',))
+        """
+        import csv
+
+        path = Path(path)
+        with open(path, encoding="utf-8", newline="") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, None)
+            rows = list(reader)
+        where = f"{str(path)!r}"
+        if not header:
+            raise ValueError(f"{where} is empty; expected a CSV from Dataset.to_csv.")
+        header = [h.strip() for h in header]
+        targets = list(target_names)
+        truth = [f"{n}_true" for n in targets]
+        missing = [c for c in ("t", "session", *targets) if c not in header]
+        if missing:
+            raise ValueError(
+                f"{where} lacks the column(s) {missing!r}; a data set CSV has t, "
+                f"session, the features, then {', '.join(targets)} (as written by "
+                f"Dataset.to_csv / 'handtool align --csv'). Its columns: {header!r}."
+            )
+        if feature_names is None:
+            start = header.index("session") + 1
+            stop = min(header.index(n) for n in targets)
+            features = header[start:stop]
+        else:
+            features = list(feature_names)
+        lacking = [c for c in features if c not in header]
+        if lacking:
+            raise ValueError(f"{where} lacks the feature column(s) {lacking!r}.")
+        has_truth = all(c in header for c in truth)
+        known = {"t", "session", *features, *targets, *(truth if has_truth else [])}
+        extra = [c for c in header if c not in known]
+        if extra:
+            raise ValueError(
+                f"{where} has column(s) {extra!r} that are neither t, session, a "
+                f"feature ({len(features)} between session and the targets) nor a "
+                f"target {targets!r} or its _true column; remove them, or name the "
+                "features with feature_names=."
+            )
+        if not features:
+            raise ValueError(
+                f"{where} has no feature columns between session and the targets."
+            )
+        index = {c: i for i, c in enumerate(header)}
+        names: list[str] = []
+        groups = np.empty(len(rows), dtype=np.int64)
+        numbers = np.empty((len(rows), len(header)))
+        numeric = [i for c, i in index.items() if c != "session"]
+        for r, row in enumerate(rows):
+            if len(row) != len(header):
+                raise ValueError(
+                    f"{where} line {r + 2} has {len(row)} cells, the header {len(header)}."
+                )
+            name = row[index["session"]]
+            if name not in names:
+                names.append(name)
+            groups[r] = names.index(name)
+            try:
+                numbers[r, numeric] = [float(row[i]) for i in numeric]
+            except ValueError as err:
+                raise ValueError(f"{where} line {r + 2}: {err}.") from None
+
+        def block(cols: Sequence[str]) -> NDArray[np.float64]:
+            return numbers[:, [index[c] for c in cols]]
+
+        meta: dict[str, Any] = {"session_names": names, "source": str(path)}
+        return cls(
+            X=block(features),
+            y=block(targets),
+            groups=groups,
+            t=numbers[:, index["t"]],
+            feature_names=tuple(features),
+            target_names=tuple(targets),
+            y_true=block(truth) if has_truth else None,
+            meta=meta,
+        )
+
 
 def _same(a: Any, b: Any) -> bool:
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):

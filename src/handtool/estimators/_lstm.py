@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from numbers import Integral
 
 import numpy as np
@@ -258,6 +259,16 @@ class LSTMRegressor(TorchRegressorBase):
         """
         check_is_fitted(self)
         X = validate_data(self, X, reset=False, dtype=np.float64)
+        if groups is None and getattr(self, "n_sessions_", 1) > 1:
+            warnings.warn(
+                f"{type(self).__name__} was fitted on {self.n_sessions_} sessions but "
+                f"predict got no groups, so all {len(X)} rows are taken as one "
+                "session (the state runs on across session boundaries); pass "
+                "groups=session_ids (in a pipeline with metadata routing off: "
+                "model.predict(X, groups=g)).",
+                UserWarning,
+                stacklevel=2,
+            )
         sessions = session_indices(groups, len(X), owner=type(self).__name__)
         out = np.empty((len(X), self.n_outputs_))
         module = self._predict_module_

@@ -67,8 +67,11 @@ class SessionTargetRegressor(TransformedTargetRegressor):
     metadata routing enabled ``groups`` is routed to ``score`` wherever the
     regressor's ``predict`` requests it (``GridSearchCV(model,
     cv=GroupKFold()).fit(X, y, groups=g)`` then scores session by session).
-    Everything else is TransformedTargetRegressor's.
-    :func:`make_study_pipeline` returns one.
+    Fitted on a pandas ``y``, it keeps the target names as
+    ``target_names_``; ``set_output(transform="pandas")`` makes the inner
+    transformers pass DataFrames on and ``predict`` return a DataFrame with
+    those names as columns (and X's index). Everything else is
+    TransformedTargetRegressor's. :func:`make_study_pipeline` returns one.
 
     Examples
     --------
@@ -79,7 +82,96 @@ class SessionTargetRegressor(TransformedTargetRegressor):
     >>> model = SessionTargetRegressor(regressor=LinearRegression()).fit(X, y)
     >>> round(model.score(X, y), 6)
     1.0
+    >>> import pandas as pd
+    >>> Xd = pd.DataFrame(X, columns=["a", "b"]); yd = pd.DataFrame({"roll": y, "jaw": -y})
+    >>> model = SessionTargetRegressor(regressor=LinearRegression()).fit(Xd, yd)
+    >>> model.target_names_
+    ['roll', 'jaw']
+    >>> model.set_output(transform="pandas").predict(Xd.iloc[:2]).columns.tolist()
+    ['roll', 'jaw']
     """
+
+    def fit(self, X, y, **fit_params):
+        """Fit as TransformedTargetRegressor does; keep a pandas y's column names.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+        y : array-like of shape (n_samples,) or (n_samples, n_outputs)
+            A DataFrame's columns (a Series' name) become ``target_names_``.
+        **fit_params : dict
+            Passed on as TransformedTargetRegressor passes them.
+
+        Returns
+        -------
+        self : SessionTargetRegressor
+        """
+        columns = getattr(y, "columns", None)
+        if columns is not None:
+            names = [str(c) for c in columns]
+        elif getattr(y, "name", None) is not None and getattr(y, "ndim", 0) == 1:
+            names = [str(y.name)]
+        else:
+            names = None
+        super().fit(X, y, **fit_params)
+        if names is not None:
+            self.target_names_ = names
+        elif hasattr(self, "target_names_"):
+            del self.target_names_
+        return self
+
+    def set_output(self, *, transform=None):
+        """Output container of the inner transformers and of :meth:`predict`.
+
+        Parameters
+        ----------
+        transform : {"default", "pandas"} or None, default=None
+            ``"pandas"``: the inner transformers pass DataFrames on and
+            ``predict`` returns a DataFrame whose columns are
+            ``target_names_`` (when fitted on a pandas ``y``) and whose index
+            is X's; ``"default"``: numpy arrays; None: unchanged.
+
+        Returns
+        -------
+        self : SessionTargetRegressor
+        """
+        if transform is None:
+            return self
+        if transform not in ("default", "pandas"):
+            raise ValueError(
+                f"transform={transform!r}: SessionTargetRegressor supports "
+                "'default' and 'pandas'."
+            )
+        self._sklearn_output_config = {"transform": transform}
+        for est in (self.regressor, getattr(self, "regressor_", None)):
+            if est is not None and hasattr(est, "set_output"):
+                est.set_output(transform=transform)
+        return self
+
+    def predict(self, X, **predict_params):
+        """Predict as TransformedTargetRegressor does; a DataFrame with pandas output.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+        **predict_params : dict
+            Passed on to the regressor's ``predict`` (e.g. ``groups``).
+
+        Returns
+        -------
+        y_pred : ndarray or DataFrame of shape (n_samples,) or (n_samples, n_outputs)
+        """
+        pred = super().predict(X, **predict_params)
+        config = getattr(self, "_sklearn_output_config", {})
+        if config.get("transform") != "pandas":
+            return pred
+        import pandas as pd
+
+        index = getattr(X, "index", None)
+        names = getattr(self, "target_names_", None)
+        if pred.ndim == 1:
+            return pd.Series(pred, index=index, name=names[0] if names else None)
+        return pd.DataFrame(pred, index=index, columns=names)
 
     def score(self, X, y, sample_weight=None, **params):
         """R² of ``predict(X, **params)`` against ``y``.

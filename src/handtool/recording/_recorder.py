@@ -229,7 +229,7 @@ class Recorder:
             The file cannot be created or written, or the disk is (nearly)
             full: at start, not after an hour.
         DeviceError
-            A device cannot be opened (the file is closed, the other devices
+            A device cannot be opened (the file is deleted, the other devices
             the recorder opened are closed again).
         """
         if self._started:
@@ -257,7 +257,8 @@ class Recorder:
             for dev in self._opened:
                 with contextlib.suppress(Exception):  # the first error matters
                     dev.close()
-            self._writer.close()
+            # nothing was recorded: leave no file behind to block the retry
+            self._writer.discard()
             raise
         self._t0_ns = time.monotonic_ns()
         self._started = True

@@ -239,10 +239,21 @@ class SessionWriter:
             if self.fsync and not is_device:
                 os.fsync(self._file.fileno())
         except OSError as err:
-            self._abort()
+            self.discard()  # a header-less file would only block the retry
             raise RecordingError(self._os_message(err)) from err
         self._next_flush = time.monotonic() + self.flush_interval
         return self
+
+    def discard(self) -> None:
+        """Close without a footer and delete the file: a session that never started.
+
+        A device path (``/dev/null``, a FIFO) is closed, not deleted. Safe to
+        call twice.
+        """
+        self._abort()
+        if self.path.is_file():
+            with contextlib.suppress(OSError):
+                self.path.unlink()
 
     def _os_message(self, err: OSError) -> str:
         what = {

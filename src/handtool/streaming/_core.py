@@ -209,8 +209,8 @@ class Stepper:
         if arr.shape != self._shape:
             raise ValueError(
                 f"step() takes one row of n_features_in_={self.n_features_in_} values "
-                f"(a 1-D array), got an array of shape {arr.shape!r}; pass the row "
-                "in the columns the model was fitted on."
+                f"(a 1-D array), got an array of shape {arr.shape!r}; "
+                + _which_stepper(arr.shape, self.n_features_in_)
             )
         return np.ascontiguousarray(arr)
 
@@ -293,6 +293,30 @@ class Stepper:
             )
         head = f"Stepper(n_features_in_={self.n_features_in_}, n_outputs_={self.n_outputs_}"
         return head + "".join(",\n" + p for p in parts) + ")"
+
+
+def _which_stepper(shape: tuple[int, ...], n_in: int) -> str:
+    """What to do when a row has the wrong width: a glove frame, or joint angles."""
+    from ..hand import default_hand_model
+
+    hand = default_hand_model()
+    n_quaternion = 4 * hand.n_sensors
+    width = shape[-1] if shape else None
+    if width == n_quaternion and n_in == hand.n_joints:
+        return (
+            f"that is a glove frame ({hand.n_sensors} quaternions), and the model "
+            f"takes the {hand.n_joints} joint angles: step glove frames with "
+            "handtool.streaming.make_glove_stepper(model, static_pose=...), which "
+            "puts JointAngles with the session's static pose in front."
+        )
+    if width == hand.n_joints and n_in == n_quaternion:
+        return (
+            f"that is a row of {hand.n_joints} joint angles, and the model takes "
+            f"the glove's {n_quaternion} quaternion columns (it starts with "
+            "JointAngles): step it with glove frames "
+            "(frame.quaternions.reshape(-1)), or use a model trained on joint angles."
+        )
+    return "pass the row in the columns the model was fitted on."
 
 
 def make_stepper(fitted, *, check_input=True, allow_fallback=True) -> Stepper:
