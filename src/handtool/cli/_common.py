@@ -13,6 +13,7 @@ from typing import Any
 from ..exceptions import HandtoolError
 
 __all__ = [
+    "LineProgress",
     "add_command",
     "at_least",
     "load_dataset",
@@ -107,24 +108,148 @@ def progress(
     unit: str = "it",
     **kwargs: Any,
 ) -> Any:
-    """A tqdm bar on stderr, shown where stderr is a terminal.
+    """Progress on stderr: a tqdm bar on a terminal, else a line every few seconds.
 
-    ``HANDTOOL_PROGRESS=1`` shows it anyway, ``HANDTOOL_PROGRESS=0`` never.
+    Where stderr is a file or a pipe (a log, CI), a bar's carriage returns
+    are noise, so a :class:`LineProgress` prints what runs, the time spent
+    and an estimate of what is left, every 5 s. ``HANDTOOL_PROGRESS=1``
+    shows the bar anyway, ``HANDTOOL_PROGRESS=0`` shows nothing.
     """
     import os
 
     from tqdm.auto import tqdm
 
-    disable = {"0": True, "1": False}.get(os.environ.get("HANDTOOL_PROGRESS", ""))
+    mode = os.environ.get("HANDTOOL_PROGRESS", "")
+    if mode != "0" and mode != "1" and not sys.stderr.isatty():
+        return LineProgress(iterable, total=total, desc=desc, unit=unit)
     return tqdm(
         iterable,
         total=total,
         desc=desc,
         unit=unit,
         file=sys.stderr,
-        disable=disable,
+        disable=mode == "0",
         **kwargs,
     )
+
+
+def _duration(seconds: float) -> str:
+    """``"42 s"``, ``"3 min 05 s"``, ``"1 h 02 min"``.
+
+    Examples
+    --------
+    >>> _duration(42.4), _duration(185), _duration(3720)
+    ('42 s', '3 min 05 s', '1 h 02 min')
+    """
+    s = round(seconds)
+    if s < 60:
+        return f"{s} s"
+    if s < 3600:
+        return f"{s // 60} min {s % 60:02d} s"
+    return f"{s // 3600} h {s % 3600 // 60:02d} min"
+
+
+class LineProgress:
+    """The part of tqdm's interface the commands use, as one line every few seconds.
+
+    For a stderr that is a file or a pipe: each line says what runs
+    (``desc``, the postfix), how far (``n/total unit``), the time spent and
+    an estimate of the time left. A line is printed every ``interval``
+    seconds while work goes on, whether or not it advanced, and once at the
+    end.
+
+    Examples
+    --------
+    >>> import io
+    >>> out = io.StringIO()
+    >>> with LineProgress(total=4, desc="sweep", unit="fit", file=out) as bar:
+    ...     bar.set_postfix_str("dfnn l=1")
+    ...     bar.update(2)
+    >>> print(out.getvalue().splitlines()[-1])
+    sweep: 2/4 fit in 0 s (dfnn l=1), stopped
+    """
+
+    def __init__(
+        self,
+        iterable: Any = None,
+        *,
+        total: float | None = None,
+        desc: str = "",
+        unit: str = "it",
+        interval: float = 5.0,
+        file: Any = None,
+    ) -> None:
+        import threading
+        import time
+
+        if total is None and iterable is not None and hasattr(iterable, "__len__"):
+            total = len(iterable)
+        self.iterable, self.total, self.desc, self.unit = iterable, total, desc, unit
+        self.n = 0
+        self.postfix = ""
+        self.interval = interval
+        self._file = file if file is not None else sys.stderr
+        self._clock = time.monotonic
+        self._start = self._clock()
+        self._lock = threading.Lock()
+        self._done = threading.Event()
+        self._thread = threading.Thread(
+            target=self._beat, name="handtool-progress", daemon=True
+        )
+        self._thread.start()
+
+    def __iter__(self) -> Any:
+        for item in self.iterable:
+            yield item
+            self.update(1)
+
+    def __enter__(self) -> LineProgress:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def update(self, n: float = 1) -> None:
+        self.n += n
+
+    def refresh(self) -> None:
+        pass  # lines come on the beat, not on every change
+
+    def set_postfix_str(self, s: str = "", refresh: bool = True) -> None:
+        self.postfix = str(s)
+
+    def set_description(self, desc: str = "", refresh: bool = True) -> None:
+        self.desc = str(desc)
+
+    def line(self, end: str = "") -> str:
+        """The current line: what runs, how far, time spent and left."""
+        elapsed = self._clock() - self._start
+        done = f"{self.n:g}" + (f"/{self.total:g}" if self.total else "")
+        text = f"{self.desc}: {done} {self.unit} in {_duration(elapsed)}"
+        if self.postfix:
+            text += f" ({self.postfix})"
+        if end:
+            return f"{text}, {end}"
+        if self.total and 0 < self.n < self.total:
+            left = elapsed / self.n * (self.total - self.n)
+            text += f", about {_duration(left)} left"
+        return text
+
+    def _say(self, text: str) -> None:
+        with self._lock:
+            print(text, file=self._file, flush=True)
+
+    def _beat(self) -> None:
+        while not self._done.wait(self.interval):
+            self._say(self.line())
+
+    def close(self) -> None:
+        if self._done.is_set():
+            return
+        self._done.set()
+        self._thread.join()
+        finished = self.total is not None and self.n >= self.total
+        self._say(self.line("done" if finished else "stopped"))
 
 
 # ---------------------------------------------------------------- files

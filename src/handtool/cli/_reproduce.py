@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ._common import add_command, load_dataset, refuse_overwrite, status
+from ._common import add_command, load_dataset, progress, refuse_overwrite, status
 
 EXAMPLE = """\
 handtool reproduce --quick -o report/          # a first look, under a minute
@@ -120,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
             config=config,
             test_sessions=tests,
             figures=not args.no_figures,
+            progress=progress,
         )
     print(results.table_text)
     status(f"report written to {path} ({sum(results.timings.values()):.0f} s)")

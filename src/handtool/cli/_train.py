@@ -333,7 +333,7 @@ def _check_train_arguments(args: argparse.Namespace, name: str) -> None:
 
 # ---------------------------------------------------------------- train
 def run_train(args: argparse.Namespace) -> int:
-    from ..estimators import make_study_pipeline
+    from ..estimators import fit_progress, make_study_pipeline
     from ..estimators._torch import one_torch_thread
     from ..report import study_arrays
     from ..report._models import fit_model
@@ -383,8 +383,24 @@ def run_train(args: argparse.Namespace) -> int:
         f"training {name} on {len(Xtr):,} rows of {len(np.unique(gtr))} sessions ({', '.join(f'{k}={v}' for k, v in params.items()) or 'defaults'})"
     )
     start = time.perf_counter()
-    with one_torch_thread():
-        fit_model(model, Xtr, ytr, gtr)
+    network = name in ("dfnn", "lstm")
+    bar = progress(
+        total=model.regressor.steps[-1][1].max_epochs if network else None,
+        desc=f"training {name}",
+        unit="epoch" if network else "fit",
+    )
+
+    def epoch_done(est: Any, epoch: int, total: int, loss: float) -> None:
+        bar.update(1)
+        bar.set_postfix_str(f"epoch {epoch}/{total}, loss {loss:.4g}")
+
+    try:
+        with one_torch_thread(), fit_progress(epoch_done):
+            fit_model(model, Xtr, ytr, gtr)
+        if not network:
+            bar.update(1)
+    finally:
+        bar.close()
     fit_s = time.perf_counter() - start
     status(f"trained in {fit_s:.1f} s")
     scores = None

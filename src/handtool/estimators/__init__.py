@@ -33,6 +33,7 @@ from ._model_file import (
 )
 from ._persist import export_onnx, load_weights, save_weights
 from ._pipeline import make_baseline, make_study_pipeline
+from ._torch import fit_progress
 
 __all__ = [
     "MODEL_FORMAT_VERSION",
@@ -42,6 +43,7 @@ __all__ = [
     "PickleLoadWarning",
     "UntrustedModelError",
     "export_onnx",
+    "fit_progress",
     "load_model",
     "load_weights",
     "make_baseline",

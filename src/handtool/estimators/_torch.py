@@ -26,8 +26,9 @@ from __future__ import annotations
 import copy
 import math
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from contextvars import ContextVar
 from numbers import Integral, Real
 from typing import Any
 
@@ -47,7 +48,13 @@ from skorch.callbacks import (
 from skorch.dataset import Dataset
 from skorch.helper import predefined_split
 
-__all__ = ["BatchIterator", "TorchRegressorBase", "one_torch_thread", "predict_module"]
+__all__ = [
+    "BatchIterator",
+    "TorchRegressorBase",
+    "fit_progress",
+    "one_torch_thread",
+    "predict_module",
+]
 
 _MAX_SEED = np.iinfo(np.int32).max
 _PREDICT_BATCH = 4096
@@ -255,6 +262,64 @@ class _StopOnNonFinite(Callback):
             )
 
 
+_EPOCH_CALLBACKS: ContextVar[tuple[Callable[..., Any], ...]] = ContextVar(
+    "handtool_epoch_callbacks", default=()
+)
+
+
+@contextmanager
+def fit_progress(callback: Callable[..., Any]) -> Iterator[None]:
+    """Call ``callback`` after every epoch of the torch estimators fitted in the block.
+
+    ``callback(estimator, epoch, max_epochs, train_loss)`` runs at the end of
+    each training epoch of a :class:`~handtool.estimators.DFNNRegressor` or
+    :class:`~handtool.estimators.LSTMRegressor` fitted inside the block (in
+    this thread; a fit in another process or thread is not seen): a progress
+    bar, a log line. ``handtool train`` draws its bar with it. (For the
+    epoch table on stdout, pass ``verbose=1`` to the estimator instead.)
+
+    Parameters
+    ----------
+    callback : callable
+
+    Returns
+    -------
+    context : context manager
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from handtool.estimators import DFNNRegressor, fit_progress
+    >>> X = np.random.default_rng(0).normal(size=(40, 2)); y = X[:, 0]
+    >>> seen = []
+    >>> with fit_progress(lambda est, epoch, total, loss: seen.append((epoch, total))):
+    ...     _ = DFNNRegressor(max_epochs=3, random_state=0).fit(X, y)
+    >>> seen
+    [(1, 3), (2, 3), (3, 3)]
+    """
+    token = _EPOCH_CALLBACKS.set((*_EPOCH_CALLBACKS.get(), callback))
+    try:
+        yield
+    finally:
+        _EPOCH_CALLBACKS.reset(token)
+
+
+class _EpochProgress(Callback):
+    """Hands each finished epoch to the :func:`fit_progress` callbacks."""
+
+    def __init__(self, owner: Any, max_epochs: int) -> None:
+        self.owner = owner
+        self.max_epochs = max_epochs
+
+    def on_epoch_end(self, net, **kwargs) -> None:
+        callbacks = _EPOCH_CALLBACKS.get()
+        if not callbacks:
+            return
+        loss = float(net.history[-1, "train_loss"])
+        for callback in callbacks:
+            callback(self.owner, len(net.history), self.max_epochs, loss)
+
+
 def _adam_kwargs(device: torch.device) -> dict[str, Any]:
     """The study's Adam (betas 0.9/0.999), fused where torch supports it."""
     probe = torch.zeros(1, device=device, requires_grad=True)
@@ -364,8 +429,10 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
         valid: tuple[np.ndarray, np.ndarray] | None = None,
         max_epochs: int | None = None,
     ) -> _Net:
+        epochs = self.max_epochs if max_epochs is None else max_epochs
         callbacks: list[tuple[str, Callback]] = [
-            ("finite", _StopOnNonFinite(type(self).__name__, self.lr))
+            ("finite", _StopOnNonFinite(type(self).__name__, self.lr)),
+            ("progress", _EpochProgress(self, epochs)),
         ]
         if self.early_stopping:
             callbacks.append(
@@ -384,7 +451,7 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
             criterion=criterion,
             optimizer=torch.optim.Adam,
             lr=self.lr,
-            max_epochs=self.max_epochs if max_epochs is None else max_epochs,
+            max_epochs=epochs,
             batch_size=self.batch_size,
             train_split=None if valid is None else predefined_split(Dataset(*valid)),
             iterator_train=BatchIterator,

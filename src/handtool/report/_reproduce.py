@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from ..datasets import Dataset, make_hand_tool_dataset
 from ._config import StudyConfig
@@ -40,7 +42,7 @@ def reproduce(
     config: StudyConfig | None = None,
     test_sessions: list[int | str] | None = None,
     figures: bool = True,
-    progress: bool = True,
+    progress: bool | Callable[..., Any] = True,
     preamble: str = "",
 ) -> tuple[StudyResults, Path]:
     """The study, end to end: data, analyses, report.

@@ -185,7 +185,7 @@ def run_study(
     *,
     config: StudyConfig | None = None,
     test_sessions: Sequence[int | str] | None = None,
-    progress: bool = True,
+    progress: bool | Callable[..., Any] = True,
     log: Callable[[str], object] | None = None,
 ) -> StudyResults:
     """Run the study's analyses on a data set.
@@ -214,8 +214,9 @@ def run_study(
     test_sessions : sequence of int or str, optional
         Held-out sessions (group indices or names); default the last
         ``config.n_test_sessions``.
-    progress : bool, default=True
-        Show a progress bar on stderr (where it is a terminal).
+    progress : bool or callable, default=True
+        Show a progress bar on stderr (where it is a terminal); or a
+        factory ``progress(total=, desc=, unit=)`` of a tqdm-like bar.
     log : callable, optional
         Called with a line of text at each step (default: written above the
         progress bars when ``progress``).
@@ -289,14 +290,16 @@ def run_study(
     n_sweep = 2 * len(config.layers)
     n_base = len(config.baselines)
     steps = n_sweep + (2 + n_base) + 2 + 4 + (2 + n_base) + 1
-    # disable=None: a bar only where stderr is a terminal
-    bar = tqdm(
-        total=steps,
-        desc="study",
-        disable=None if progress else True,
-        file=sys.stderr,
-        unit="fit",
-    )
+    if callable(progress):  # the caller's bar (handtool reproduce: lines in a log)
+        bar = progress(total=steps, desc="study", unit="fit")
+    else:  # disable=None: a bar only where stderr is a terminal
+        bar = tqdm(
+            total=steps,
+            desc="study",
+            disable=None if progress else True,
+            file=sys.stderr,
+            unit="fit",
+        )
 
     def _write(line: str) -> None:
         tqdm.write(line, file=sys.stderr)
