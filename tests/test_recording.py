@@ -253,7 +253,9 @@ def test_frames_a_device_holds_at_stop_are_recorded(tmp_path, streams):
     )
 
 
-def test_device_that_cannot_open_closes_the_file_and_the_others(tmp_path, streams):
+def test_device_that_cannot_open_deletes_the_file_and_closes_the_others(
+    tmp_path, streams
+):
     class Broken(StreamPlayer):
         def _connect(self) -> None:
             raise DeviceError("no such port '/dev/ttyX'")
@@ -264,6 +266,9 @@ def test_device_that_cannot_open_closes_the_file_and_the_others(tmp_path, stream
     with pytest.raises(DeviceError, match="ttyX"):
         rec.start()
     assert not good.is_open
+    assert not path.exists()  # nothing was recorded; the retry is not blocked
+    with Recorder({"good": StreamPlayer({"hx711": streams["hx711"]})}, path):
+        pass
     assert read_session(path).report.complete
 
 
