@@ -24,7 +24,7 @@ from handtool.alignment import (
     resample_linear,
     resample_orientation,
 )
-from handtool.exceptions import AlignmentError
+from handtool.exceptions import AlignmentError, DataWarning
 from handtool.hand import default_hand_model
 from handtool.timeseries import Stream
 
@@ -587,7 +587,8 @@ def test_a_mostly_hidden_wrist_marker_skips_the_lag_instead_of_failing():
         hidden[40:] = np.nan  # seen for the first 0.7 s only
         fields[key] = hidden
     streams["polaris"] = pol.with_fields(fields)
-    al = align_session(streams, name="hidden")
+    with pytest.warns(DataWarning, match="session hidden: the glove-tracker lag"):
+        al = align_session(streams, name="hidden")
     assert al.lag is not None and not al.lag.confident
     assert al.lag_applied_s == 0.0 and np.isnan(al.lag.lag_s)
     assert "share only" in al.lag.reasons[0], al.lag.reasons

@@ -1,6 +1,6 @@
 """External fidelity: scikit-surgerynditracker (ndicapi, C) tracks our emulator.
 
-The emulator runs in its own process (``python -m handtool.devices.polaris``),
+The emulator runs in its own process (``handtool emulate polaris``),
 as a real device would: ndicapi holds the GIL through its blocking serial
 calls, so an emulator thread in the test process would starve.
 """
@@ -46,7 +46,7 @@ def setup(tmp_path):
 
 def start_emulator(*args):
     proc = subprocess.Popen(
-        [sys.executable, "-m", "handtool.devices.polaris", *args],
+        [sys.executable, "-m", "handtool.cli", "emulate", "polaris", *args],
         stdout=subprocess.PIPE,
         text=True,
     )

@@ -20,6 +20,7 @@ from __future__ import annotations
 __all__ = [
     "AlignmentError",
     "CalibrationError",
+    "DataWarning",
     "DeviceError",
     "HandModelError",
     "HandtoolError",
@@ -82,3 +83,11 @@ class AlignmentError(HandtoolError, ValueError):
 
 class RecordingError(HandtoolError, OSError):
     """A recording cannot be written or read back."""
+
+
+class DataWarning(UserWarning):
+    """Data that cannot be right: a constant target, an unsure lag, a degenerate fit.
+
+    Nothing is refused (the data may still be what the user wants), but the
+    numbers computed from them would mislead without a word.
+    """

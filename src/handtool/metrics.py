@@ -11,15 +11,19 @@ degrees, and return one value per output unless told otherwise.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from .exceptions import DataWarning
 from .rotations import angle_difference, geodesic_angle
 
 __all__ = [
+    "check_data",
+    "constant_outputs",
     "geodesic_error",
     "normalized_mse",
     "r2_per_output",
@@ -131,22 +135,60 @@ def r2_per_output(
     Returns
     -------
     r2 : ndarray of shape (n_outputs,) or float
-        A constant ``y_true`` column scores 1.0 when predicted exactly and
-        0.0 otherwise, as in scikit-learn.
+        NaN for a ``y_true`` column that is constant (to rounding): r2 is
+        undefined there, as nothing varies to be explained
+        (:func:`constant_outputs` finds them). scikit-learn's ``r2_score``
+        reports 1.0 or 0.0 instead, and a column constant but for rounding
+        gives it values such as -1.8e28.
 
     Examples
     --------
     >>> y = np.array([[170.0], [-170.0], [175.0], [-175.0]])
     >>> r2_per_output(y, y + 1.0).round(3)
     array([0.984])
+    >>> r2_per_output([[30.0, 1.0], [30.0, 2.0]], [[29.0, 1.0], [30.0, 2.0]])
+    array([nan,  1.])
     """
     a, b = _check_pair(y_true, y_pred)
     ss_res = np.sum(_residuals(a, b, wrap) ** 2, axis=0)
     ss_tot = np.sum(_circular_deviation(a, wrap) ** 2, axis=0)
+    constant = _constant(a, ss_tot)
     with np.errstate(divide="ignore", invalid="ignore"):
-        r2 = np.where(ss_tot > 0, 1.0 - ss_res / np.where(ss_tot > 0, ss_tot, 1.0), 0.0)
-    r2 = np.where((ss_tot == 0) & (ss_res == 0), 1.0, r2)
+        r2 = np.where(constant, np.nan, 1.0 - ss_res / np.where(constant, 1.0, ss_tot))
     return _finish(r2, multioutput)
+
+
+def _constant(a: NDArray, ss_tot: NDArray) -> NDArray[np.bool_]:
+    """Columns whose spread is within float rounding of their magnitude."""
+    scale = np.maximum(np.abs(a).max(axis=0), 1.0)
+    return ss_tot <= len(a) * (1e-9 * scale) ** 2
+
+
+def constant_outputs(y_true: ArrayLike, *, wrap: bool = True) -> NDArray[np.bool_]:
+    """Which columns of ``y_true`` are constant, so r2 is undefined on them.
+
+    Parameters
+    ----------
+    y_true : array-like of shape (n_samples,) or (n_samples, n_outputs)
+    wrap : bool, default=True
+        Treat the outputs as angles in degrees.
+
+    Returns
+    -------
+    constant : ndarray of bool, shape (n_outputs,)
+
+    Examples
+    --------
+    >>> constant_outputs([[30.0, 1.0], [30.0, 2.0]]).tolist()
+    [True, False]
+    """
+    a = np.asarray(y_true, dtype=np.float64)
+    a = a[:, None] if a.ndim == 1 else a
+    if a.ndim != 2 or not len(a) or not np.isfinite(a).all():
+        raise ValueError(
+            f"y_true must be a finite array of shape (n_samples, n_outputs), got {a.shape!r}."
+        )
+    return _constant(a, np.sum(_circular_deviation(a, wrap) ** 2, axis=0))
 
 
 def normalized_mse(
@@ -356,4 +398,93 @@ def regression_report(
 
     text = [line(header), line(["-" * w for w in widths])]
     text += [line(r) for r in rows]
+    text += _constant_notes(y_true, names, wrap, "test")
+    if y_train is not None and train_preds:
+        text += _constant_notes(y_train, names, wrap, "training")
     return "\n".join(text)
+
+
+def _constant_notes(
+    y: ArrayLike, names: list[str], wrap: bool, which: str
+) -> list[str]:
+    """A line per output that is constant in ``y``: why its r2 shows '-'."""
+    a = np.asarray(y, dtype=np.float64)
+    a = a[:, None] if a.ndim == 1 else a
+    return [
+        f"note: r2 {which} of {name} is undefined (-): {name} is {a[0, i]:.2f} on every "
+        f"{which} row, so there is no variation to explain (a constant target: check "
+        "its calibration)"
+        for i, name in enumerate(names)
+        if constant_outputs(a, wrap=wrap)[i]
+    ]
+
+
+def check_data(
+    X: ArrayLike | None,
+    y: ArrayLike,
+    *,
+    groups: ArrayLike | None = None,
+    target_names: Sequence[str] | None = None,
+    session_names: Sequence[str] | None = None,
+    what: str = "data",
+) -> list[str]:
+    """Warn about data that cannot be right; returns the warnings' messages.
+
+    Checks: fewer than two rows; inputs that are all constant; a target
+    that is constant over a whole session (its r2 would be undefined, and
+    a jaw constant over a session means its calibration maps every count to
+    one end). Each finding is a :class:`~handtool.exceptions.DataWarning`.
+
+    Parameters
+    ----------
+    X : array-like of shape (n_samples, n_features) or None
+    y : array-like of shape (n_samples, n_outputs)
+    groups : array-like of shape (n_samples,), optional
+        Session ids; default one session.
+    target_names, session_names : sequence of str, optional
+        For the messages.
+    what : str, default="data"
+        What the rows are, for the messages ("training data"...).
+
+    Returns
+    -------
+    messages : list of str
+
+    Examples
+    --------
+    >>> import warnings
+    >>> with warnings.catch_warnings(record=True):
+    ...     warnings.simplefilter("always")
+    ...     check_data([[0.0], [1.0]], [[30.0], [30.0]], target_names=["jaw"])
+    ['jaw is 30.00 on every row of session 0 of the data: check its source (for a jaw, the jaw calibration)']
+    """
+    yy = np.asarray(y, dtype=np.float64)
+    yy = yy[:, None] if yy.ndim == 1 else yy
+    names = list(target_names or [f"y{i}" for i in range(yy.shape[1])])
+    out: list[str] = []
+    if len(yy) < 2:
+        out.append(
+            f"the {what} have {len(yy)} row(s): nothing can be learned or scored from so few"
+        )
+    if X is not None and len(yy) >= 2:
+        xx = np.asarray(X, dtype=np.float64)
+        xx = xx.reshape(len(xx), -1)
+        if np.all(np.nanmax(xx, axis=0) - np.nanmin(xx, axis=0) == 0):
+            out.append(
+                f"every input of the {what} is constant over its {len(xx)} rows: the "
+                "glove did not move (or was not read)"
+            )
+    g = np.zeros(len(yy), np.int64) if groups is None else np.asarray(groups)
+    for k in np.unique(g):
+        rows = yy[g == k]
+        if len(rows) < 2 or not np.isfinite(rows).all():
+            continue
+        label = session_names[int(k)] if session_names is not None else str(k)
+        for i in np.flatnonzero(constant_outputs(rows)):
+            out.append(
+                f"{names[i]} is {rows[0, i]:.2f} on every row of session {label} of the "
+                f"{what}: check its source (for a jaw, the jaw calibration)"
+            )
+    for message in out:
+        warnings.warn(message, DataWarning, stacklevel=2)
+    return out

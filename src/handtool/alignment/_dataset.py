@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 from .._quaternion import qcanonical, qconj, qmul
 from ..exceptions import AlignmentError, CalibrationError
 from ..hand import HandModel
+from ..metrics import check_data
 from ._clock import summarize
 from ._resample import resample_linear, resample_orientation
 from ._session import AlignedSession, align_session
@@ -253,6 +254,14 @@ def to_dataset(
     }
     if poses:
         meta["static_poses"] = poses
+    if len(y) >= 2:
+        check_data(
+            None,
+            y,
+            target_names=TARGET_NAMES,
+            session_names=[aligned.name or "(unnamed)"],
+            what="aligned rows",
+        )
     return Dataset(
         X=X,
         y=y,

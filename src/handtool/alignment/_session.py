@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -9,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..exceptions import AlignmentError
+from ..exceptions import AlignmentError, DataWarning
 from ..hand import HandModel, default_hand_model
 from ..timeseries import Stream
 from ._clock import ClockModel, device_time, fit_clock
@@ -370,6 +371,16 @@ def align_session(
             )
         report.glove_sensor = best[1]
         applied = report.lag_s if report.confident else 0.0
+        if not report.confident:
+            warnings.warn(
+                f"session {name or '(unnamed)'}: the glove-tracker lag estimate is not "
+                f"confident ({'; '.join(report.reasons)}), so no lag is applied. Glove "
+                "and tracker may not have recorded the same motion (two emulators each "
+                "playing its own session do not), or too little of it; give the lag "
+                "if you know it.",
+                DataWarning,
+                stacklevel=2,
+            )
     elif lag is not None:
         applied = float(lag)
     pol_t = pol_t - round(applied * 1e9)

@@ -21,10 +21,20 @@ Static pose
 
 Both are saved to and loaded from small JSON files, and have functions the
 command line calls with an open board (:func:`calibrate_jaw`,
-:func:`capture_static_pose`). Quaternions are (w, x, y, z), scalar first.
+:func:`capture_static_pose`). Both can run hands-free, for an operator with
+no hand to spare for a key: the jaw angle held still for two seconds at a new
+level (:func:`capture_held_counts`), the glove held still
+(:func:`wait_for_still_frames`). Quaternions are (w, x, y, z), scalar first.
 """
 
-from ._capture import calibrate_jaw, capture_frames, capture_hx711, capture_static_pose
+from ._capture import (
+    calibrate_jaw,
+    capture_frames,
+    capture_held_counts,
+    capture_hx711,
+    capture_static_pose,
+    wait_for_still_frames,
+)
 from ._jaw import JawCalibration, fit_jaw_calibration
 from ._pose import StaticPose, fit_static_pose
 
@@ -33,8 +43,10 @@ __all__ = [
     "StaticPose",
     "calibrate_jaw",
     "capture_frames",
+    "capture_held_counts",
     "capture_hx711",
     "capture_static_pose",
     "fit_jaw_calibration",
     "fit_static_pose",
+    "wait_for_still_frames",
 ]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -14,7 +15,14 @@ from ..hand import HandModel, default_hand_model
 from ._jaw import JawCalibration, fit_jaw_calibration
 from ._pose import StaticPose, fit_static_pose
 
-__all__ = ["calibrate_jaw", "capture_frames", "capture_hx711", "capture_static_pose"]
+__all__ = [
+    "calibrate_jaw",
+    "capture_frames",
+    "capture_held_counts",
+    "capture_hx711",
+    "capture_static_pose",
+    "wait_for_still_frames",
+]
 
 
 def capture_frames(board: Any, n_frames: int, *, timeout: float = 5.0) -> list[Any]:
@@ -103,6 +111,110 @@ def capture_hx711(
     return np.array(out, dtype=np.int64)
 
 
+def _held(counts: NDArray[np.float64], seconds: float) -> tuple[bool, float]:
+    """Whether counts over ``seconds`` hold still; and their noise (counts, 1 sd).
+
+    The noise is estimated robustly from successive differences (a slow
+    drift or one step barely moves it); the counts hold when the line
+    through them drifts less than six noise widths over the window and no
+    sample strays further than eight from it.
+    """
+    d = np.diff(counts)
+    noise = max(1.4826 * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(2), 1.0)
+    t = np.linspace(0.0, seconds, counts.size)
+    slope, intercept = np.polyfit(t, counts, 1)
+    residual = counts - (slope * t + intercept)
+    return (
+        abs(slope) * seconds <= 6 * noise and np.abs(residual).max() <= 8 * noise,
+        noise,
+    )
+
+
+def capture_held_counts(
+    board: Any,
+    *,
+    hold_s: float = 2.0,
+    previous: float | None = None,
+    timeout: float = 60.0,
+) -> NDArray[np.int64]:
+    """Wait until the jaw is held still, at a new angle, and return those counts.
+
+    Hands-free calibration: the operator sets the jaw and holds it; this
+    watches the HX711 counts until they have held still for ``hold_s``
+    seconds (see the criterion below) at a level clearly apart from
+    ``previous``, the last angle's.
+
+    Parameters
+    ----------
+    board : IMUBoard
+        An open glove board.
+    hold_s : float, default=2.0
+        Seconds the counts must hold still.
+    previous : float, optional
+        Median counts of the previous angle: a plateau closer to it than
+        eight noise widths is the old angle still held, and is skipped.
+    timeout : float, default=60.0
+        Longest wait in seconds for a held angle.
+
+    Returns
+    -------
+    counts : ndarray of int64
+        The samples of the held window (``hold_s`` seconds of them).
+
+    Raises
+    ------
+    CalibrationError
+        When no held angle is seen within ``timeout``, or no HX711 sample
+        arrives for 5 s.
+
+    Notes
+    -----
+    The counts hold still when the line fitted through the window drifts
+    by less than six noise widths over it and no sample lies more than
+    eight from the line; the noise is estimated from successive
+    differences, so it needs no prior knowledge of the gauge.
+    """
+    if not hold_s > 0:
+        raise ValueError(f"hold_s={hold_s!r} must be a positive number of seconds.")
+    _discard_buffered(board)
+    window: deque[tuple[int, int]] = deque()  # (host_ns, counts) of new samples
+    start = last = time.monotonic()
+    while True:
+        now = time.monotonic()
+        if now - start > timeout:
+            seen = (
+                ""
+                if previous is None
+                else f" apart from the last angle's {previous:.0f} counts"
+            )
+            raise CalibrationError(
+                f"the jaw was not held still{seen} for {hold_s:g} s within {timeout:g} s. "
+                "Set the jaw with the gauge block and keep it still; if the gauge is "
+                "noisy, calibrate with key presses instead."
+            )
+        frame = board.read(timeout=1.0)
+        if frame is None or not frame.hx711_new:
+            if time.monotonic() - last > 5.0:
+                raise CalibrationError(
+                    f"no new HX711 sample from {board!r} within 5 s; is the strain "
+                    "gauge amplifier connected?"
+                )
+            continue
+        last = time.monotonic()
+        window.append((int(frame.host_ns), int(frame.hx711_counts)))
+        while window[-1][0] - window[0][0] > hold_s * 1e9:
+            window.popleft()
+        span = (window[-1][0] - window[0][0]) / 1e9
+        if span < 0.95 * hold_s or len(window) < 8:
+            continue
+        values = np.array([c for _, c in window], dtype=np.float64)
+        still, noise = _held(values, span)
+        if still and (
+            previous is None or abs(float(np.median(values)) - previous) > 8 * noise
+        ):
+            return values.astype(np.int64)
+
+
 def calibrate_jaw(
     board: Any,
     angles: Sequence[float] = (0.0, 10.0, 20.0, 30.0),
@@ -112,8 +224,10 @@ def calibrate_jaw(
     tare_angle: float | None = None,
     extrapolate: str = "clip",
     timeout: float = 5.0,
+    hands_free: bool = False,
+    hold_s: float = 2.0,
 ) -> JawCalibration:
-    """Interactive jaw calibration: ask for each angle, record, fit.
+    """Jaw calibration: ask for each angle, record, fit.
 
     Parameters
     ----------
@@ -129,15 +243,29 @@ def calibrate_jaw(
         See :func:`fit_jaw_calibration`.
     timeout : float, default=5.0
         Longest wait for one HX711 sample.
+    hands_free : bool, default=False
+        No key press: ``prompt`` only tells the operator which angle to set
+        (its return is not waited for); the counts held still for
+        ``hold_s`` seconds at a new level are that angle's
+        (:func:`capture_held_counts`, which waits up to a minute per
+        angle), and ``n_samples`` is not used.
+    hold_s : float, default=2.0
+        With ``hands_free``: how long the operator holds each angle.
 
     Returns
     -------
     JawCalibration
     """
     counts, labels = [], []
+    previous = None
     for a in angles:
-        prompt(f"Set the jaw to {float(a):g} deg, hold it still, then press Enter.")
-        c = capture_hx711(board, n_samples, timeout=timeout)
+        if not hands_free:
+            prompt(f"Set the jaw to {float(a):g} deg, hold it still, then press Enter.")
+            c = capture_hx711(board, n_samples, timeout=timeout)
+        else:
+            prompt(f"Set the jaw to {float(a):g} deg and hold it still ({hold_s:g} s).")
+            c = capture_held_counts(board, hold_s=hold_s, previous=previous)
+            previous = float(np.median(c))
         counts.append(c)
         labels.append(np.full(c.shape, float(a)))
     info = board.info() if hasattr(board, "info") else None
@@ -149,6 +277,7 @@ def calibrate_jaw(
         meta={
             "device": getattr(info, "url", ""),
             "firmware": getattr(info, "firmware", ""),
+            **({"hands_free_hold_s": float(hold_s)} if hands_free else {}),
         },
     )
 
@@ -162,6 +291,9 @@ def capture_static_pose(
     max_spread_deg: float = 5.0,
     timeout: float = 5.0,
     discard_buffered: bool = True,
+    hands_free: bool = False,
+    still_deg: float = 2.0,
+    hands_free_timeout: float = 60.0,
 ) -> StaticPose:
     """Record the static pose from an open glove board and average it.
 
@@ -181,6 +313,15 @@ def capture_static_pose(
     discard_buffered : bool, default=True
         First drop the frames already waiting in the driver: they were
         measured before this call (before the operator held the pose).
+    hands_free : bool, default=False
+        Wait for the hand to hold still: the first ``n_frames`` frames in a
+        row in which no sensor strays more than ``still_deg`` from its mean
+        (:func:`wait_for_still_frames`), rather than the next ``n_frames``.
+    still_deg : float, default=2.0
+        With ``hands_free``: the stillness asked for (95th percentile of
+        each sensor's angle from its mean over the window).
+    hands_free_timeout : float, default=60.0
+        With ``hands_free``: longest wait in seconds for the still pose.
 
     Returns
     -------
@@ -203,7 +344,16 @@ def capture_static_pose(
     model = hand_model or default_hand_model()
     if discard_buffered:
         _discard_buffered(board)
-    frames = capture_frames(board, n_frames, timeout=timeout)
+    if hands_free:
+        frames = wait_for_still_frames(
+            board,
+            n_frames,
+            still_deg=still_deg,
+            timeout=hands_free_timeout,
+            frame_timeout=timeout,
+        )
+    else:
+        frames = capture_frames(board, n_frames, timeout=timeout)
     info = board.info() if hasattr(board, "info") else None
     return fit_static_pose(
         np.stack([f.quaternions for f in frames]),
@@ -217,4 +367,80 @@ def capture_static_pose(
             "first_counter": int(frames[0].counter),
             "last_counter": int(frames[-1].counter),
         },
+    )
+
+
+def _spread_deg(q: NDArray[np.float64], valid: NDArray[np.bool_]) -> float:
+    """Largest 95th-percentile angle (deg) of a sensor from its mean, over frames."""
+    worst = 0.0
+    for i in range(q.shape[1]):
+        rows = q[valid[:, i], i]
+        if len(rows) < 2:
+            return np.inf
+        rows = rows * np.sign(rows @ rows[0])[:, None]  # one hemisphere
+        mean = rows.mean(axis=0)
+        mean /= np.linalg.norm(mean)
+        cos = np.clip(np.abs(rows @ mean), 0.0, 1.0)
+        worst = max(worst, float(np.percentile(np.degrees(2 * np.arccos(cos)), 95)))
+    return worst
+
+
+def wait_for_still_frames(
+    board: Any,
+    n_frames: int,
+    *,
+    still_deg: float = 2.0,
+    timeout: float = 60.0,
+    frame_timeout: float = 5.0,
+) -> list[Any]:
+    """Wait until the glove holds still for ``n_frames`` frames; return them.
+
+    Hands-free static pose: the operator lays the hand flat and keeps it
+    still; the first ``n_frames`` frames in a row in which every sensor
+    stays within ``still_deg`` of its mean (95th percentile) are returned.
+
+    Parameters
+    ----------
+    board : IMUBoard
+        An open glove board.
+    n_frames : int
+        Frames the hand must hold still (200: 2 s at 100 Hz).
+    still_deg : float, default=2.0
+    timeout : float, default=60.0
+        Longest wait in seconds for the still pose.
+    frame_timeout : float, default=5.0
+        Longest wait for any one frame.
+
+    Returns
+    -------
+    list of Frame
+
+    Raises
+    ------
+    CalibrationError
+        When the hand does not hold still within ``timeout``.
+    """
+    if not isinstance(n_frames, int) or n_frames < 2:
+        raise ValueError(f"n_frames={n_frames!r} must be an integer of 2 or more.")
+    window: deque[Any] = deque(maxlen=n_frames)
+    start = time.monotonic()
+    since_check = 0
+    best = np.inf
+    while time.monotonic() - start <= timeout:
+        window.extend(capture_frames(board, 1, timeout=frame_timeout))
+        since_check += 1
+        if len(window) < n_frames or since_check < 5:
+            continue
+        since_check = 0
+        q = np.stack([f.quaternions for f in window])
+        valid = np.stack([f.valid for f in window]) & np.isfinite(q).all(axis=2)
+        spread = _spread_deg(np.nan_to_num(q), valid)
+        best = min(best, spread)
+        if spread <= still_deg:
+            return list(window)
+    raise CalibrationError(
+        f"the glove did not hold still (every sensor within {still_deg:g} deg) for "
+        f"{n_frames} frames within {timeout:g} s; the stillest stretch moved "
+        f"{best:.1f} deg. Lay the hand flat, fingers extended and together, and keep "
+        "it still."
     )

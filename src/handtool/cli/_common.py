@@ -212,9 +212,9 @@ def parse_tools(text: str | None) -> dict[str, Any] | None:
     if text is None:
         return None
     if text.strip() == "emulated":
-        from ..devices.polaris import synthetic_rom
+        from ..devices.polaris import emulated_tools
 
-        return {"wrist": synthetic_rom("wrist"), "tool": synthetic_rom("tool")}
+        return emulated_tools()
     tools: dict[str, Any] = {}
     for part in text.split(","):
         name, sep, rom = part.partition("=")

@@ -69,7 +69,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--test-sessions",
         nargs="+",
-        help="held-out sessions, by name or index (default the last two)",
+        help="held-out sessions, by name or index (default two spread over the order: the 2nd and 6th of six)",
     )
     p.add_argument(
         "--n-jobs", type=int, help="parallel fits in the sweep (-1: every core)"

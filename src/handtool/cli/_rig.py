@@ -25,8 +25,6 @@ __all__ = [
 ]
 
 TRANSPORTS = ("pyserial", "pty", "tcp")
-#: The tools the emulated Polaris tracks (the simulator's marker names).
-TOOL_NAMES = ("wrist", "tool")
 
 
 def surgeon_pool(n: int, seed: int) -> list[Any]:
@@ -59,13 +57,6 @@ def _serve(emulator: Any, transport: str) -> Any:
             f"--transport {transport!r}: choose one of {list(TRANSPORTS)!r}."
         )
     return emulator.serve(transport)
-
-
-def synthetic_tools() -> dict[str, bytes]:
-    """Tool definitions (.rom images) the emulated Polaris recognises by name."""
-    from ..devices.polaris import synthetic_rom
-
-    return {name: synthetic_rom(name) for name in TOOL_NAMES}
 
 
 class EmulatedRig:
@@ -111,7 +102,7 @@ class EmulatedRig:
         ``polaris`` is ``None`` without a tracker.
         """
         from ..devices.imu_board import BoardEmulator, IMUBoard
-        from ..devices.polaris import Polaris, PolarisEmulator
+        from ..devices.polaris import Polaris, PolarisEmulator, emulated_tools
 
         try:
             streams = self.session.streams
@@ -126,7 +117,7 @@ class EmulatedRig:
                 self._stack.enter_context(server)
                 self.polaris = Polaris(
                     server.device_url("polaris"),
-                    tools=synthetic_tools(),
+                    tools=emulated_tools(),
                     init_delay=0.0,
                 )
                 self._stack.callback(self.polaris.close)
@@ -237,3 +228,153 @@ def emulated_jaw_calibration(
         IMUBoard(emu.server.device_url("imu-board")) as board,
     ):
         return calibrate_jaw(board, angles, n_samples=n_samples, prompt=operator)
+
+
+# ------------------------------------------------- the rig as its own process
+class RigEmulator:
+    """One simulated surgeon on the glove board and the Polaris at once.
+
+    What ``handtool emulate rig`` serves: both emulators play the same
+    :func:`~handtool.datasets.simulate_session` on one clock (the board's
+    frame count; the tracker reports the pose due at that moment whenever a
+    client tracks), so a recording made by any client, in this process or
+    another, has glove and tracker in step.
+
+    The emulated operator follows a lab's routine: calibrate first, then
+    operate. Until the tracker first tracks, the operator is at the bench:
+    whenever a program opens the glove board, the gloved hand lies flat and
+    still (the static pose) while the other hand sets the needle holder's
+    jaw to each gauge-block angle in turn, holding each ``hold_s`` seconds.
+    That is what a hands-free ``handtool calibrate jaw`` or ``calibrate
+    pose`` waits for, and it is all the rig knows of them: it sees a client
+    open the board, nothing else. At the end of the routine the surgeon
+    picks the instrument up and the session plays on. Once the tracker
+    tracks (``handtool record`` starts it), the surgeon operates: the
+    session plays, on every later connection too (``handtool teleop``).
+
+    Parameters
+    ----------
+    session : SimulatedSession
+        One surgeon's session (with a static pose at its start); it loops.
+    angles : sequence of float, default=(0, 10, 20, 30)
+        The operator's gauge blocks, in the order a calibration asks for them.
+    hold_s : float, default=3.0
+        How long the operator holds each angle (a calibration waits 2 s).
+    flat_s : float, default=4.0
+        How long the hand lies flat, jaw at ``angles[0]``, before the first
+        change of angle.
+    seed : int, default=0
+        Seed of the gauge noise during the routine.
+    """
+
+    def __init__(
+        self,
+        session: Any,
+        *,
+        angles: Sequence[float] = (0.0, 10.0, 20.0, 30.0),
+        hold_s: float = 3.0,
+        flat_s: float = 4.0,
+        seed: int = 0,
+    ) -> None:
+        from ..devices.imu_board import BoardEmulator
+        from ..devices.polaris import PolarisEmulator
+
+        streams = session.streams
+        imu = streams["imu"]
+        self.session = session
+        self.board = BoardEmulator(
+            imu=imu, hx711=streams["hx711"], loop=True, overlay=self._bench
+        )
+        self._n = len(imu)
+        self._rate = self.board.rate_hz
+        self.polaris = PolarisEmulator.from_session(
+            session, loop=True, clock=self.session_time
+        )
+        q = np.asarray(imu["quaternion"], dtype=np.float64)
+        still = imu.t < session.truth.static_pose_s - 0.1
+        still &= np.asarray(imu["valid"], dtype=bool).all(axis=1)
+        if still.sum() < 10:
+            raise ValueError(
+                "the session has no static pose to lie flat in; simulate it with "
+                "static_pose_s of a second or more."
+            )
+        self._flat = q[still]
+        self._gauge = session.truth.jaw_gauge
+        self._routine = _bench_routine(angles, hold_s=hold_s, flat_s=flat_s)
+        self._noise = np.random.default_rng([seed, 13]).normal(
+            0.0, max(float(self._gauge.noise_counts), 1.0), 4096
+        )
+        self._connects = 0
+        self._operating = False
+        self._bench_from: int | None = None
+        self.bench_routines = 0
+        self._servers: list[Any] = []
+
+    def session_time(self) -> float:
+        """Seconds into the session now (the board's frame count; it loops)."""
+        return (self.board.sent % self._n) / self._rate
+
+    def _bench(self, i: int) -> tuple[Any, float] | None:
+        """The board's overlay: the bench routine after a client opens the board."""
+        self._operating |= self.polaris.tracking
+        connects = self.board.counters["connects"]
+        if connects != self._connects:
+            self._connects = connects
+            if not self._operating:
+                self._bench_from = i
+                self.bench_routines += 1
+        if self._bench_from is None:
+            return None
+        t = (i - self._bench_from) / self._rate
+        times, angles = self._routine
+        if self._operating or t > times[-1]:
+            self._bench_from = None  # the surgeon picks the instrument up
+            return None
+        angle = float(np.interp(t, times, angles))
+        k = i - self._bench_from
+        flat = self._flat[k % len(self._flat)]
+        counts = float(self._gauge.counts(angle)) + self._noise[k % len(self._noise)]
+        return flat, counts
+
+    def serve(self, transport: str = "pty", **options: Any) -> tuple[str, str]:
+        """Serve the board on a pty and the tracker on ``transport``.
+
+        Returns the two device URLs, ``(board, tracker)``; the tracker's
+        names its tool definitions (``?tools=emulated``).
+        """
+        try:
+            board = self.board.serve("pty")
+            self._servers.append(board)
+            tracker = self.polaris.serve(transport, **options)
+            self._servers.append(tracker)
+        except BaseException:
+            self.close()
+            raise
+        return (
+            board.device_url("imu-board"),
+            tracker.device_url("polaris") + "?tools=emulated",
+        )
+
+    def close(self) -> None:
+        """Stop both emulators."""
+        while self._servers:
+            self._servers.pop().stop()
+
+
+def _bench_routine(
+    angles: Sequence[float], *, hold_s: float, flat_s: float, move_s: float = 0.5
+) -> tuple[Any, Any]:
+    """Times and jaw angles of the bench routine, for :func:`numpy.interp`."""
+    angles = [float(a) for a in angles]
+    if len(angles) < 2 or hold_s <= 0 or flat_s <= 0:
+        raise ValueError(
+            f"the bench routine needs two angles or more and positive holds; got "
+            f"angles {angles!r}, hold {hold_s!r} s, flat {flat_s!r} s."
+        )
+    times, values = [0.0, flat_s], [angles[0], angles[0]]
+    for a in angles[1:]:
+        times += [times[-1] + move_s, times[-1] + move_s + hold_s]
+        values += [a, a]
+    times.append(times[-1] + move_s)
+    values.append(angles[0])
+    return np.array(times), np.array(values)

@@ -358,6 +358,16 @@ def run_train(args: argparse.Namespace) -> int:
         else np.zeros(len(X), bool)
     )
     Xtr, ytr, gtr = X[~test], data.y[~test], data.groups[~test]
+    from ..metrics import check_data
+
+    check_data(
+        Xtr,
+        ytr,
+        groups=gtr,
+        target_names=list(data.target_names),
+        session_names=list(data.session_names),
+        what="training data",
+    )
     status(
         f"training {name} on {len(Xtr):,} rows of {len(np.unique(gtr))} sessions ({', '.join(f'{k}={v}' for k, v in params.items()) or 'defaults'})"
     )

@@ -212,8 +212,9 @@ def run_study(
         jaw; at least ``n_test_sessions + 2`` sessions.
     config : StudyConfig, default=StudyConfig()
     test_sessions : sequence of int or str, optional
-        Held-out sessions (group indices or names); default the last
-        ``config.n_test_sessions``.
+        Held-out sessions (group indices or names); default
+        ``config.n_test_sessions`` spread over the session order (the 2nd
+        and 6th of six), not the last ones, which are often one surgeon's.
     progress : bool, default=True
         Show a progress bar on stderr (where it is a terminal).
     log : callable, optional

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -146,6 +146,13 @@ class BoardEmulator(Emulator):
         as the original firmware's 300-byte buffer did.
     seed : int or None, default=None
         Seed of the fault generator and of garbage bytes.
+    overlay : callable, optional
+        Called with each frame's index before it is sent; returns ``None``
+        to send the stream's frame, or ``(quaternion, counts)`` to send
+        these instead, on the same sequence and clock: ``quaternion`` of
+        shape (n_sensors, 4) w-first (every sensor valid), ``counts`` the
+        HX711 reading (``None`` keeps the stream's). An emulated operator
+        uses it for what is not in the stream, such as a calibration.
 
     Fault injection: :meth:`inject_garbage` and :attr:`garbage_rate` (random
     bytes before a line), :meth:`set_missing` (sensors not read),
@@ -187,8 +194,12 @@ class BoardEmulator(Emulator):
         legacy_calibration_every: int = 3,
         legacy_buffer: int | None = None,
         seed: int | None = None,
+        overlay: Callable[[int], tuple[Any, float | None] | None] | None = None,
     ) -> None:
         super().__init__(seed=seed)
+        if overlay is not None and not callable(overlay):
+            raise ValueError(f"overlay must be a callable or None, got {overlay!r}.")
+        self.overlay = overlay
         if dialect not in ("v1", "legacy"):
             raise ValueError(f"dialect={dialect!r} must be 'v1' or 'legacy'.")
         if imu is None:
@@ -351,8 +362,19 @@ class BoardEmulator(Emulator):
                     int(self._hx_t[h]) + k * self._period_us,
                 )
         missing = self.missing
+        over = None if self.overlay is None else self.overlay(i)
+        if over is not None:
+            q_over, counts = over
+            if counts is not None and hx is not None:
+                hx = (hx[0], round(float(counts)), hx[2])
+            q_over = np.asarray(q_over, dtype=np.float64)
+            q14 = np.clip(np.round(q_over * 16384.0), -32768, 32767).astype(np.int64)
+            legacy = np.clip(np.round(q_over * 10000.0), -32768, 32767)
+            legacy = legacy.astype(np.int64)[:, [1, 2, 3, 0]]
+        else:
+            q14, legacy = self._q14[j], None
         if self.dialect == "v1":
-            q = self._q14[j]
+            q = q14
             if missing:
                 q = q.copy()
                 q[sorted(missing)] = 0
@@ -364,8 +386,11 @@ class BoardEmulator(Emulator):
                 cal=self._cal_raw[j].tolist(),
                 hx=hx,
             )
-        q = self._legacy_q[j].copy()
-        q[~self._valid[j]] = LEGACY_MISSING
+        if legacy is not None:
+            q = legacy
+        else:
+            q = self._legacy_q[j].copy()
+            q[~self._valid[j]] = LEGACY_MISSING
         if missing:
             q[sorted(missing)] = LEGACY_MISSING
         line = encode_legacy_frame(0 if hx is None else hx[1], q.tolist())

@@ -91,7 +91,9 @@ class Polaris(Device):
     tools : mapping of str to path or bytes
         Tool name -> its .rom tool definition file (or the file's bytes),
         e.g. ``{"wrist": "wrist.rom", "tool": "tool.rom"}``. In a URL:
-        ``tools=wrist=wrist.rom,tool=tool.rom``.
+        ``tools=wrist=wrist.rom,tool=tool.rom``; ``tools=emulated`` (in a
+        URL or here) gives
+        :func:`~handtool.devices.polaris.emulated_tools`, the emulated rig's.
     baud : int, default=115200
         Working baud rate after COMM (serial only): 9600, 14400, 19200,
         38400, 57600, 115200, 230400, 921600 or 1228739.

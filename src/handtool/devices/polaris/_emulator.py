@@ -114,6 +114,11 @@ class PolarisEmulator(Emulator):
         Seconds between a break (or RESET) and the ``RESET`` reply.
     loop : bool, default=True
         Loop the poses; else hold the last one.
+    clock : callable, optional
+        Returns the seconds into ``poses`` to report now. Default: the time
+        since TSTART. An emulated rig passes its own clock, so the tracker
+        and the glove board play one session in step whenever a client
+        starts tracking.
     seed : int, optional
         Seed of :attr:`faults`.
 
@@ -149,9 +154,12 @@ class PolarisEmulator(Emulator):
         reset_on_disconnect: bool = True,
         reset_delay: float = 0.05,
         loop: bool = True,
+        clock: Callable[[], float] | None = None,
         seed: int | None = None,
     ) -> None:
         super().__init__(seed=seed)
+        if clock is not None and not callable(clock):
+            raise ValueError(f"clock must be a callable or None, got {clock!r}.")
         if not (
             isinstance(frame_rate, int | float)
             and frame_rate > 0
@@ -172,6 +180,7 @@ class PolarisEmulator(Emulator):
         self.reset_on_disconnect = reset_on_disconnect
         self.reset_delay = reset_delay
         self.loop = loop
+        self.clock = clock
         self.bodies = _Bodies(
             poses if poses is not None else default_poses(rate=frame_rate), frame_rate
         )
@@ -517,7 +526,8 @@ class PolarisEmulator(Emulator):
     def _tracking_reply(self) -> TrackingReply:
         frame = self.frame_number
         bodies = self.bodies
-        i = bodies.index(time.monotonic() - self._track_t0, self.loop)
+        now = time.monotonic() - self._track_t0 if self.clock is None else self.clock()
+        i = bodies.index(now, self.loop)
         records = []
         for h in sorted(self.handles.values(), key=lambda x: x.handle):
             if h.stale or not h.initialised:

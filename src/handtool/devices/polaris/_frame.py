@@ -128,13 +128,18 @@ class PolarisFrame(Frame):
 
 
 def _parse_tools(value: Any) -> dict[str, Any]:
+    if isinstance(value, str) and value.strip() == "emulated":
+        from ._rom import emulated_tools
+
+        return dict(emulated_tools())
     if isinstance(value, str):  # from a URL: "wrist=a.rom,tool=b.rom"
         pairs = [p.partition("=") for p in value.split(",") if p]
         if not pairs or any(
             not name or not sep or not path for name, sep, path in pairs
         ):
             raise ValueError(
-                f"tools={value!r}: in a URL write tools as 'name=path.rom,name=path.rom'."
+                f"tools={value!r}: in a URL write tools as 'name=path.rom,name=path.rom' "
+                "(or tools=emulated for the emulator's own tools)."
             )
         value = {name.strip(): path.strip() for name, _, path in pairs}
     if not isinstance(value, Mapping) or not value:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import numpy as np
@@ -9,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from ...timeseries import Stream
 
-__all__ = ["default_poses"]
+__all__ = ["default_poses", "load_poses"]
 
 
 def default_poses(*, seconds: float = 10.0, rate: float = 60.0) -> Stream:
@@ -64,6 +65,24 @@ def default_poses(*, seconds: float = 10.0, rate: float = 60.0) -> Stream:
         units=units,
         meta={"rate_hz": rate},
     )
+
+
+def load_poses(path: str | os.PathLike[str]) -> Stream:
+    """A ``polaris`` stream from an ``.npz`` file, for :class:`PolarisEmulator`.
+
+    The file holds ``host_ns``, optionally ``counter``, and
+    ``<tool>/quaternion``, ``<tool>/translation``... arrays (the fields of a
+    ``polaris`` stream); ``handtool emulate polaris --poses FILE`` plays it.
+    """
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files}
+    if "host_ns" not in arrays:
+        raise ValueError(
+            f"{str(path)!r} has no 'host_ns' array; it has {sorted(arrays)!r}."
+        )
+    host_ns = arrays.pop("host_ns")
+    counter = arrays.pop("counter", np.arange(len(host_ns)))
+    return Stream(name="polaris", host_ns=host_ns, counter=counter, fields=arrays)
 
 
 class _Bodies:

@@ -21,7 +21,17 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 
-__all__ = ["MAX_ROM_BYTES", "load_rom", "rom_name", "synthetic_rom"]
+__all__ = [
+    "EMULATED_TOOLS",
+    "MAX_ROM_BYTES",
+    "emulated_tools",
+    "load_rom",
+    "rom_name",
+    "synthetic_rom",
+]
+
+#: The tools the emulators track: the simulator's marker bodies.
+EMULATED_TOOLS = ("wrist", "tool")
 
 #: PVWR addresses run 0x0000-0x07C0; NDI drivers send at most 1024 bytes.
 MAX_ROM_BYTES = 1024
@@ -106,3 +116,19 @@ def load_rom(source: str | os.PathLike[str] | bytes, *, tool: str = "") -> bytes
             f"{what} {where} has {len(data)} bytes; a tool definition has 1 to {MAX_ROM_BYTES}."
         )
     return data
+
+
+def emulated_tools() -> dict[str, bytes]:
+    """The tool definitions of the emulated rig: a .rom image per marker body.
+
+    ``tools=emulated`` in a Polaris URL (``--tools emulated`` at the command
+    line) stands for these.
+
+    Examples
+    --------
+    >>> sorted(emulated_tools())
+    ['tool', 'wrist']
+    >>> rom_name(emulated_tools()["tool"])
+    'tool'
+    """
+    return {name: synthetic_rom(name) for name in EMULATED_TOOLS}
