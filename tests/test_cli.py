@@ -177,12 +177,12 @@ def test_prompts_without_a_terminal_say_so(monkeypatch, capsys, tmp_path):
     board, tracker = BoardEmulator(rate_hz=200.0), PolarisEmulator()
     with board.serve_pyserial(), tracker.serve_pyserial():
         board_url = board.server.device_url("imu-board")
-        for argv in (
-            ["calibrate", "pose", "--board", board_url, "-o", "p.json"],
-            ["calibrate", "jaw", "--board", board_url, "-o", "j.json"],
+        for argv in (  # without a terminal they are hands-free unless told --keys
+            ["calibrate", "pose", "--board", board_url, "--keys", "-o", "p.json"],
+            ["calibrate", "jaw", "--board", board_url, "--keys", "-o", "j.json"],
         ):
             _fails_in_one_paragraph(
-                argv, capsys, "needs an interactive terminal", "or use --simulate"
+                argv, capsys, "needs an interactive terminal", "--hands-free"
             )
         demo = ["demo", "--board", board_url, "--tools", "emulated"]
         demo += ["--tracker", tracker.server.device_url("polaris"), "-o", "out"]

@@ -93,3 +93,45 @@ def test_examples_refuse_to_guess_without_devices(monkeypatch, capsys):
             _load(name).main([])
         assert exit_.value.code == 2
         assert "--simulate" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_workflow_recipe_runs_on_the_emulated_rig(tmp_path):
+    """examples/workflow.sh, the recipe of docs/guide/workflow.md, as written.
+
+    Real time: the calibrations and the recordings take what they take
+    (short sessions, few epochs); everything else is the shipped script.
+    """
+    import os
+    import shutil
+    import subprocess
+
+    bash = shutil.which("bash")
+    if bash is None:
+        pytest.skip("needs bash")
+    bin_dir = Path(sys.executable).parent
+    env = {
+        **os.environ,
+        "PATH": f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}",
+        "HANDTOOL_PROGRESS": "0",
+        "SESSIONS": "2",
+        "SECONDS_PER_SESSION": "20",
+        "EPOCHS": "5",
+    }
+    run = subprocess.run(
+        [bash, str(EXAMPLES / "workflow.sh"), str(tmp_path / "wf")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
+    out, err = run.stdout, run.stderr
+    assert run.returncode == 0, err[-4000:]
+    assert "leave-one-out error" in err  # the jaw fit, hands-free
+    assert "static pose of 12 sensors captured" in err
+    lags = [line for line in err.splitlines() if "lag: tracker lags glove" in line]
+    assert len(lags) == 3 and all("NOT confident" not in x for x in lags), lags
+    assert "constant" not in err, err[-4000:]  # the jaw varies: no DataWarning
+    assert out.count("jaw ") >= 2, out  # Table 1 of train and of evaluate
+    assert '"jaw":' in out.splitlines()[-1], out[-2000:]  # teleop's commands
+    (tmp_path / "wf" / "workflow.log").write_text(out + err)

@@ -213,7 +213,10 @@ def align_session(
     hand_model : HandModel, optional
         Sensor order of the IMU stream; the recording's, else the default.
     max_gap : float, default=1.5
-        Gaps are neighbours further apart than this many nominal periods.
+        Gaps are neighbours further apart than this many nominal periods
+        (for the tracker, which is polled, periods of the stream or of the
+        grid, whichever is longer: frames a busy host skipped are no gap
+        at the grid's resolution).
     lowpass_hz : "auto", float or None, default="auto"
         Anti-alias cutoff for streams faster than the grid; ``"auto"`` is
         0.4 x ``rate``.
@@ -315,7 +318,9 @@ def align_session(
         kw = {
             "period_ns": pol_period,
             "valid": ok,
-            "max_gap": max_gap,
+            # The tracker is polled: a busy host skips camera frames, which is
+            # no gap at the grid's resolution. Judge gaps at the coarser period.
+            "max_gap": max_gap * max(1.0, 1e9 / rate / pol_period),
             "lowpass_hz": lp(pol_period),
         }
         qq, mq = resample_orientation(times, tq, grid, **kw)
