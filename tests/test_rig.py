@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from handtool.cli import main
-from handtool.exceptions import DataWarning
 from handtool.cli._emulate import rig_emulator
+from handtool.exceptions import DataWarning
 
 
 @pytest.fixture(scope="module")
