@@ -298,9 +298,10 @@ def test_emulate_prints_the_address_first_and_serves_until_stopped(tmp_path):
     finally:
         for proc in (board, tracker):
             proc.send_signal(signal.SIGTERM)
-    for proc in (board, tracker):
+    for proc, shown in ((board, f"imu-board://{path}"), (tracker, address)):
         assert proc.wait(timeout=10) == 0
-        assert "open it as" in proc.stderr.read()
+        err = proc.stderr.read()
+        assert "open it as" in err and shown in err, err  # the hint had no address
 
 
 def test_calibrate_record_align_on_the_emulators(tmp_path, capsys):

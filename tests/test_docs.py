@@ -19,11 +19,14 @@ Blocks in other languages (``sh``, ``text``, ``json``...) are not run.
 from __future__ import annotations
 
 import re
+import sys
+import types
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
+import sklearn
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 FENCE = re.compile(r"^```(\S*)\s*$")
@@ -99,6 +102,7 @@ def files(tmp_path_factory):
         )
     jaw.save(folder / "jaw.json")
     pose.save(folder / "static_pose.json")
+    pose.save(folder / "pose.json")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         build_dataset(paths).save(folder / "data.npz")
@@ -137,7 +141,9 @@ def test_docs_page_runs(page, files, rig, tmp_path, monkeypatch, capsys):
     for f in files.iterdir():
         shutil.copy(f, tmp_path / f.name)
     monkeypatch.chdir(tmp_path)
-    namespace: dict = {"__name__": f"docs_{page.stem}"}
+    module = types.ModuleType(f"docs_{page.stem.replace('-', '_')}")
+    monkeypatch.setitem(sys.modules, module.__name__, module)  # for dataclasses
+    namespace = module.__dict__
     for b in runnable:
         code = b["code"]
         for old, new in b["subs"]:
@@ -146,7 +152,8 @@ def test_docs_page_runs(page, files, rig, tmp_path, monkeypatch, capsys):
         for url, key in URLS.items():
             code = code.replace(url, rig[key])
         try:
-            exec(compile(code, f"{page.name}:{b['line']}", "exec"), namespace)
+            with sklearn.config_context():  # a page may switch routing on
+                exec(compile(code, f"{page.name}:{b['line']}", "exec"), namespace)
         except Exception as err:
             raise AssertionError(
                 f"{page.relative_to(DOCS)} line {b['line']}: the block fails: "

@@ -97,3 +97,32 @@ def test_regression_report_compares_models():
     assert np.isnan(d["DFNN"]["yaw"]["r2_train"])
     with pytest.raises(ValueError, match="3 names for 4 outputs"):
         regression_report(y, good, target_names=["a", "b", "c"])
+
+
+def test_r2_of_a_constant_target_is_nan_and_the_report_says_why():
+    """A jaw clipped to 30 deg: rounding left ss_tot at 1e-26, r2 was -1.8e28."""
+    import warnings
+
+    from handtool.exceptions import DataWarning
+    from handtool.metrics import check_data, constant_outputs, regression_report
+
+    rng = np.random.default_rng(0)
+    y = np.column_stack([rng.uniform(-40, 40, 200), np.full(200, 30.0)])
+    pred = y + rng.normal(0, 1, y.shape)
+    r2 = r2_per_output(y, pred)
+    assert np.isnan(r2[1]) and 0.9 < r2[0] < 1.0
+    assert constant_outputs(y).tolist() == [False, True]
+    text = regression_report(y, pred, target_names=["roll", "jaw"])
+    assert "r2 test of jaw is undefined" in text and "30.00 on every test row" in text
+    assert "e+" not in text
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        found = check_data(
+            y[:, :1], y, groups=np.repeat([0, 1], 100), target_names=["roll", "jaw"]
+        )
+        check_data(np.ones((1, 3)), y[:1], what="training data")
+        check_data(np.ones((5, 3)), rng.normal(size=(5, 2)), what="training data")
+    assert len(found) == 2 and all("jaw is 30.00" in m for m in found)
+    messages = [str(w.message) for w in caught if w.category is DataWarning]
+    assert any("1 row(s)" in m for m in messages)
+    assert any("every input of the training data is constant" in m for m in messages)
