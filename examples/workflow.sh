@@ -42,8 +42,8 @@ handtool align "${recordings[-1]}" --skip 1 -o held_out.npz
 
 # The last session is held out: Table 1 on it, then the same from the file.
 handtool train --data data.npz --model dfnn --layers 2 --units 20 \
-    --epochs "$epochs" --test-sessions 1 -o dfnn.joblib
-handtool evaluate dfnn.joblib --data held_out.npz
+    --epochs "$epochs" --test-sessions 1 -o dfnn.handtool
+handtool evaluate dfnn.handtool --data held_out.npz
 
 # The glove drives the instrument: commands as JSON lines on stdout.
-handtool teleop dfnn.joblib --board "$board" --pose pose.json --sink stdout --duration 3
+handtool teleop dfnn.handtool --board "$board" --pose pose.json --sink stdout --duration 3
