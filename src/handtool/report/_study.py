@@ -244,7 +244,7 @@ def run_study(
     from sklearn.model_selection import train_test_split
     from tqdm.auto import tqdm
 
-    from ..metrics import regression_report, rmse_per_output
+    from ..metrics import check_data, regression_report, rmse_per_output
     from ..preprocessing import JointImportanceSelector
 
     config = StudyConfig() if config is None else config
@@ -269,6 +269,14 @@ def run_study(
     Xtr, ytr, gtr = X[~test], y[~test], groups[~test]
     Xte, yte, gte = X[test], y[test], groups[test]
     names = dataset.session_names
+    check_data(
+        Xtr,
+        ytr,
+        groups=gtr,
+        target_names=list(dataset.target_names),
+        session_names=list(names),
+        what="training data",
+    )
     results.data = {
         "rows": len(dataset),
         "train_rows": int((~test).sum()),
