@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -9,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..exceptions import AlignmentError
+from ..exceptions import AlignmentError, DataWarning
 from ..hand import HandModel, default_hand_model
 from ..timeseries import Stream
 from ._clock import ClockModel, device_time, fit_clock
@@ -212,7 +213,10 @@ def align_session(
     hand_model : HandModel, optional
         Sensor order of the IMU stream; the recording's, else the default.
     max_gap : float, default=1.5
-        Gaps are neighbours further apart than this many nominal periods.
+        Gaps are neighbours further apart than this many nominal periods
+        (for the tracker, which is polled, periods of the stream or of the
+        grid, whichever is longer: frames a busy host skipped are no gap
+        at the grid's resolution).
     lowpass_hz : "auto", float or None, default="auto"
         Anti-alias cutoff for streams faster than the grid; ``"auto"`` is
         0.4 x ``rate``.
@@ -314,7 +318,9 @@ def align_session(
         kw = {
             "period_ns": pol_period,
             "valid": ok,
-            "max_gap": max_gap,
+            # The tracker is polled: a busy host skips camera frames, which is
+            # no gap at the grid's resolution. Judge gaps at the coarser period.
+            "max_gap": max_gap * max(1.0, 1e9 / rate / pol_period),
             "lowpass_hz": lp(pol_period),
         }
         qq, mq = resample_orientation(times, tq, grid, **kw)
@@ -370,6 +376,16 @@ def align_session(
             )
         report.glove_sensor = best[1]
         applied = report.lag_s if report.confident else 0.0
+        if not report.confident:
+            warnings.warn(
+                f"session {name or '(unnamed)'}: the glove-tracker lag estimate is not "
+                f"confident ({'; '.join(report.reasons)}), so no lag is applied. Glove "
+                "and tracker may not have recorded the same motion (two emulators each "
+                "playing its own session do not), or too little of it; give the lag "
+                "if you know it.",
+                DataWarning,
+                stacklevel=2,
+            )
     elif lag is not None:
         applied = float(lag)
     pol_t = pol_t - round(applied * 1e9)
