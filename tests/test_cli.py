@@ -355,6 +355,8 @@ def test_calibrate_record_align_on_the_emulators(tmp_path, capsys):
     assert ds.X.shape[1] == 15 and ds.n_sessions == 1 and len(ds) > 10
     assert np.all((ds.y[:, 3] >= 0) & (ds.y[:, 3] <= 30.5))
     assert (tmp_path / "d.csv").read_text().startswith("t,session,ff_j1")
+    back = Dataset.from_csv(tmp_path / "d.csv")  # align --csv reads back
+    assert back.X.shape == ds.X.shape and back.session_names == ds.session_names
     err = capsys.readouterr().err
     assert (
         "capturing the simulated surgeon's static pose" in err

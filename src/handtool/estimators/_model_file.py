@@ -271,8 +271,19 @@ def save_model(
         if overwrite:
             os.replace(tmp, p)
         else:
-            os.link(tmp, p)  # fails if p appeared meanwhile: never replace
-            os.unlink(tmp)
+            try:
+                os.link(tmp, p)  # fails if p appeared meanwhile: never replace
+            except FileExistsError:
+                raise
+            except OSError:  # a file system without hard links
+                if p.exists():
+                    raise FileExistsError(
+                        f"save_model: {str(p)!r} exists; pass overwrite=True to "
+                        "replace it."
+                    ) from None
+                os.replace(tmp, p)
+            else:
+                os.unlink(tmp)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
