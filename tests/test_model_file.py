@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import pickle
@@ -192,6 +193,99 @@ def test_a_function_outside_the_allow_list_is_refused(tmp_path, data):
         load_model(path)
     assert err.value.types and "getcwd" in err.value.types[0]
     assert load_model(path, trusted=err.value.types).func is os.getcwd
+
+
+def _with_schema(tmp_path, name, schema, arrays=()):
+    """A model file whose skops part holds a hand-written schema (a crafted file)."""
+    inner = tmp_path / f"{name}.skops"
+    with zipfile.ZipFile(inner, "w") as zf:
+        zf.writestr(
+            "schema.json",
+            json.dumps(
+                {**schema, "protocol": sio._protocol.PROTOCOL, "_skops_version": "0.10"}
+            ),
+        )
+        for key, array in arrays:
+            with zf.open(key, "w") as f:
+                np.save(f, array, allow_pickle=False)
+    path = tmp_path / f"{name}.handtool"
+    with zipfile.ZipFile(path, "w") as zf:
+        zf.writestr(
+            "card.json",
+            json.dumps({"format": "handtool.model", "format_version": 1, "card": {}}),
+        )
+        zf.writestr("model.skops", inner.read_bytes())
+    return path
+
+
+def _json(value):
+    return {
+        "__class__": type(value).__name__,
+        "__module__": "builtins",
+        "__loader__": "JsonNode",
+        "content": json.dumps(value),
+        "is_json": True,
+    }
+
+
+def test_a_function_of_a_trusted_package_is_not_called(tmp_path, capsys):
+    # skops calls the type a ConstructorFromReduceNode names: trusting all of
+    # scikit-learn by package would let this file run a Python script
+    marker = tmp_path / "marker"
+    script = f"import pathlib; pathlib.Path({str(marker)!r}).touch()"
+    path = _with_schema(
+        tmp_path,
+        "call",
+        {
+            "__class__": "assert_run_python_script_without_output",
+            "__module__": "sklearn.utils._testing",
+            "__loader__": "ConstructorFromReduceNode",
+            "content": {
+                "__class__": "tuple",
+                "__module__": "builtins",
+                "__loader__": "TupleNode",
+                "content": [_json(script)],
+            },
+        },
+    )
+    with pytest.raises(UntrustedModelError, match="assert_run_python_script"):
+        load_model(path)
+    assert main(["teleop", str(path), "--simulate", "--max-frames", "1"]) == 1
+    assert "--trust-type sklearn.utils._testing." in " ".join(
+        capsys.readouterr().err.split()
+    )
+    assert not marker.exists()
+
+
+def test_a_malformed_decision_tree_is_refused_on_load(tmp_path, data):
+    from sklearn.tree import DecisionTreeRegressor
+
+    X, y, _ = data
+    tree = DecisionTreeRegressor(max_depth=3, random_state=0).fit(X, y)
+    path = save_model(tree, tmp_path / "tree.handtool")
+    np.testing.assert_array_equal(load_model(path).predict(X), tree.predict(X))
+    # the same file with one child index pointing far outside the node array
+    with zipfile.ZipFile(path) as zf:
+        card, blob = zf.read("card.json"), zf.read("model.skops")
+    bad = tmp_path / "bad.handtool"
+    with zipfile.ZipFile(io.BytesIO(blob)) as inner, zipfile.ZipFile(bad, "w") as out:
+        out.writestr("card.json", card)
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w") as rebuilt:
+            for member in inner.namelist():
+                content = inner.read(member)
+                if member.endswith(".npy"):
+                    array = np.load(io.BytesIO(content), allow_pickle=False)
+                    if array.dtype.names and "left_child" in array.dtype.names:
+                        array = array.copy()
+                        array["left_child"][0] = 10**6
+                        f = io.BytesIO()
+                        np.save(f, array, allow_pickle=False)
+                        content = f.getvalue()
+                rebuilt.writestr(member, content)
+        out.writestr("model.skops", buf.getvalue())
+    with pytest.raises(ValueError, match="malformed decision tree: a child index"):
+        load_model(bad)
 
 
 def test_old_pickles_load_when_trusted_with_a_warning(tmp_path, data, capsys):

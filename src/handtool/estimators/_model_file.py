@@ -12,8 +12,10 @@ A model file is a zip archive of two members:
   their weights in that tree as plain float32 arrays (their
   ``__getstate__``), so no torch pickle is involved either.
 
-Types trusted without asking: handtool's, scikit-learn's and numpy's (and
-skops's own safe built-ins). Anything else is refused by name.
+Types trusted without asking: handtool's and scikit-learn's estimators and
+the few value classes they hold, numpy's arrays, dtypes, scalars and random
+states (and skops's own safe built-ins); never a function, since skops may
+call a type it rebuilds (see ``_trust``). Anything else is refused by name.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from ..exceptions import HandtoolError
+from ._trust import check_loaded_trees, is_trusted_type
 
 __all__ = [
     "FORMAT_VERSION",
@@ -47,7 +50,8 @@ FORMAT_VERSION = 1
 _FORMAT = "handtool.model"
 _CARD = "card.json"
 _MODEL = "model.skops"
-#: Top-level packages whose types a model file may hold without asking.
+#: The packages whose classes a model file may hold without asking (which of
+#: their classes: ``_trust.is_trusted_type``).
 TRUSTED_PACKAGES = ("handtool", "sklearn", "numpy")
 #: The card keys a user may give (others are kept too, if JSON can hold them).
 CARD_KEYS = (
@@ -355,10 +359,6 @@ def read_model_card(path: str | os.PathLike) -> dict[str, Any]:
     return {**manifest.get("card", {}), "format_version": manifest["format_version"]}
 
 
-def _root(type_name: str) -> str:
-    return type_name.split(".", 1)[0]
-
-
 def load_model(
     path: str | os.PathLike,
     *,
@@ -429,14 +429,15 @@ def _load_skops(p: Path, trusted: bool | Sequence[str]) -> Any:
     refused = [
         t
         for t in untrusted
-        if _root(t) not in TRUSTED_PACKAGES and t not in extra and trusted is not True
+        if not is_trusted_type(t) and t not in extra and trusted is not True
     ]
     if refused:
 
         def text(how: str) -> str:
             return (
                 f"{str(p)!r} holds {'a type' if len(refused) == 1 else 'types'} "
-                f"outside handtool's allow-list ({', '.join(TRUSTED_PACKAGES)}): "
+                "outside handtool's allow-list (the estimators and value classes of "
+                f"{', '.join(TRUSTED_PACKAGES)}; numpy's arrays and scalars): "
                 f"{', '.join(refused)}. Loading builds these types, so allow them "
                 f"only if you trust the file: {how}."
             )
@@ -446,7 +447,12 @@ def _load_skops(p: Path, trusted: bool | Sequence[str]) -> Any:
             text(" ".join(f"--trust-type {t}" for t in refused)),
             refused,
         )
-    return sio.loads(blob, trusted=list(untrusted))
+    model = sio.loads(blob, trusted=list(untrusted))
+    try:
+        check_loaded_trees(model, "its model")
+    except ValueError as err:
+        raise _not_model(p, str(err)) from None
+    return model
 
 
 def _load_pickle(p: Path) -> tuple[Any, dict[str, Any]]:
