@@ -212,8 +212,9 @@ def run_study(
         jaw; at least ``n_test_sessions + 2`` sessions.
     config : StudyConfig, default=StudyConfig()
     test_sessions : sequence of int or str, optional
-        Held-out sessions (group indices or names); default the last
-        ``config.n_test_sessions``.
+        Held-out sessions (group indices or names); default
+        ``config.n_test_sessions`` spread over the session order (the 2nd
+        and 6th of six), not the last ones, which are often one surgeon's.
     progress : bool, default=True
         Show a progress bar on stderr (where it is a terminal).
     log : callable, optional
@@ -243,7 +244,7 @@ def run_study(
     from sklearn.model_selection import train_test_split
     from tqdm.auto import tqdm
 
-    from ..metrics import regression_report, rmse_per_output
+    from ..metrics import check_data, regression_report, rmse_per_output
     from ..preprocessing import JointImportanceSelector
 
     config = StudyConfig() if config is None else config
@@ -268,6 +269,14 @@ def run_study(
     Xtr, ytr, gtr = X[~test], y[~test], groups[~test]
     Xte, yte, gte = X[test], y[test], groups[test]
     names = dataset.session_names
+    check_data(
+        Xtr,
+        ytr,
+        groups=gtr,
+        target_names=list(dataset.target_names),
+        session_names=list(names),
+        what="training data",
+    )
     results.data = {
         "rows": len(dataset),
         "train_rows": int((~test).sum()),
