@@ -355,9 +355,14 @@ def test_search_best_estimator_runs_in_teleop_simulate(tmp_path, data, capsys):
         cv=GroupKFold(3),
     ).fit(X, y, groups=g)
     path = save_model(search.best_estimator_, tmp_path / "best.handtool")
+    card = read_model_card(path)
+    assert card["representation"] == "joint_angles" and card["hand_model"]
     argv = ["teleop", str(path), "--simulate", "--sink", "stdout", "--max-frames", "5"]
     assert main(argv) == 0
     lines = capsys.readouterr().out.splitlines()
+    sim = ["--sim-sessions", "1", "--sim-seconds", "2"]
+    assert main(["evaluate", str(path), *sim]) == 0  # and in evaluate
+    assert "r2" in capsys.readouterr().out
     assert len(lines) >= 3 and {"roll", "jaw"} <= set(json.loads(lines[-1]))
 
 

@@ -175,7 +175,36 @@ def _default_card(model: Any) -> dict[str, Any]:
     from ._meta import is_sequence_model
 
     card["sequence_model"] = bool(is_sequence_model(model))
+    card.update(_inputs(model, card.get("feature_names"), n_in))
     return card
+
+
+def _inputs(model: Any, names: Any, n_in: Any) -> dict[str, Any]:
+    """What the model takes: the glove's quaternions (it starts with JointAngles)
+    or the hand model's joint angles; nothing when it cannot be told."""
+    from sklearn.compose import TransformedTargetRegressor
+    from sklearn.pipeline import Pipeline
+
+    from ..hand import default_hand_model
+    from ..preprocessing import JointAngles
+
+    first = model
+    while True:
+        if isinstance(first, TransformedTargetRegressor):
+            first = getattr(first, "regressor_", first.regressor)
+        elif isinstance(first, Pipeline):
+            first = first.steps[0][1]
+        else:
+            break
+    if isinstance(first, JointAngles):
+        hand = getattr(first, "hand_model_", None) or default_hand_model()
+        return {"representation": "quaternions", "hand_model": hand.name}
+    hand = default_hand_model()
+    if list(names or ()) == list(hand.joint_names) or (
+        names is None and n_in == hand.n_joints
+    ):
+        return {"representation": "joint_angles", "hand_model": hand.name}
+    return {}
 
 
 def _describe(model: Any) -> str:
