@@ -24,6 +24,7 @@ _COMMAND_MODULES = (
     "_emulate",
     "_calibrate",
     "_record",
+    "_import",
     "_align",
     "_train",
     "_reproduce",

@@ -37,18 +37,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("-o", "--output", required=True, help="the .npz data set to write")
     p.add_argument(
-        "--representation",
-        choices=("angles", "quaternions"),
-        default="angles",
-        help="X as joint angles (default) or raw quaternions",
-    )
-    p.add_argument(
         "--jaw",
         help="jaw calibration JSON for every session (default: each recording's own)",
     )
     p.add_argument(
         "--pose",
         help="static-pose JSON for every session (default: each recording's own)",
+    )
+    add_grid_options(p, "session")
+    p.add_argument("--csv", help="also export the rows as CSV")
+    p.set_defaults(func=run)
+
+
+def add_grid_options(p: Any, what: str) -> None:
+    """The data set options 'handtool align' and 'handtool import' share."""
+    p.add_argument(
+        "--representation",
+        choices=("angles", "quaternions"),
+        default="angles",
+        help="X as joint angles (default) or raw quaternions",
     )
     p.add_argument(
         "--rate",
@@ -60,15 +67,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--skip",
         type=float,
         default=0.0,
-        help="drop the first seconds of each session (static pose, pick-up)",
+        help=f"drop the first seconds of each {what} (static pose, pick-up)",
     )
     p.add_argument(
         "--lag",
         default="estimate",
         help="glove-tracker lag: 'estimate' (default), seconds, or 'none'",
     )
-    p.add_argument("--csv", help="also export the rows as CSV")
-    p.set_defaults(func=run)
 
 
 def _lag(text: str) -> Any:

@@ -27,21 +27,41 @@ with its bytes) and ``/<device>/log`` (errors, reconnections). Metadata:
 (plugin, URL, firmware, configuration), ``handtool.calibration.<name>``,
 ``handtool.user``, ``handtool.session_end`` (duration, counts, device stats);
 attachments ``hand_model.json`` and ``calibration/<name>.json``.
+
+Recordings made by other loggers (the study's CSV logs, ROS 1 bags, XDF
+files) come in through :func:`import_recording`, which reads them into the
+same streams, counts what it drops (:class:`ImportReport`), and writes them
+as session files (:meth:`ImportedSession.write`).
 """
 
 from ._convert import write_session
+from ._import import FORMATS, ImportedSession, import_recording
+from ._import_mapping import (
+    ImportOptions,
+    euler_sequence,
+    logged_euler_to_quaternion,
+)
+from ._import_quality import ChannelQuality, ImportReport
 from ._reader import Recording, RecoveryReport, read_session
 from ._recorder import Recorder
 from ._status import RecorderStatus, StreamStatus
 from ._writer import SessionWriter
 
 __all__ = [
+    "FORMATS",
+    "ChannelQuality",
+    "ImportOptions",
+    "ImportReport",
+    "ImportedSession",
     "Recorder",
     "RecorderStatus",
     "Recording",
     "RecoveryReport",
     "SessionWriter",
     "StreamStatus",
+    "euler_sequence",
+    "import_recording",
+    "logged_euler_to_quaternion",
     "read_session",
     "write_session",
 ]
