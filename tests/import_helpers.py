@@ -324,6 +324,7 @@ def write_study_bag(path: Path, motion: StudyMotion, plan: Plan) -> dict[str, An
     PoseArray = store.types["geometry_msgs/msg/PoseArray"]
     PoseStamped = store.types["geometry_msgs/msg/PoseStamped"]
     ArrayStamped = store.types[FLOAT64_ARRAY_STAMPED_TYPE]
+    Float64 = store.types["std_msgs/msg/Float64"]
 
     def header(t: float, seq: int) -> Any:
         ns = round((T0 + t) * 1e9)
@@ -354,6 +355,9 @@ def write_study_bag(path: Path, motion: StudyMotion, plan: Plan) -> dict[str, An
         messages.append(
             (t + 0.0004, "/hand_joints_array", arr, FLOAT64_ARRAY_STAMPED_TYPE)
         )
+        # the jaw alone, too, as a message without a header
+        jaw = Float64(data=float(joints[i, 15]))
+        messages.append((t, "/jaw", jaw, "std_msgs/msg/Float64"))
     # the NDI driver: one message per tool and frame: zeros until it first sees
     # the markers, then the tool's pose while it is seen (and, while lost, its
     # last pose again: the stale value a logger keeps)

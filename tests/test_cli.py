@@ -27,6 +27,7 @@ ALL = [
     "devices",
     "emulate",
     "evaluate",
+    "import",
     "record",
     "reproduce",
     "sweep",

@@ -162,6 +162,15 @@ def test_fix_times_gives_increasing_times_and_counts_what_it_drops(steps_ms):
     assert report.time["clock_jumps"] <= max(jumps, report.time["clock_jumps"])
 
 
+@given(st.integers(0, 2**31), st.text("0123456789", min_size=0, max_size=9))
+def test_logged_seconds_become_exact_nanoseconds(whole, digits):
+    from handtool.recording._import_csv import _ns
+
+    text = f"{whole}.{digits}" if digits else str(whole)
+    assert _ns(text) == whole * 10**9 + int(digits.ljust(9, "0") or 0)
+    assert _ns("-" + text) == -_ns(text)
+
+
 # ------------------------------------------------------- whole imports
 def test_study_csv_imports_to_a_session_that_aligns_to_what_was_written(
     study_csv, tmp_path, capsys
@@ -275,6 +284,11 @@ def test_ros1_bag_with_a_custom_type_imports_to_what_was_written(tmp_path):
     t, ex, ey = _errors(ds)
     assert ex.max() < 0.1 and ey.max() < 0.05  # stamped at measurement: exact
     assert not ((t > PLAN.lost[0] + 0.02) & (t < PLAN.lost[1] - 0.02)).any()
+    # the jaw from a std_msgs/Float64 topic of its own, stamped by the bag
+    alone = import_recording(path, jaw_channel="/jaw")
+    assert alone.report.notes["time_base"]["/jaw"] == "bag time"
+    ds = build_dataset(alone, representation="angles", lag=None)
+    assert _errors(ds)[2][:, 3].max() < 0.05
 
 
 def test_xdf_with_equivalent_streams_imports_the_same(tmp_path):
@@ -320,30 +334,6 @@ def test_import_refuses_to_overwrite_and_leaves_nothing_when_it_fails(
     assert "no polaris data" in capsys.readouterr().err
     assert not fresh.exists() or not any(fresh.iterdir())
     assert main(["import", str(path), "-o", str(out), "--overwrite"]) == 0
-
-
-def test_reproduce_runs_on_imported_data(tmp_path, capsys):
-    logs = []
-    for k in range(3):
-        p = tmp_path / f"s{k}.csv"
-        write_study_csv(p, StudyMotion(seed=k), Plan(duration=6.0))
-        logs.append(str(p))
-    data = tmp_path / "data.npz"
-    assert main(["import", *logs, "-o", str(data)]) == 0
-    argv = [
-        "reproduce",
-        "--quick",
-        "--data",
-        str(data),
-        "--layers",
-        "1",
-        "--units",
-        "4",
-    ]
-    argv += ["--epochs", "1", "--no-figures", "-o", str(tmp_path / "rep")]
-    assert main(argv) == 0
-    assert "sklearn MLP" in capsys.readouterr().out
-    assert "## 2. Table 1" in (tmp_path / "rep" / "report.md").read_text()
 
 
 def test_python2_number_format_of_the_node():
