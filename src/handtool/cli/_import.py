@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from ._align import add_grid_options
-from ._common import add_command, status
+from ._common import add_command, refuse_overwrite, status
 
 EXAMPLE = """\
 handtool import 2017-10-04_14-05.csv -o s01.mcap
@@ -166,11 +166,8 @@ def run(args: argparse.Namespace) -> int:
     output = Path(args.output)
     to_npz = output.suffix == ".npz"
     targets = [output] if to_npz else _targets(files, output)
-    existing = [str(t) for t in targets if t.exists()]
-    if existing and not args.overwrite:
-        raise FileExistsError(
-            f"{', '.join(existing)} exists; pass --overwrite to replace it."
-        )
+    for target in targets:
+        refuse_overwrite("-o", target, args.overwrite)
     lag = _lag(args.lag)
     options = ImportOptions(
         names=_names(args.map),
