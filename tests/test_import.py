@@ -208,8 +208,12 @@ def test_study_csv_imports_to_a_session_that_aligns_to_what_was_written(
 def test_csv_restart_and_clock_step_are_reported_and_handled(tmp_path):
     path = tmp_path / "log.csv"
     write_study_csv(path, MOTION, PLAN, restart_at=2.0, step_back_at=5.0)
+    lines = path.read_bytes().split(b"\r\n")
+    lines[100] = lines[100].replace(b",", b",x", 1)  # a field that is no number
+    path.write_bytes(b"\r\n".join(lines[:-1]) + b"\r\n" + lines[-2][:30])  # cut short
     imported = import_recording(path)
     r = imported.report
+    assert r.malformed == 2 and any("cut short" in e for e in r.events)
     assert r.time["restarts"] == 1 and r.time["clock_steps_back"] == 1
     assert any("stepped back by 4.98" in e for e in r.events), r.events
     imu = imported.streams["imu"]
@@ -267,6 +271,23 @@ def test_csv_mapping_overrides(tmp_path):
     # the defaults on the same file are wrong, and visibly so
     wrong = build_dataset(import_recording(path), representation="angles", lag=None)
     assert _errors(wrong)[1].max() > 5
+
+
+def test_other_names_map_onto_the_roles(study_csv, tmp_path):
+    path, _ = study_csv
+    other = tmp_path / "renamed.csv"
+    other.write_bytes(
+        path.read_bytes().replace(b"tool_pose", b"needle").replace(b"Tool,", b"grip,")
+    )
+    imported = import_recording(
+        other, names={"tool": "needle", "box": ""}, jaw_channel="grip"
+    )
+    assert set(imported.report.channels) == {"imu", "joints", "tool", "wrist", "jaw"}
+    assert "box/quaternion" not in imported.streams["polaris"].fields
+    # grip is no longer the study's Tool: a jaw column of its own
+    assert imported.report.channels["jaw"].repeated == 0
+    _, ex, ey = _errors(build_dataset(imported, representation="angles", lag=None))
+    assert ex.max() < 0.2 and ey[:, :3].max() < 1.5
 
 
 def test_ros1_bag_with_a_custom_type_imports_to_what_was_written(tmp_path):

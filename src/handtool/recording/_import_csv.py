@@ -14,6 +14,7 @@ ROS times keep 10 ms), and ``0`` for values never received.
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -125,6 +126,38 @@ def _columns(
     return out
 
 
+def _numbers(
+    rows: list[list[str]], used: list[int], width: int
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.bool_]]:
+    """Times (exact ns), the used columns as floats, and which rows parsed."""
+    n = len(rows)
+    t = np.zeros(n, dtype=np.int64)
+    values = np.full((n, width), np.nan)
+    ok = np.ones(n, dtype=bool)
+    try:  # numpy's C parser, for the common case of a clean file
+        if n:
+            block = np.loadtxt(
+                io.StringIO("\n".join(",".join(r) for r in rows)),
+                delimiter=",",
+                usecols=used,
+                ndmin=2,
+                dtype=np.float64,
+            )
+            values[:, used] = block
+        t[:] = [_ns(r[0]) for r in rows]
+        return t, values, ok
+    except ValueError:
+        pass
+    for r, fields in enumerate(rows):  # row by row, to find the bad ones
+        try:
+            t[r] = _ns(fields[0])
+            for i in used:
+                values[r, i] = float(fields[i])
+        except ValueError:
+            ok[r] = False
+    return t, values, ok
+
+
 def read_study_csv(
     path: str | Path, opts: ImportOptions, report: ImportReport
 ) -> list[Channel]:
@@ -187,16 +220,7 @@ def read_study_csv(
     report.rows = len(rows) + report.malformed
     cols = _columns(header, opts, report, p)
     used = sorted({i for idx, _ in cols.values() for i in idx})
-    t = np.empty(len(rows), dtype=np.int64)
-    values = np.full((len(rows), len(header)), np.nan)
-    ok = np.ones(len(rows), dtype=bool)
-    for r, fields in enumerate(rows):
-        try:
-            t[r] = _ns(fields[0])
-            for i in used:
-                values[r, i] = float(fields[i])
-        except ValueError:
-            ok[r] = False
+    t, values, ok = _numbers(rows, used, len(header))
     report.malformed += int((~ok).sum())
     t, values = t[ok], values[ok]
     report.notes["time_resolution_s"] = 10.0**-decimals if decimals else 1.0
