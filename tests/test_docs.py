@@ -3,7 +3,7 @@
 A page's ``python`` blocks run in order in one namespace (a later block may
 use what an earlier one defined), in a folder holding the files the guides
 name (``s01.mcap``... ``data.npz``, ``jaw.json``, ``static_pose.json``,
-``wrist.rom``...). The device URLs the guides use (``imu-board:///dev/ttyACM0``,
+``wrist.rom``..., a study CSV log). The device URLs the guides use (``imu-board:///dev/ttyACM0``,
 ``polaris:///dev/ttyUSB0``) are pointed at the emulated rig, so hardware
 snippets run on its emulators through the real drivers.
 
@@ -109,6 +109,10 @@ def files(tmp_path_factory):
     for name in ("wrist", "tool"):
         (folder / f"{name}.rom").write_bytes(synthetic_rom(name))
     (folder / "needle-holder.rom").write_bytes(synthetic_rom("tool"))
+    # a log as the study's ROS node writes it (docs/guide/importing.md)
+    from import_helpers import Plan, StudyMotion, write_study_csv
+
+    write_study_csv(folder / "2017-10-04_14-05.csv", StudyMotion(0), Plan())
     return folder
 
 

@@ -1,6 +1,7 @@
-"""docs/guide/importing.md runs: its console and Python blocks, in order, on files
-written as the study's logger writes them (and its reproduce block is the test
-that 'handtool reproduce --data' runs on imported data)."""
+"""docs/guide/importing.md's console blocks run, in order, on files written as the
+study's logger writes them; its reproduce block is the test that 'handtool
+reproduce --data' runs on imported data. (Its Python blocks run in test_docs.py,
+with every page's.)"""
 
 from __future__ import annotations
 
@@ -14,8 +15,8 @@ from import_helpers import Plan, StudyMotion, write_study_bag, write_study_csv
 PAGE = Path(__file__).resolve().parents[1] / "docs" / "guide" / "importing.md"
 
 
-def blocks(text: str) -> list[tuple[str, str]]:
-    return re.findall(r"```(console|python)\n(.*?)```", text, flags=re.DOTALL)
+def console_blocks(text: str) -> list[str]:
+    return re.findall(r"```console\n(.*?)```", text, flags=re.DOTALL)
 
 
 def test_bringing_your_recordings_runs(tmp_path, monkeypatch, capsys):
@@ -28,17 +29,14 @@ def test_bringing_your_recordings_runs(tmp_path, monkeypatch, capsys):
             Plan(duration=6.0),
         )
     write_study_bag(tmp_path / "run.bag", StudyMotion(0), Plan())
-    found = blocks(PAGE.read_text())
-    assert {kind for kind, _ in found} == {"console", "python"}
-    for kind, code in found:
-        if kind == "python":
-            exec(compile(code, str(PAGE), "exec"), {})
-            continue
+    found = console_blocks(PAGE.read_text())
+    assert len(found) >= 2
+    for code in found:
         for line in code.splitlines():
             if line.startswith("$ handtool "):
                 argv = shlex.split(line[len("$ handtool ") :])
                 assert main(argv) == 0, line
     out = capsys.readouterr()
-    assert "repeated (stale)" in out.out + out.err
+    assert "repeated (stale)" in out.err
     assert "## 2. Table 1" in (tmp_path / "report" / "report.md").read_text()
     assert len(list((tmp_path / "sessions").glob("*.mcap"))) == 2
