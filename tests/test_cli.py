@@ -27,6 +27,7 @@ ALL = [
     "devices",
     "emulate",
     "evaluate",
+    "import",
     "model",
     "record",
     "reproduce",
