@@ -29,8 +29,10 @@ from handtool.devices.imu_board import (
     BoardEmulator,
     BoardParser,
     IMUBoard,
-    decode_line,
     demo_streams,
+)
+from handtool.devices.imu_board.codec import (
+    decode_line,
     encode_legacy_frame,
     encode_v1_frame,
     line_crc,

@@ -28,9 +28,8 @@ from functools import partial
 import numpy as np
 
 from benchmarks._util import pin_one_core, print_table
-from handtool.devices.polaris import (
-    Polaris,
-    PolarisEmulator,
+from handtool.devices.polaris import Polaris, PolarisEmulator, synthetic_rom
+from handtool.devices.polaris.codec import (
     ReplyReader,
     ToolRecord,
     TrackingReply,
@@ -39,7 +38,6 @@ from handtool.devices.polaris import (
     encode_tx,
     parse_bx,
     parse_tx,
-    synthetic_rom,
 )
 
 TARGET = 50_000

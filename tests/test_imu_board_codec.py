@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from handtool.devices.imu_board import (
+from handtool.devices.imu_board import BoardParser
+from handtool.devices.imu_board.codec import (
     LEGACY_MISSING,
-    BoardParser,
     decode_line,
     encode_legacy_calibration,
     encode_legacy_frame,
@@ -80,7 +80,8 @@ def test_v1_round_trip(f):
 @given(v1_frames() | v1_frames(out_of_range=True))
 def test_parser_fast_path_agrees_with_decode_line(f):
     """The regex fast path and the JSON decoder read canonical lines alike,
-    and reject alike what decode_line rejects (components beyond int16)."""
+    and lose alike the sensors with components beyond int16 (not valid, the
+    rest of the frame kept)."""
     line = encode_v1_frame(**f)
     # Same content, not canonical (spaces, keys reordered but "v" first):
     # only the JSON path reads it.
@@ -89,14 +90,17 @@ def test_parser_fast_path_agrees_with_decode_line(f):
     loose = reseal(json.dumps({"v": v, **dict(reversed(list(obj.items())))}).encode())
     p_fast, p_slow = BoardParser(), BoardParser()
     fast, slow = p_fast.feed(line), p_slow.feed(loose)
-    in_range = all(-32768 <= c <= 32767 for c in f["q"])
-    if not in_range:
-        with pytest.raises(ProtocolError, match="outside"):
-            decode_line(line)
-        assert fast == slow == []
-        assert p_fast.corrupt == p_slow.corrupt == 1
-        return
+    q = f["q"]
+    bad = [
+        i
+        for i in range(N)
+        if not all(-32768 <= c <= 32767 for c in q[4 * i : 4 * i + 4])
+    ]
+    assert decode_line(line).bad_entries == bad
     assert len(fast) == len(slow) == 1
+    assert p_fast.bad_entries.tolist() == p_slow.bad_entries.tolist()
+    assert np.flatnonzero(p_fast.bad_entries).tolist() == bad
+    assert not fast[0].valid[bad].any()
     assert p_fast.corrupt == p_slow.corrupt == 0
     a, b = fast[0], slow[0]
     np.testing.assert_array_equal(a.quaternions, b.quaternions)
@@ -191,13 +195,8 @@ GOOD = encode_v1_frame(
             "integers only",
         ),
         (reseal(GOOD.rstrip()[:-9].replace(b"16384,", b"true,", 1)), "integers only"),
-        (reseal(GOOD.rstrip()[:-9].replace(b"16384,", b"40000,", 1)), "outside"),
         (reseal(GOOD.rstrip()[:-9].replace(b"[1,2,3]", b"[1,9000000,3]")), "24 bits"),
-        (b'{"SC":[1],"S0":[0,0,0,10000]}', "lacks sensor 'S1'"),
-        (
-            encode_legacy_frame(1, [(0, 0, 7071, 7071)] * N).replace(b'"SC":[1],', b""),
-            "lacks 'SC'",
-        ),
+        (b'{"SC":[],"S0":[1]}', "no usable entry"),
         (b'{"SC":[1,2]' + GOOD[100:], "not a JSON"),
         (b'{"XX":[1]}', "unknown keys"),
         (b"\xff\xfe", "does not start"),
@@ -208,3 +207,19 @@ def test_bad_lines_raise_protocol_error_with_their_bytes(line, match):
     with pytest.raises(ProtocolError, match=match) as info:
         decode_line(line)
     assert info.value.raw == line.strip()
+
+
+def test_a_missing_or_malformed_sensor_entry_costs_that_sensor_only():
+    line = encode_legacy_frame(1, [(0, 0, 7071, 7071)] * N)
+    without_s5 = line.replace(b',"S5":[0,0,7071,7071]', b"")
+    d = decode_line(without_s5)
+    assert d.bad_entries == [5] and d.hx == (-1, 1, -1)
+    assert d.q[20:24] == [0, 0, 0, 0] and d.q[24:28] == [7071, 0, 0, 7071]
+    malformed = line.replace(b'"S2":[0,0,7071,7071]', b'"S2":[0,7071,"x"]')
+    assert decode_line(malformed).bad_entries == [2]
+    no_sc = line.replace(b'"SC":[1],', b"")
+    assert decode_line(no_sc).hx is None and decode_line(no_sc).bad_entries == []
+    # v1: a component outside int16 loses its sensor (the CRC held).
+    body = GOOD.rstrip()[:-9].replace(b"16384,", b"40000,", 1)
+    d = decode_line(reseal(body))
+    assert d.bad_entries == [0] and d.q[:4] == [0, 0, 0, 0]

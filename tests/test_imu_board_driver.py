@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+import threading
 import time
 import tomllib
 from pathlib import Path
@@ -19,9 +21,8 @@ from handtool.devices.imu_board import (
     BoardFrame,
     IMUBoard,
     demo_streams,
-    encode_legacy_frame,
-    encode_v1_frame,
 )
+from handtool.devices.imu_board.codec import encode_legacy_frame, encode_v1_frame
 from handtool.exceptions import DeviceError
 
 N = 12
@@ -336,3 +337,73 @@ def test_emulator_plays_a_simulated_session(dialect):
         )
     assert (~valid).any()  # the session's dropouts arrive flagged
     assert np.isnan(q[~valid]).all() and np.isfinite(q[valid]).all()
+
+
+def test_a_healthy_legacy_boot_shows_its_banner_as_text_and_no_corrupt_line():
+    emu = BoardEmulator(dialect="legacy", rate_hz=200.0)
+    with (
+        emu.serve_pyserial() as address,
+        IMUBoard(f"imu-board+pyserial://{address}") as board,
+    ):
+        frames = read_n(board, 30)
+        stats = board.stats.as_dict()
+        text = board.text_lines
+    assert len(frames) == 30 and stats["corrupt"] == 0
+    assert stats["text"] == len(text) == len(emu.banner) >= 50
+    assert text[0] == b"Glove IMU board starting"
+
+
+def test_a_legacy_board_skipping_sensor_5_still_delivers_frames():
+    emu = BoardEmulator(dialect="legacy", rate_hz=200.0)
+    emu.frame_line = lambda i, f=emu.frame_line: _drop_key(f(i), b"S5")
+    with (
+        emu.serve_pyserial() as address,
+        IMUBoard(f"imu-board+pyserial://{address}") as board,
+    ):
+        frames = read_n(board, 20)
+        assert board.bad_entries[5] >= 20 and board.stats.partial >= 20
+    assert len(frames) == 20 and board.stats.corrupt == 0
+    assert all(f.valid.sum() == 11 and not f.valid[5] for f in frames)
+
+
+def _drop_key(line, key):
+    return re.sub(rb',"' + key + rb'":\[[^\]]*\]', b"", line)
+
+
+def test_iteration_rides_out_a_cable_pull_and_replug(tmp_path):
+    emu = BoardEmulator(rate_hz=500.0)
+    with emu.serve_pty(link=tmp_path / "board"):
+        board = IMUBoard(emu.server.device_url("imu-board")).open()
+        frames, errors = [], []
+
+        def consume():
+            try:
+                for frame in board:
+                    frames.append(frame)
+            except Exception as err:
+                errors.append(err)
+
+        reader = threading.Thread(target=consume, daemon=True)
+        reader.start()
+        deadline = time.monotonic() + 10
+        while len(frames) < 20 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        n_before = len(frames)
+        emu.disconnect(hold=True)  # the cable is out: the port vanishes
+        while board.connection_lost is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        pulled = board.connection_lost is not None
+        emu.reconnect()  # plugged back in
+        while board.stats.outages < 1 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        target = len(frames) + 20
+        while len(frames) < target and time.monotonic() < deadline:
+            time.sleep(0.005)
+        board.close()
+        reader.join(5)
+    assert pulled and not errors and not reader.is_alive()
+    assert n_before >= 20 and len(frames) >= n_before + 20
+    assert board.stats.outages == 1 and board.stats.reconnects == 1
+    assert board.stats.outage_s > 0
+    counters = [f.counter for f in frames]
+    assert counters == sorted(counters)  # the gap stays a gap, nothing invented

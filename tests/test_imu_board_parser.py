@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from handtool.devices.imu_board import (
-    BoardParser,
+from handtool.devices.imu_board import BoardParser
+from handtool.devices.imu_board.codec import (
     encode_legacy_calibration,
     encode_legacy_frame,
     encode_v1_frame,
@@ -162,27 +162,54 @@ def test_legacy_counters_calibration_and_held_hx711():
     assert p.info == {"fw": "ignored by legacy"}
 
 
-def test_out_of_range_canonical_values_are_corrupt():
+def test_out_of_range_values_lose_their_sensor_not_the_frame():
     p = BoardParser()
     bad = v1(0, cal=[300] + [0] * (N - 1))  # the regex takes 3 digits, 300 > 255
     frames = p.feed(bad + v1(1))
     assert [f.counter for f in frames] == [1] and p.corrupt == 1
     # The regex takes 5-digit components; int16 holds -32768..32767. One
-    # component beyond it makes the line corrupt, whatever the other three.
+    # component beyond it makes that sensor invalid; the frame is delivered.
     for seq, value in enumerate((40000, 32768, -32769, -99999), start=2):
         q = list(IDENT)
         q[4 * 5 + seq % 4] = value
-        before = p.corrupt
-        assert p.feed(v1(seq, q=q, hx=(seq, 0, 0))) == []  # canonical: fast path
-        assert p.corrupt == before + 1
-        assert "out of range" in p.corrupt_log[-1].reason
-    legacy_bad = encode_legacy_frame(5, [(0, 0, 40000, 7071)] + [(0, 0, 0, 10000)] * 11)
-    assert p.feed(legacy_bad) == [] and p.corrupt == 6
+        (frame,) = p.feed(v1(seq, q=q, hx=(seq, 0, 0)))  # canonical: fast path
+        assert not frame.valid[5] and frame.valid.sum() == N - 1
+        assert np.isnan(frame.quaternions[5]).all()
+    assert p.corrupt == 1 and p.partial == 4 and p.bad_entries[5] == 4
+    legacy_bad = encode_legacy_frame(
+        5, [(0, 0, 40000, 7071)] + [(0, 0, 7071, 7071)] * 11
+    )
+    (frame,) = p.feed(legacy_bad)
+    assert not frame.valid[0] and frame.valid[1:].all() and p.bad_entries[0] == 1
     # The int16 limits themselves are in range: the frame comes, not valid.
     edge = list(IDENT)
     edge[0:8] = [-32768, 0, 0, 0, 32767, 0, 0, 0]
     (frame,) = p.feed(v1(10, q=edge))
-    assert p.corrupt == 6 and frame.valid[:3].tolist() == [False, False, True]
+    assert p.corrupt == 1 and frame.valid[:3].tolist() == [False, False, True]
+
+
+def test_a_legacy_line_without_sensor_5_gives_11_valid_sensors():
+    p = BoardParser()
+    line = encode_legacy_frame(7, [(0, 0, 7071, 7071)] * N)
+    lines = line.replace(b',"S5":[0,0,7071,7071]', b"") * 100
+    frames = p.feed(lines)
+    assert len(frames) == 100 and p.corrupt == 0
+    assert all(f.valid.sum() == 11 and not f.valid[5] for f in frames)
+    assert p.partial == 100 and p.bad_entries.tolist() == [0] * 5 + [100] + [0] * 6
+
+
+def test_text_lines_are_text_not_corrupt():
+    p = BoardParser()
+    frames = p.feed(
+        b"Glove IMU board starting\r\nSensor 3: BNO055 detected\r\n"
+        + v1(1)
+        + b'\xff\xfe junk\r\n,"S5":[1,2,3,4]}\r\n12345\r\n'
+    )
+    assert len(frames) == 1 and p.text == 2 and p.corrupt == 3
+    assert list(p.text_log) == [
+        b"Glove IMU board starting",
+        b"Sensor 3: BNO055 detected",
+    ]
 
 
 def test_frames_are_read_only():
@@ -238,8 +265,10 @@ def test_no_valid_frame_after_a_corrupt_one_is_lost(plan, chunk, dialect):
     else:
         assert [f.hx711_counts for f in frames] == list(range(len(plan)))
     assert p.dropped == 0
-    # Nothing silently dropped: every non-blank junk left a corrupt record.
-    assert p.corrupt >= 1 if any(c for c, _ in plan) else p.corrupt == 0
+    # Nothing silently dropped: every non-blank junk left a corrupt record
+    # (or, printable text on a line of its own, counts as a text line).
+    seen = p.corrupt + p.text
+    assert seen >= 1 if any(c for c, _ in plan) else seen == 0
     assert np.isfinite(np.stack([f.quaternions for f in frames])).all()
 
 

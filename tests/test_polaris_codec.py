@@ -6,14 +6,17 @@ import contextlib
 import itertools
 import math
 import struct
+import warnings
 
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from handtool.devices.polaris import (
-    ERROR_CODES,
+from handtool.devices.polaris import ERROR_CODES
+from handtool.devices.polaris._codec import check_options
+from handtool.devices.polaris._errors import warning_from_reply
+from handtool.devices.polaris.codec import (
     ReplyReader,
     ToolRecord,
     TrackingReply,
@@ -28,8 +31,6 @@ from handtool.devices.polaris import (
     parse_phsr,
     parse_tx,
 )
-from handtool.devices.polaris._codec import check_options
-from handtool.devices.polaris._errors import warning_from_reply
 from handtool.exceptions import ProtocolError
 
 VECTORS = {
@@ -319,4 +320,35 @@ def test_reader_reports_garbage_runs():
     out = reader.feed(b"\x00\xffjunk" + ascii_reply(b"OKAY") + b"OKAY0000\r")
     assert [r.payload for r in out] == [b"OKAY"]
     assert [raw for raw, _ in bad] == [b"\x00\xffjunk", b"OKAY0000\r"]
-    assert "CRC" in bad[0][1]
+    assert "junk" in bad[0][1] and "CRC" in bad[1][1]
+    assert reader.faults == {"bad_crc": 1, "truncated": 0, "junk": 1}
+    reader.feed(b"OKA")
+    reader.finish()
+    assert reader.last_fault == "truncated" and reader.corrupt == 3
+
+
+def test_junk_that_leaves_the_crc_at_zero_is_not_taken_for_the_reply():
+    # crc16(b"A00D") == 0, so b"A00D" + a reply checks as well as the reply.
+    assert crc16(b"A00D") == 0
+    data = b"A00D" + ascii_reply(b"OKAY")
+    assert [r.payload for r in ReplyReader().feed(data)] == [b"A00DOKAY"]  # no shape
+    bad = []
+    reader = ReplyReader(
+        on_corrupt=lambda raw, why: bad.append(raw), expect=lambda p: p == b"OKAY"
+    )
+    assert [r.payload for r in reader.feed(data)] == [b"OKAY"]
+    assert bad == [b"A00D"] and reader.corrupt == 1
+    # Without a start of the awaited shape, the latest start that checks wins.
+    reader = ReplyReader(expect=lambda p: False)
+    assert [r.payload for r in reader.feed(data)] == [b"OKAY"]
+
+
+def test_bx_strays_with_a_signalling_nan_raise_no_warning():
+    rec = ToolRecord(10, "ok", (1.0, 0.0, 0.0, 0.0), (1.0, 2.0, 3.0), 0.1, 0x31, 7)
+    frame = bytearray(encode_bx(TrackingReply((rec,), 0, np.zeros((1, 3))), 0x1801))
+    body = bytearray(frame[6:-2])
+    body[-14:-10] = b"\x01\x00\xa0\x7f"  # float32 signalling NaN as a stray's x
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        reply = parse_bx(bytes(body), 0x1801)
+    assert np.isnan(reply.strays[0, 0])

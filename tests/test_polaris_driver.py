@@ -169,7 +169,9 @@ def test_polling_faster_than_the_camera_gives_each_frame_once(tools):
         ) as dev,
     ):
         frames = [dev.read() for _ in range(6)]
-        assert dev.stats.duplicates > 0  # polled at 600 Hz, the camera runs at 60
+        # Polled at 600 Hz, the camera runs at 60: the repeats are the
+        # driver's own early polls, not duplicates the device sent.
+        assert dev.early_polls > 0 and dev.stats.duplicates == 0
     counters = [f.counter for f in frames]
     assert all(b > a for a, b in itertools.pairwise(counters))
 
@@ -213,7 +215,7 @@ def test_error_reply_raises_with_code_then_polling_goes_on(tools):
 
 def test_error_during_open_names_the_command(tools):
     emu = make_emulator()
-    emu.inject_error("2D", command="PHRQ")
+    emu.inject_error("2D", command="PHRQ", n=3)  # on every try
     with emu.serve_pyserial() as address:
         dev = Polaris(f"polaris+pyserial://{address}", tools=tools, **FAST)
         with pytest.raises(ProtocolError, match="PHRQ") as info:
@@ -256,13 +258,13 @@ def test_dropped_and_split_replies(tools):
     ):
         emu.faults.drop_next()
         assert dev.read() is not None
-        assert "no reply" in dev.corrupt_log[-1].reason
+        assert dev.stats.timeouts == 1 and dev.stats.corrupt == 0  # nothing came
         emu.faults.split_next(3, parts=4, gap=0.003)
         frames = [dev.read() for _ in range(3)]
-        assert None not in frames and dev.stats.corrupt == 1
+        assert None not in frames and dev.stats.corrupt == 0
         emu.faults.corrupt_next()
         assert dev.read() is not None
-        assert dev.stats.corrupt >= 2
+        assert dev.stats.corrupt >= 1
 
 
 def test_a_stalled_driver_thread_does_not_cut_a_reply_short(tools, monkeypatch):

@@ -10,16 +10,15 @@ import serial
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from handtool.devices.polaris import (
-    PolarisEmulator,
+from handtool.devices.polaris import PolarisEmulator, synthetic_rom
+from handtool.devices.polaris._codec import hex_chunks
+from handtool.devices.polaris.codec import (
     ReplyReader,
     encode_command,
     parse_bx,
     parse_phsr,
     parse_tx,
-    synthetic_rom,
 )
-from handtool.devices.polaris._codec import hex_chunks
 from handtool.timeseries import Stream
 
 

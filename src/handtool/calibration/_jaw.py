@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import PchipInterpolator
 
-from ..devices.imu_board._codec import _HX_MAX, _HX_MIN
+from ..devices.imu_board import HX711_MAX, HX711_MIN
 from ..exceptions import CalibrationError
 from ._files import _FILE_VERSION, _JAW_KIND, _check_kind, _load, _now, _save
 
@@ -231,7 +231,7 @@ def _check_counts(counts: ArrayLike, name: str) -> NDArray[np.float64]:
         raise CalibrationError(f"{name} is empty; record some HX711 samples first.")
     if not np.isfinite(c).all():
         raise CalibrationError(f"{name} contains NaN or infinity.")
-    saturated = (c <= _HX_MIN) | (c >= _HX_MAX)
+    saturated = (c <= HX711_MIN) | (c >= HX711_MAX)
     if saturated.any():
         raise CalibrationError(
             f"{name} has {int(saturated.sum())} saturated HX711 sample(s) "

@@ -9,12 +9,28 @@ Open a device by URL; the scheme names the plugin, an optional ``+tcp`` or
             ...
 
 Plugins register through the entry-point group ``handtool.devices``.
+Plugin authors write a driver as a :class:`Device` subclass and its
+wire-level emulator as an :class:`Emulator` subclass (fault injection:
+:class:`Faults`); see the user guide page "Devices".
 """
 
 from ._base import CorruptRecord, Device, DeviceInfo, DeviceStats, Frame
 from ._registry import available, open, register, registry, resolve, unregister
 from ._transport import PORT_CHECKLIST, open_transport
 from ._url import DeviceURL, parse_device_url
+
+_LAZY = {"Emulator", "EmulatorServer", "Faults", "emulator_class", "serve_forever"}
+
+
+def __getattr__(name: str):
+    # The emulators need the POSIX transports (pty, termios): import them
+    # only when asked, so that drivers import anywhere.
+    if name in _LAZY:
+        from . import _emulation
+
+        return getattr(_emulation, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "PORT_CHECKLIST",
@@ -23,13 +39,18 @@ __all__ = [
     "DeviceInfo",
     "DeviceStats",
     "DeviceURL",
+    "Emulator",
+    "EmulatorServer",
+    "Faults",
     "Frame",
     "available",
+    "emulator_class",
     "open",
     "open_transport",
     "parse_device_url",
     "register",
     "registry",
     "resolve",
+    "serve_forever",
     "unregister",
 ]

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import abc
 import contextlib
+import logging
+import threading
 import time
 from collections import deque
 from collections.abc import Iterator
@@ -11,10 +13,12 @@ from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, ClassVar, Self
 
-from ..exceptions import DeviceError
+from ..exceptions import DeviceError, ProtocolError
 from ._url import DeviceURL, parse_device_url
 
 __all__ = ["CorruptRecord", "Device", "DeviceInfo", "DeviceStats", "Frame"]
+
+_log = logging.getLogger("handtool.devices")
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,38 +71,55 @@ class CorruptRecord:
 
 @dataclass(slots=True)
 class DeviceStats:
-    """Counters a driver keeps while open.
+    """Counters a driver keeps while open; each says what it measures.
 
     Attributes
     ----------
     received : int
         Frames delivered to the caller.
     corrupt : int
-        Pieces of input that failed to parse (each also in the corrupt log).
+        Pieces of input that failed to parse (each also in the corrupt log):
+        bad checksums, truncated or garbled replies and lines, junk.
+    text : int
+        Lines of plain text that are not data and not corrupt (a board's
+        boot banner, firmware messages).
+    partial : int
+        Frames delivered with part of their content unusable (a board line
+        with a sensor entry absent or malformed: that sensor not valid).
     dropped : int
         Frames known lost: gaps in the device's counter, or frames discarded
         because the caller did not keep up.
     duplicates : int
-        Frames discarded because their counter repeated an earlier one.
+        Frames the device sent again with a counter it had already sent
+        (not the driver's own early polls: see the driver's counters).
+    timeouts : int
+        Requests the device did not answer in time (polled devices).
+    device_errors : int
+        Error replies the device sent and the driver rode out.
     reconnects : int
         Successful reconnections after a lost connection.
+    outages : int
+        Lost connections that ended in a reconnection.
+    outage_s : float
+        Seconds from losing the connection to being connected again, summed
+        over :attr:`outages`.
     """
 
     received: int = 0
     corrupt: int = 0
+    text: int = 0
+    partial: int = 0
     dropped: int = 0
     duplicates: int = 0
+    timeouts: int = 0
+    device_errors: int = 0
     reconnects: int = 0
+    outages: int = 0
+    outage_s: float = 0.0
 
-    def as_dict(self) -> dict[str, int]:
+    def as_dict(self) -> dict[str, int | float]:
         """The counters as a plain dict."""
-        return {
-            "received": self.received,
-            "corrupt": self.corrupt,
-            "dropped": self.dropped,
-            "duplicates": self.duplicates,
-            "reconnects": self.reconnects,
-        }
+        return {name: getattr(self, name) for name in self.__slots__}
 
 
 @dataclass(frozen=True)
@@ -156,6 +177,9 @@ class Device(abc.ABC):
     emulator: ClassVar[str | None] = None
     #: How many corrupt records are kept in memory (the count is exact).
     corrupt_log_size: ClassVar[int] = 10_000
+    #: Seconds iteration keeps trying to reconnect after a lost connection
+    #: (a cable pulled and plugged back) before it gives up and raises.
+    recover_within: float = 30.0
 
     def __init__(self, url: str | DeviceURL, **options: Any) -> None:
         self.url = url if isinstance(url, DeviceURL) else parse_device_url(url)
@@ -163,6 +187,8 @@ class Device(abc.ABC):
         self.stats = DeviceStats()
         self.corrupt_log: deque[CorruptRecord] = deque(maxlen=self.corrupt_log_size)
         self._is_open = False
+        self._down_since: float | None = None  # when the connection was lost
+        self._closed = threading.Event()  # set by close(): ends waits
 
     # ----------------------------------------------------------------- life
     @property
@@ -173,24 +199,76 @@ class Device(abc.ABC):
     def open(self) -> Self:
         """Connect to the device and prepare it to stream. Returns ``self``."""
         if not self._is_open:
+            self._closed.clear()
             self._connect()
             self._is_open = True
         return self
 
     def close(self) -> None:
         """Stop streaming and release the port. Safe to call twice."""
+        self._closed.set()
         if self._is_open:
             self._is_open = False
             self._disconnect()
 
-    def reconnect(self) -> None:
-        """Close and reopen the connection, keeping counters and logs."""
-        with contextlib.suppress(OSError, DeviceError):
-            self._disconnect()
-        self._is_open = False
-        self._connect()
+    def reconnect(self, *, timeout: float = 0.0) -> None:
+        """Close and reopen the connection, keeping counters and logs.
+
+        Parameters
+        ----------
+        timeout : float, default=0.0
+            Keep trying this many seconds, with a back-off from 0.1 s to 2 s
+            between tries (a port that vanished while its cable was out
+            comes back when it is plugged in again); 0 tries once.
+            :meth:`close` from another thread ends the tries.
+
+        Raises
+        ------
+        DeviceError
+            The last try's error, when none succeeded in time.
+
+        Notes
+        -----
+        The time from losing the connection to being connected again is
+        added to ``stats.outage_s`` (and ``stats.outages`` counts one);
+        nothing is invented for the gap.
+        """
+        self._note_down()
+        deadline = time.monotonic() + timeout
+        backoff = 0.1
+        self._closed.clear()
+        while True:
+            with contextlib.suppress(OSError, DeviceError):
+                self._disconnect()
+            self._is_open = False
+            try:
+                self._connect()
+            except (OSError, DeviceError) as err:
+                left = deadline - time.monotonic()
+                if left <= 0 or self._closed.wait(min(backoff, left)):
+                    if isinstance(err, DeviceError):
+                        raise
+                    raise DeviceError(
+                        f"could not reconnect to {self.url.raw!r}: {err}"
+                    ) from err
+                backoff = min(backoff * 2, 2.0)
+                continue
+            break
+        if self._closed.is_set():  # close() came from another thread meanwhile
+            with contextlib.suppress(OSError, DeviceError):
+                self._disconnect()
+            return
         self._is_open = True
         self.stats.reconnects += 1
+        down, self._down_since = self._down_since, None
+        if down is not None:
+            self.stats.outages += 1
+            self.stats.outage_s += time.monotonic() - down
+
+    def _note_down(self) -> None:
+        """Drivers call this when they find the connection lost."""
+        if self._down_since is None:
+            self._down_since = time.monotonic()
 
     def __enter__(self) -> Self:
         return self.open()
@@ -222,9 +300,36 @@ class Device(abc.ABC):
         return self._read_frame(0.0)
 
     def __iter__(self) -> Iterator[Frame]:
-        """Frames until the device is closed."""
+        """Frames until the device is closed.
+
+        Iteration rides out what a device recovers from: an error the
+        device itself reports (a :class:`~handtool.exceptions.ProtocolError`
+        with a ``code``, which the driver counts in ``stats.device_errors``)
+        is logged on the ``handtool.devices`` logger, and reading goes on; a lost
+        connection is reconnected with back-off for up to
+        :attr:`recover_within` seconds (``stats.outages``). It ends when
+        the device is closed, and raises only what it cannot recover from.
+        """
         while self._is_open:
-            frame = self._read_frame(0.5)
+            try:
+                frame = self._read_frame(0.5)
+            except ProtocolError as err:
+                if err.code is None or not self._is_open:
+                    raise
+                _log.warning("%s: %s (reading goes on)", self.url.raw, err)
+                continue
+            except DeviceError as err:
+                if not self._is_open:
+                    return
+                _log.warning("%s: %s; reconnecting", self.url.raw, err)
+                try:
+                    self.reconnect(timeout=self.recover_within)
+                except DeviceError:
+                    if self._closed.is_set():
+                        return
+                    raise
+                _log.warning("%s: reconnected", self.url.raw)
+                continue
             if frame is not None:
                 yield frame
 

@@ -185,6 +185,12 @@ class Faults:
         self._queue: list[tuple[str, dict[str, Any]]] = []
         self._lock = threading.Lock()
 
+    def pass_next(self, n: int = 1) -> None:
+        """Let the next ``n`` messages through untouched (to aim a queued
+        fault at a later message: ``pass_next(4); drop_next()`` drops the
+        fifth)."""
+        self._push("", n)
+
     def drop_next(self, n: int = 1) -> None:
         """Drop the next ``n`` messages (the host sees a timeout)."""
         self._push("drop", n)
@@ -229,9 +235,10 @@ class Faults:
     def apply(self, data: bytes) -> list[tuple[float, bytes]]:
         """The ``(delay_s, chunk)`` pieces to write for one message."""
         with self._lock:
-            kind, opts = self._queue.pop(0) if self._queue else ("", {})
+            queued = bool(self._queue)
+            kind, opts = self._queue.pop(0) if queued else ("", {})
             rng = self.rng
-            if not kind:
+            if not kind and not queued:
                 for name in ("drop", "corrupt", "split", "truncate"):
                     rate = getattr(self, f"{name}_rate")
                     if rate and rng.random() < rate:

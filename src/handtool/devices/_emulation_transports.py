@@ -116,6 +116,7 @@ class EmulatorServer:
         self._held = False
         self._stop = threading.Event()
         self._heap: list[tuple[float, int, bytes]] = []
+        self._last_due = 0.0  # the latest due time queued
         self._seq = itertools.count()
         self._wlock = threading.RLock()
         self._wake_r, self._wake_w = os.pipe()
@@ -189,20 +190,32 @@ class EmulatorServer:
         self._wake()
 
     def write(self, data: bytes, delay: float = 0.0) -> None:
-        """Queue bytes for the client, now or after ``delay`` s."""
+        """Queue bytes for the client, now or after ``delay`` s.
+
+        Bytes keep their order, as on a line: bytes written while delayed
+        ones are still queued go out after them.
+        """
         if not data:
             return
         with self._wlock:
-            if delay > 0:
-                heapq.heappush(
-                    self._heap, (time.monotonic() + delay, next(self._seq), data)
-                )
+            now = time.monotonic()
+            due = now + delay
+            if self._heap:
+                due = max(due, self._last_due)
+            if due > now:
+                self._last_due = due
+                heapq.heappush(self._heap, (due, next(self._seq), data))
                 self._wake()
-            elif self._clients > 0:
-                self.emulator.counters["bytes_out"] += len(data)
-                self._send_now(data)
             else:
-                self.emulator.counters["discarded"] += len(data)
+                self._emit(data)
+
+    def _emit(self, data: bytes) -> None:
+        """Send bytes to the client now (or count them lost); ``_wlock`` held."""
+        if self._clients > 0:
+            self.emulator.counters["bytes_out"] += len(data)
+            self._send_now(data)
+        else:
+            self.emulator.counters["discarded"] += len(data)
 
     def __enter__(self) -> str:
         return self.address
@@ -281,7 +294,7 @@ class EmulatorServer:
             with self._wlock:
                 while self._heap and self._heap[0][0] <= now:
                     _, _, data = heapq.heappop(self._heap)
-                    self.write(data)
+                    self._emit(data)
                 due = self._heap[0][0] if self._heap else now + 0.05
             if interval:
                 if now >= next_tick:

@@ -12,28 +12,20 @@ both wire dialects, auto-detected per line:
 
 Frames are :class:`BoardFrame` objects with w-first unit quaternions; a
 sensor the board could not read is flagged in ``valid`` and NaN, never
-identity.
+identity. The line encoders and decoder, for firmware and emulator authors,
+are in :mod:`handtool.devices.imu_board.codec`.
 """
 
-from ._codec import (
-    LEGACY_MISSING,
-    LEGACY_SCALE,
-    MAX_LINE_BYTES,
-    PROTOCOL_VERSION,
-    Q14_SCALE,
-    DecodedLine,
-    decode_line,
-    encode_legacy_calibration,
-    encode_legacy_frame,
-    encode_v1_frame,
-    encode_v1_info,
-    line_crc,
-)
-from ._driver import INFO_REQUEST, IMUBoard
+from ._codec import HX711_MAX, HX711_MIN, PROTOCOL_VERSION
+from ._driver import IMUBoard
 from ._frame import NO_DEVICE_TIME, BoardFrame
-from ._parser import DIALECTS, BoardParser
+from ._parser import BoardParser
 
-_LAZY = {"BoardEmulator": "_emulator", "demo_streams": "_emulator"}
+_LAZY = {
+    "BoardEmulator": "_emulator",
+    "LEGACY_BANNER": "_emulator",
+    "demo_streams": "_emulator",
+}
 
 
 def __getattr__(name: str):
@@ -46,24 +38,14 @@ def __getattr__(name: str):
 
 
 __all__ = [
-    "DIALECTS",
-    "INFO_REQUEST",
-    "LEGACY_MISSING",
-    "LEGACY_SCALE",
-    "MAX_LINE_BYTES",
+    "HX711_MAX",
+    "HX711_MIN",
+    "LEGACY_BANNER",
     "NO_DEVICE_TIME",
     "PROTOCOL_VERSION",
-    "Q14_SCALE",
     "BoardEmulator",
     "BoardFrame",
     "BoardParser",
-    "DecodedLine",
     "IMUBoard",
-    "decode_line",
     "demo_streams",
-    "encode_legacy_calibration",
-    "encode_legacy_frame",
-    "encode_v1_frame",
-    "encode_v1_info",
-    "line_crc",
 ]

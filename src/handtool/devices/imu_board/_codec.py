@@ -37,6 +37,8 @@ from typing import Any
 from ...exceptions import ProtocolError
 
 __all__ = [
+    "HX711_MAX",
+    "HX711_MIN",
     "LEGACY_MISSING",
     "LEGACY_SCALE",
     "MAX_LINE_BYTES",
@@ -64,7 +66,9 @@ MAX_LINE_BYTES = 1024
 
 _U32 = 0xFFFFFFFF
 _U64 = 0xFFFFFFFFFFFFFFFF
-_HX_MIN, _HX_MAX = -(1 << 23), (1 << 23) - 1
+#: The HX711's range in raw counts (24-bit two's complement; it saturates there).
+HX711_MIN, HX711_MAX = -(1 << 23), (1 << 23) - 1
+_HX_MIN, _HX_MAX = HX711_MIN, HX711_MAX
 _INT = {int}
 _HEX8 = re.compile(rb"[0-9A-Fa-f]{8}")
 _LEGACY_KEYS = {"SC", *(f"S{i}" for i in range(64)), *(f"C{i}" for i in range(64))}
@@ -108,6 +112,11 @@ class DecodedLine:
     missing : list of int, default=[]
         Legacy: sensors that sent the missing pattern ``[0,0,0,10000]``
         (their ``q`` is zeros here).
+    bad_entries : list of int, default=[]
+        Sensors whose entry is absent from the line or malformed (wrong
+        length, a non-integer, a component outside int16); their ``q`` is
+        zeros (not valid), the rest of the line is kept. Legacy ``"SC"``
+        absent or malformed: ``hx`` is ``None`` (the last sample is held).
     calibration : dict of int to tuple, default={}
         Legacy calibration lines: sensor -> (sys, gyro, accel, mag).
     info : dict, default={}
@@ -122,6 +131,7 @@ class DecodedLine:
     cal: list[int] | None = None
     hx: tuple[int, int, int] | None = None
     missing: list[int] = field(default_factory=list)
+    bad_entries: list[int] = field(default_factory=list)
     calibration: dict[int, tuple[int, int, int, int]] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
 
@@ -336,7 +346,18 @@ def _decode_v1(line: bytes, n_sensors: int | None) -> DecodedLine:
         raise ProtocolError("v1 'cal' must be a list of integers", raw=line)
     n = len(cal) if n_sensors is None else n_sensors
     _ints(cal, n, "v1 'cal'", 0, 255, line)
-    _ints(q, 4 * n, "v1 'q'", -32768, 32767, line)
+    _ints(q, 4 * n, "v1 'q'", -(1 << 63), (1 << 63) - 1, line)
+    # A sensor with a component outside int16 is lost alone (the line's CRC
+    # says the board sent it so).
+    bad = [
+        i
+        for i in range(n)
+        if min(q[4 * i : 4 * i + 4]) < -32768 or max(q[4 * i : 4 * i + 4]) > 32767
+    ]
+    if bad:
+        q = list(q)
+        for i in bad:
+            q[4 * i : 4 * i + 4] = (0, 0, 0, 0)
     if hx is not None:
         _ints(hx, 3, "v1 'hx'", -(1 << 63), _U64, line)
         if not _HX_MIN <= hx[1] <= _HX_MAX:
@@ -352,6 +373,7 @@ def _decode_v1(line: bytes, n_sensors: int | None) -> DecodedLine:
         time_us=_uint(t, "v1 't'", _U64, line),
         cal=cal,
         hx=hx,
+        bad_entries=bad,
     )
 
 
@@ -381,27 +403,35 @@ def _decode_legacy(line: bytes, n_sensors: int | None) -> DecodedLine:
     n = n_sensors
     if n is None:
         n = sum(1 for k in obj if k[0] == "S" and k != "SC")
+    extra = sorted(set(obj) - {"SC", *(f"S{i}" for i in range(n))})
+    if extra:
+        raise ProtocolError(f"legacy frame has unexpected keys {extra!r}", raw=line)
+    # A sensor entry that is absent or malformed (a loose cable on a firmware
+    # that skips the sensor, a corrupted digit) costs that sensor, not the frame.
     q: list[int] = []
     missing: list[int] = []
+    bad: list[int] = []
     for i in range(n):
         key = f"S{i}"
-        s = obj.get(key)
-        if s is None:
-            raise ProtocolError(f"legacy frame lacks sensor {key!r}", raw=line)
-        x, y, z, w = _ints(s, 4, f"legacy {key!r}", -32768, 32767, line)
+        try:
+            x, y, z, w = _ints(obj[key], 4, f"legacy {key!r}", -32768, 32767, line)
+        except (KeyError, ProtocolError):
+            bad.append(i)
+            q += (0, 0, 0, 0)
+            continue
         if x == 0 and y == 0 and z == 0 and w == 10000:
             missing.append(i)
             q += (0, 0, 0, 0)
         else:
             q += (w, x, y, z)
-    sc = obj.get("SC")
-    if sc is None:
-        raise ProtocolError("legacy frame lacks 'SC' (the HX711 counts)", raw=line)
-    if len(obj) != n + 1 or any(k[0] == "C" for k in obj):
-        extra = sorted(set(obj) - {"SC", *(f"S{i}" for i in range(n))})
-        raise ProtocolError(f"legacy frame has unexpected keys {extra!r}", raw=line)
-    (counts,) = _ints(sc, 1, "legacy 'SC'", _HX_MIN, _HX_MAX, line)
-    return DecodedLine("frame", "legacy", q=q, hx=(-1, counts, -1), missing=missing)
+    try:
+        (counts,) = _ints(obj["SC"], 1, "legacy 'SC'", _HX_MIN, _HX_MAX, line)
+        hx: tuple[int, int, int] | None = (-1, counts, -1)
+    except (KeyError, ProtocolError):
+        hx = None
+    if len(bad) == n and hx is None:
+        raise ProtocolError("legacy frame line has no usable entry", raw=line)
+    return DecodedLine("frame", "legacy", q=q, hx=hx, missing=missing, bad_entries=bad)
 
 
 def decode_line(line: bytes, *, n_sensors: int | None = 12) -> DecodedLine:

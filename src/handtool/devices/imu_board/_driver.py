@@ -104,8 +104,22 @@ class IMUBoard(Device):
     plugin: ClassVar[str] = "imu-board"
     emulator: ClassVar[str] = "handtool.devices.imu_board:BoardEmulator"
 
-    def __init__(self, url: str | DeviceURL, **options: Any) -> None:
-        super().__init__(url, **options)
+    def __init__(
+        self,
+        url: str | DeviceURL,
+        *,
+        baud: int | None = None,
+        dialect: str | None = None,
+        n_sensors: int | None = None,
+        max_line: int | None = None,
+        norm_tolerance: float | None = None,
+        request_info: bool | None = None,
+        salvage_truncated: bool | None = None,
+        read_timeout: float | None = None,
+    ) -> None:
+        # None: the URL's query option, else the default.
+        given = {k: v for k, v in locals().items() if k in _DEFAULTS and v is not None}
+        super().__init__(url, **given)
         unknown = sorted(set(self.options) - set(_DEFAULTS))
         if unknown:
             raise ValueError(
@@ -261,14 +275,30 @@ class IMUBoard(Device):
                 port.close()
 
     def _lose(self, err: BaseException) -> None:
+        self._note_down()
         self._queue.extend(self.parser.flush(reason="connection lost mid-line"))
         self._lost = err
         self._close_port()
         self._sync_stats()
 
     def _sync_stats(self) -> None:
-        self.stats.dropped = self.parser.dropped + self._discarded
-        self.stats.duplicates = self.parser.duplicates
+        parser = self.parser
+        self.stats.dropped = parser.dropped + self._discarded
+        self.stats.duplicates = parser.duplicates
+        self.stats.text = parser.text
+        self.stats.partial = parser.partial
+
+    @property
+    def bad_entries(self) -> dict[int, int]:
+        """Per sensor, frames whose entry for it was absent or malformed
+        (the sensor invalid in them, the rest of the frame delivered); only
+        sensors with a count."""
+        return {int(i): int(c) for i, c in enumerate(self.parser.bad_entries) if c}
+
+    @property
+    def text_lines(self) -> list[bytes]:
+        """The last 100 text lines the board printed (boot banners...)."""
+        return list(self.parser.text_log)
 
     # -------------------------------------------------------------- frames
     def _deliver(self) -> BoardFrame:

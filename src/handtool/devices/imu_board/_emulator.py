@@ -19,7 +19,25 @@ from ._codec import (
     encode_v1_info,
 )
 
-__all__ = ["BoardEmulator", "demo_streams"]
+__all__ = ["LEGACY_BANNER", "BoardEmulator", "demo_streams"]
+
+#: What the emulated legacy firmware prints at boot, before its first frame:
+#: plain text lines (the driver counts them in ``stats.text``, not as corrupt).
+LEGACY_BANNER: tuple[str, ...] = (
+    "Glove IMU board starting",
+    "I2C mux TCA9548A at 0x70: ok",
+    "Serial 230400 baud",
+    *(
+        line
+        for i in range(12)
+        for line in (
+            f"Sensor {i}: mux channel {i // 2}, address 0x{0x28 + i % 2:02X}",
+            f"Sensor {i}: BNO055 detected",
+            f"Sensor {i}: mode IMU",
+            f"Sensor {i}: ready",
+        )
+    ),
+)
 
 
 def demo_streams(
@@ -144,6 +162,10 @@ class BoardEmulator(Emulator):
     legacy_buffer : int or None, default=None
         Legacy: cut every frame line to this many bytes, newline included,
         as the original firmware's 300-byte buffer did.
+    banner : sequence of str, optional
+        Text lines printed at boot (and after :meth:`restart`), before the
+        first frame. Default: :data:`LEGACY_BANNER` for the legacy dialect,
+        none for v1 (whose board announces itself with its info line).
     seed : int or None, default=None
         Seed of the fault generator and of garbage bytes.
 
@@ -186,6 +208,7 @@ class BoardEmulator(Emulator):
         firmware: str = "handtool-emulator 1.0",
         legacy_calibration_every: int = 3,
         legacy_buffer: int | None = None,
+        banner: Iterable[str] | None = None,
         seed: int | None = None,
     ) -> None:
         super().__init__(seed=seed)
@@ -207,6 +230,9 @@ class BoardEmulator(Emulator):
         self.firmware = firmware
         self.legacy_calibration_every = int(legacy_calibration_every)
         self.legacy_buffer = legacy_buffer
+        if banner is None:
+            banner = LEGACY_BANNER if dialect == "legacy" else ()
+        self.banner = tuple(str(line) for line in banner)
         self.tick_interval = min(1.0 / self.rate_hz, 0.01)
         self.missing: set[int] = set()
         self.garbage_rate = 0.0
@@ -301,7 +327,6 @@ class BoardEmulator(Emulator):
         with self.lock:
             self._t0_ns = None
             self.sent = 0
-            self._send_info()
 
     # -------------------------------------------------------------- hooks
     def on_bytes(self, data: bytes) -> None:
@@ -314,6 +339,8 @@ class BoardEmulator(Emulator):
     def on_tick(self, now_ns: int) -> None:
         if self._t0_ns is None:
             self._t0_ns = now_ns
+            for line in self.banner:
+                self.send(line.encode("ascii") + b"\r\n")
             if self.dialect == "v1":
                 self._send_info()
         due = math.floor((now_ns - self._t0_ns) * 1e-9 * self.rate_hz) + 1

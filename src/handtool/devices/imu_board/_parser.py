@@ -32,6 +32,10 @@ __all__ = ["DIALECTS", "BoardParser"]
 DIALECTS = ("auto", "v1", "legacy")
 
 _HALF = 1 << 31
+# A line of text the firmware prints (a boot banner): printable ASCII with a
+# letter, none of the JSON characters a cut or garbled board line has.
+_NOT_TEXT = re.compile(rb'[{}\[\]"\x00-\x1f\x7f-\xff]')
+_LETTER = re.compile(rb"[A-Za-z]")
 _MARK = b'{"'
 _SALVAGE_HEAD = re.compile(rb'\{"SC":\[(-?[0-9]{1,8})\]')
 _SALVAGE_SENSOR = re.compile(
@@ -54,8 +58,9 @@ _CAL_TABLE = np.array(
     dtype=np.uint8,
 )
 _CAL_TABLE.flags.writeable = False
-# A row: (dialect, q, cal, seq, time_us, hx_counter, counts, hx_time_us, line)
-# q/cal are comma-separated text (fast path, wire order) or lists (decoded).
+# A row: (dialect, q, cal, seq, time_us, hx_counter, counts, hx_time_us, line,
+# bad_entries); q/cal are comma-separated text (fast path, wire order) or
+# lists (decoded); counts is None for a legacy line without a usable "SC".
 _Row = tuple
 
 
@@ -111,6 +116,16 @@ class BoardParser:
         Counters. ``hx711_dropped`` counts gaps in the v1 HX711 counter
         (samples the board converted but never sent); ``blank`` counts empty
         lines, which carry no data.
+    text : int
+        Lines of plain text (boot banners, firmware messages: printable
+        ASCII with a letter and no JSON brackets or quotes). They are not
+        board data and not corrupt; the last 100 are in :attr:`text_log`.
+    partial : int
+        Frames delivered with at least one sensor entry absent or malformed.
+    bad_entries : ndarray of int64, shape (n_sensors,)
+        Per sensor, the frames whose entry for it was absent or malformed
+        (that sensor not ``valid`` in the frame, the others kept).
+    text_log : deque of bytes
 
     Examples
     --------
@@ -172,6 +187,10 @@ class BoardParser:
         self.info: dict = {}
         self.frames = self.corrupt = self.dropped = self.duplicates = 0
         self.restarts = self.hx711_dropped = self.blank = 0
+        self.text = self.partial = 0
+        self._cut = False
+        self.bad_entries = np.zeros(n_sensors, dtype=np.int64)
+        self.text_log: deque[bytes] = deque(maxlen=100)
         self._buf = b""
         self._legacy_cal = [0] * n_sensors  # raw CALIB_STAT bytes
         self._counter = -1  # counter of the last frame
@@ -268,6 +287,7 @@ class BoardParser:
                 buf[:cut], f"over-long line: {len(buf)} bytes without a newline"
             )
             buf = buf[cut:]
+            self._cut = True  # what follows is the rest of it, not a text line
         return buf
 
     def _decode(self, line: bytes) -> DecodedLine:
@@ -289,6 +309,16 @@ class BoardParser:
         if row is not None:
             rows.append(row)
             return
+        cut, self._cut = self._cut, False
+        if (
+            not cut
+            and len(line) <= self.max_line
+            and _NOT_TEXT.search(line) is None
+            and _LETTER.search(line) is not None
+        ):
+            self.text += 1
+            self.text_log.append(line)
+            return
         try:
             d = self._decode(line)
         except ProtocolError as err:
@@ -297,12 +327,16 @@ class BoardParser:
                 return
         self.dialect_seen = d.dialect
         if d.kind == "frame":
+            bad = tuple(d.bad_entries)
             if d.dialect == "v1":
                 n, counts, hx_t = (-1, 0, -1) if d.hx is None else d.hx
-                rows.append(("v1", d.q, d.cal, d.seq, d.time_us, n, counts, hx_t, line))
+                rows.append(
+                    ("v1", d.q, d.cal, d.seq, d.time_us, n, counts, hx_t, line, bad)
+                )
             else:
                 cal = list(self._legacy_cal)
-                rows.append(("legacy", d.q, cal, -1, -1, -1, d.hx[1], -1, line))
+                counts = None if d.hx is None else d.hx[1]
+                rows.append(("legacy", d.q, cal, -1, -1, -1, counts, -1, line, bad))
         elif d.kind == "calibration":
             for sensor, (s, g, a, m) in d.calibration.items():
                 self._legacy_cal[sensor] = (s << 6) | (g << 4) | (a << 2) | m
@@ -327,7 +361,7 @@ class BoardParser:
             if not _HX_MIN <= counts <= _HX_MAX:
                 return None
             self.dialect_seen = "v1"
-            return ("v1", q, cal, seq, t, n, counts, hx_t, line)
+            return ("v1", q, cal, seq, t, n, counts, hx_t, line, ())
         if line.startswith(b'{"SC":') and self.dialect != "v1":
             m = self._legacy_re.fullmatch(line)
             if m is None:
@@ -338,7 +372,7 @@ class BoardParser:
                 return None
             self.dialect_seen = "legacy"
             cal = list(self._legacy_cal)
-            return ("legacy", b",".join(g[1:]), cal, -1, -1, -1, counts, -1, line)
+            return ("legacy", b",".join(g[1:]), cal, -1, -1, -1, counts, -1, line, ())
         return None
 
     def _resync(
@@ -404,7 +438,7 @@ class BoardParser:
         Returns (counter, device_time_us, counts, hx711_counter, hx711_new,
         hx711_time_us, dialect), or None for a duplicate.
         """
-        dialect, _, _, seq, t, n, counts, hx_t, _ = row
+        dialect, _, _, seq, t, n, counts, hx_t = row[:8]
         if dialect == "v1":
             if self._seq is None:
                 self._offset = self._counter + 1 - seq if self._counter >= 0 else 0
@@ -454,7 +488,10 @@ class BoardParser:
         else:
             counter = self._counter + 1
             self._seq = self._hx_raw = None  # a later v1 frame re-bases on counter
-            new = self._hx_counter < 0 or counts != self._hx_counts
+            if counts is None:  # no usable "SC" on this line: the last one holds
+                counts, new = self._hx_counts, False
+            else:
+                new = self._hx_counter < 0 or counts != self._hx_counts
             if new:
                 self._hx_counter += 1
         self._counter = counter
@@ -490,19 +527,21 @@ class BoardParser:
             else:
                 q[swap] = sub
         n2 = np.vecdot(q, q)  # exact squared norms, int64
-        bad: set[int] = set()
         # A component outside int16 makes the squared norm exceed 32767**2;
         # only then look closer. (cal bytes are range-checked when parsed.)
+        # Such a sensor is lost alone: zeros, so not valid.
         if _MAX(n2, axis=None) > _INT16_NORM2:
-            out = (q.min(axis=(1, 2)) < -32768) | (q.max(axis=(1, 2)) > 32767)
-            bad.update(np.flatnonzero(out).tolist())
+            out = ((q < -32768) | (q > 32767)).any(axis=2)
+            q[out] = 0
+            n2[out] = 0
+            for i, j in zip(*np.nonzero(out), strict=True):
+                rows[i] = (*rows[i][:9], (*rows[i][9], int(j)))
         keep, meta = [], []
         for i, r in enumerate(rows):
-            if i in bad:
-                self._report(
-                    r[8], "value out of range (quaternion components are int16)"
-                )
-                continue
+            if r[9]:
+                self.partial += 1
+                for j in r[9]:
+                    self.bad_entries[j] += 1
             m = self._order(r)
             if m is not None:
                 keep.append(i)

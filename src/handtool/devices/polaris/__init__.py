@@ -1,4 +1,4 @@
-"""NDI Polaris / Vega tracker: driver, Combined API codecs and an emulator.
+"""NDI Polaris / Vega tracker: the driver and its wire-level emulator.
 
 >>> from handtool.devices.polaris import Polaris
 >>> dev = Polaris("polaris:///dev/ttyUSB0", tools={"wrist": b"\\x00" * 64})
@@ -7,29 +7,16 @@ False
 
 See :class:`Polaris` for the session it runs, :class:`PolarisEmulator` for
 the emulator and ``python -m handtool.devices.polaris --pty`` to serve one.
+The Combined API codecs (commands, CRC, BX/TX replies), for emulator and
+tool authors, are in :mod:`handtool.devices.polaris.codec`.
 """
 
-from ._codec import (
-    COMM_CODES,
-    ToolRecord,
-    TrackingReply,
-    encode_bx,
-    encode_command,
-    encode_tx,
-    freeze_tag,
-    parse_bx,
-    parse_phsr,
-    parse_tx,
-)
-from ._crc import crc16, crc16_hex
 from ._driver import TX_FIRMWARE, Polaris, PolarisFrame, ToolPose
 from ._emulator import PolarisEmulator, default_poses
-from ._errors import ERROR_CODES, WARNING_CODES, PolarisWarning, error_from_reply
-from ._reader import Reply, ReplyReader
-from ._rom import load_rom, rom_name, synthetic_rom
+from ._errors import ERROR_CODES, WARNING_CODES, PolarisWarning
+from ._rom import load_rom, synthetic_rom
 
 __all__ = [
-    "COMM_CODES",
     "ERROR_CODES",
     "TX_FIRMWARE",
     "WARNING_CODES",
@@ -37,23 +24,8 @@ __all__ = [
     "PolarisEmulator",
     "PolarisFrame",
     "PolarisWarning",
-    "Reply",
-    "ReplyReader",
     "ToolPose",
-    "ToolRecord",
-    "TrackingReply",
-    "crc16",
-    "crc16_hex",
     "default_poses",
-    "encode_bx",
-    "encode_command",
-    "encode_tx",
-    "error_from_reply",
-    "freeze_tag",
     "load_rom",
-    "parse_bx",
-    "parse_phsr",
-    "parse_tx",
-    "rom_name",
     "synthetic_rom",
 ]

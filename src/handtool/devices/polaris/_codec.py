@@ -238,11 +238,14 @@ def parse_bx(body: bytes, options: int = 0x0801) -> TrackingReply:
             off += 1 + (m + 7) // 8
             if off + 12 * m > n:
                 raise IndexError
-            strays = (
-                np.frombuffer(body, dtype="<f4", count=3 * m, offset=off)
-                .reshape(m, 3)
-                .astype(float)
-            )
+            # (errstate: a signalling NaN among the floats raises the CPU's
+            # invalid flag in the cast, which numpy turns into a warning)
+            with np.errstate(invalid="ignore"):
+                strays = (
+                    np.frombuffer(body, dtype="<f4", count=3 * m, offset=off)
+                    .reshape(m, 3)
+                    .astype(float)
+                )
             off += 12 * m
         if off + 2 > n:
             raise IndexError
