@@ -102,14 +102,20 @@ def test_one_fault_at_any_setup_reply_still_opens():
 @pytest.mark.parametrize(
     ("inject", "says"),
     [
-        (lambda emu: emu.faults.drop_next(3), r"try 1: no reply within .* \(silence\)"),
-        (lambda emu: emu.bad_crc_next(3), "try 3: a reply with a bad CRC"),
-        (lambda emu: emu.faults.truncate_next(3), "try 2: a truncated reply"),
+        (
+            lambda emu: emu.faults.drop_next(9),
+            r"try 1 at 9600 baud: no reply within .* \(silence\)",
+        ),
+        (lambda emu: emu.bad_crc_next(9), "try 3 at 9600 baud: a reply with a bad CRC"),
+        (
+            lambda emu: emu.faults.truncate_next(9),
+            "try 2 at 9600 baud: a truncated reply",
+        ),
     ],
 )
 def test_the_final_setup_error_says_what_each_try_got(inject, says):
     emu = polaris_emulator()
-    inject(emu)  # INIT gets the faults, three times
+    inject(emu)  # INIT gets the faults, every time
     with emu.serve_pyserial() as address:
         dev = Polaris(
             f"polaris+pyserial://{address}",
@@ -234,7 +240,7 @@ def test_pipelined_polls_keep_the_rate_over_a_link_with_latency():
 
 
 def test_tracking_over_a_cable_pull_and_replug(tmp_path):
-    emu = polaris_emulator()
+    emu = polaris_emulator(reset_on_disconnect=False)  # the camera stays on
     with emu.serve_pty(link=tmp_path / "ttyPOL"):
         dev = Polaris(
             emu.server.device_url("polaris"), tools=TOOLS, reply_timeout=0.2, **FAST

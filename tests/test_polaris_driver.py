@@ -374,11 +374,23 @@ def test_auto_reset_recovers_a_device_left_at_another_baud(tools):
     emu = make_emulator(reset_on_disconnect=False)
     opts = {"tools": tools, "init_timeout": 0.1, "break_duration": 0.01, **FAST}
     with emu.serve_pyserial() as address:
-        Polaris(f"polaris+pyserial://{address}", **opts).open().close()
-        assert emu.baud == 115200  # left there; the next host starts at 9600
+        Polaris(f"polaris+pyserial://{address}", baud=230400, **opts).open().close()
+        # Left at 230400; the next host looks at 9600 and its own 115200.
+        assert emu.baud == 230400
         with Polaris(f"polaris+pyserial://{address}", **opts) as dev:
             assert dev.read() is not None
     assert emu.counters["baud_mismatch"] > 0 and emu.counters["breaks"] == 1
+
+
+def test_a_device_left_at_the_working_rate_is_found_there_without_a_break(tools):
+    emu = make_emulator(reset_on_disconnect=False)  # a cable pulled, not power
+    opts = {"tools": tools, "init_timeout": 0.1, **FAST}
+    with emu.serve_pty() as path:  # a pty cannot carry a break anyway
+        Polaris(f"polaris://{path}", **opts).open().close()
+        assert emu.baud == 115200
+        with Polaris(f"polaris://{path}", **opts) as dev:
+            assert dev.read() is not None
+    assert emu.counters["breaks"] == 0
 
 
 def test_a_pty_cannot_carry_the_break(tools):
@@ -391,7 +403,7 @@ def test_a_pty_cannot_carry_the_break(tools):
         **FAST,
     }
     with emu.serve_pty() as path:
-        Polaris(f"polaris://{path}", **opts).open().close()
+        Polaris(f"polaris://{path}", baud=230400, **opts).open().close()
         dev = Polaris(f"polaris://{path}", **opts)
         with pytest.raises(DeviceError, match="cannot carry a break"):
             dev.open()

@@ -381,13 +381,7 @@ class Polaris(Device):
         if self.serial_line and self.reset is True:
             self._break_reset()
         try:
-            # One try less when a break can follow: it is the next try.
-            can_break = self.serial_line and self.reset is not False
-            self._command(
-                "INIT",
-                timeout=self.init_timeout,
-                tries=max(1, self.setup_tries - 1) if can_break else None,
-            )
+            self._init()
         except DeviceError as err:
             if not self.serial_line or self.reset is False or err_has_code(err):
                 raise
@@ -426,6 +420,39 @@ class Polaris(Device):
         self._poll_text = f"{self.mode.upper()}:{self.reply_options:04X}"
         self._reader.expect = _tx_shape(self.reply_options) if tx else None
 
+    def _init(self) -> None:
+        """INIT, where the device may be: at 9600 baud (powered up, or after a
+        break) or, on a serial line, at the working rate an earlier session
+        left it at (a cable pulled and plugged back in)."""
+        port = self._port
+        assert port is not None
+        rates = [9600]
+        if self.serial_line and self.baud != 9600:
+            rates.append(self.baud)
+        failures: list[str] = []
+        for attempt in range(self.setup_tries):
+            if attempt:
+                time.sleep(0.05 * 2 ** (attempt - 1))
+            for rate in rates:
+                if port.baudrate != rate:
+                    port.baudrate = rate
+                try:
+                    self._command("INIT", timeout=self.init_timeout, tries=1)
+                except _CommandFailedError as err:
+                    failures.append(
+                        f"try {attempt + 1} at {rate} baud: {err.outcomes[0]}"
+                    )
+                    continue
+                return
+        if port.baudrate != 9600:
+            port.baudrate = 9600
+        raise DeviceError(
+            f"the Polaris at {self.url.target!r} did not answer 'INIT:' in "
+            f"{self.setup_tries} tries at {' or '.join(map(str, rates))} baud "
+            f"({'; '.join(failures)}). Is it powered and on this port?\n"
+            + PORT_CHECKLIST
+        )
+
     def _switch_baud(self) -> None:
         """COMM to the working rate; a lost OKAY may hide a switch that happened."""
         params = f"{COMM_CODES[self.baud]}0000"
@@ -433,17 +460,24 @@ class Polaris(Device):
         assert port is not None
         failures: list[str] = []
         for attempt in range(self.setup_tries):
-            for rate in (9600, self.baud):  # where the device may be now
+            # Where the device may be now: where INIT found it, else the other.
+            first = port.baudrate
+            for rate in (first, self.baud if first == 9600 else 9600):
                 if port.baudrate != rate:
                     port.baudrate = rate
                 try:
                     self._command("COMM", params, tries=1)
-                except DeviceError as err:
-                    failures.append(f"at {rate} baud: {_first_line(err)}")
-                    if self._lost is not None:
-                        raise
+                except _CommandFailedError as err:
+                    failures.append(
+                        f"try {attempt + 1} at {rate} baud: {err.outcomes[0]}"
+                    )
                     continue
-                if rate == 9600:
+                except ProtocolError as err:
+                    failures.append(
+                        f"try {attempt + 1} at {rate} baud: {_first_line(err)}"
+                    )
+                    continue
+                if rate != self.baud:
                     time.sleep(self.comm_delay)
                     port.baudrate = self.baud
                 return
@@ -676,7 +710,8 @@ class Polaris(Device):
                 code=last_error.code,
             )
         silent = all(o.startswith("no reply") for o in outcomes)
-        raise DeviceError(
+        raise _CommandFailedError(
+            outcomes,
             f"the Polaris at {self.url.target!r} did not answer {text!r} properly in "
             f"{tries} {'try' if tries == 1 else 'tries'} ({what})."
             + (
@@ -685,7 +720,7 @@ class Polaris(Device):
                 else ""
             )
             + "\n"
-            + PORT_CHECKLIST
+            + PORT_CHECKLIST,
         )
 
     # -------------------------------------------------------------- frames
@@ -908,6 +943,14 @@ def _number(value: Any, name: str, low: float, *, strict: bool = False) -> float
             f"{name} must be a number {'>' if strict else '>='} {low:g}, got {value!r}."
         )
     return float(value)
+
+
+class _CommandFailedError(DeviceError):
+    """A command that got no proper reply; ``outcomes`` says what each try got."""
+
+    def __init__(self, outcomes: list[str], message: str) -> None:
+        super().__init__(message)
+        self.outcomes = outcomes
 
 
 def err_has_code(err: BaseException) -> bool:
