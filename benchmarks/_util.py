@@ -46,3 +46,30 @@ def print_table(rows: list[dict[str, object]], columns: list[str]) -> None:
     print("  ".join(c.ljust(w) for c, w in zip(columns, widths, strict=True)))
     for row in cells:
         print("  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)))
+
+
+def cable_pulls(emu, device, *, pulls: int = 3, out_s: float = 0.5) -> list[float]:
+    """Pull the emulator's cable ``pulls`` times for ``out_s`` seconds while
+    ``device`` is iterated in another thread; seconds from each replug to
+    the next frame. ``device`` is open; it is closed at the end."""
+    import threading
+
+    got = threading.Event()
+
+    def consume() -> None:
+        for _ in device:
+            got.set()
+
+    threading.Thread(target=consume, daemon=True).start()
+    recoveries = []
+    for _ in range(pulls):
+        got.wait(5)
+        emu.disconnect(hold=True)
+        time.sleep(out_s)  # the cable stays out
+        got.clear()
+        t0 = time.perf_counter()
+        emu.reconnect()
+        got.wait(10)
+        recoveries.append(time.perf_counter() - t0)
+    device.close()
+    return recoveries

@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from benchmarks._util import pin_one_core, print_table
+from benchmarks._util import cable_pulls, pin_one_core, print_table
 from handtool.devices.imu_board import (
     BoardEmulator,
     BoardParser,
@@ -199,10 +199,96 @@ def driver_table(seconds: float = 2.0) -> None:
     print("(100 Hz is the real-time need; the faster rows show the headroom.)")
 
 
+def fault_table(seconds: float = 3.0) -> None:
+    """Frames/s of a 100 Hz board under each fault, over a pty, by iterating."""
+    imu, hx = demo_streams(2000, rate_hz=100.0)
+    rows = []
+    cases = [
+        ("none", "v1", {}),
+        ("5 % of lines dropped", "v1", {"drop_rate": 0.05}),
+        ("5 % corrupt (one byte)", "v1", {"corrupt_rate": 0.05}),
+        ("5 % truncated", "v1", {"truncate_rate": 0.05}),
+        ("5 % split in two", "v1", {"split_rate": 0.05}),
+        ("sensor 5 not read", "v1", {"missing": [5]}),
+        ("none", "legacy", {}),
+        ("sensor 5 skipped by the firmware", "legacy", {"skip": 5}),
+    ]
+    for label, dialect, faults in cases:
+        emu = BoardEmulator(imu=imu, hx711=hx, dialect=dialect, rate_hz=100.0, seed=1)
+        if "skip" in faults:
+            plain, key = emu.frame_line, b',"S%d":' % faults["skip"]
+
+            def skipping(i, plain=plain, key=key):
+                line = plain(i)
+                start = line.index(key)
+                return line[:start] + line[line.index(b"]", start) + 1 :]
+
+            emu.frame_line = skipping
+        with emu.serve_pty(), IMUBoard(emu.server.device_url("imu-board")) as board:
+            board.read(timeout=2.0)
+            for key, value in faults.items():
+                if key == "missing":
+                    emu.set_missing(value)
+                elif key != "skip":
+                    setattr(emu.faults, key, value)
+            stats0 = board.stats.as_dict()
+            n, valid, t0 = 0, 0, time.perf_counter()
+            for frame in board:
+                n += 1
+                valid += int(frame.valid.sum())
+                if time.perf_counter() - t0 >= seconds:
+                    break
+            wall = time.perf_counter() - t0
+            stats = {k: v - stats0[k] for k, v in board.stats.as_dict().items()}
+        rows.append(
+            {
+                "dialect": dialect,
+                "fault": label,
+                "frames/s": f"{n / wall:.1f}",
+                "valid sensors": f"{valid / max(n, 1):.1f}",
+                "dropped": stats["dropped"],
+                "corrupt": stats["corrupt"],
+                "partial": stats["partial"],
+                "text": board.stats.text,
+            }
+        )
+    print(f"\nThe board under faults (100 Hz, 12 IMUs, pty), {seconds:.0f} s each:")
+    print_table(
+        rows,
+        [
+            "dialect",
+            "fault",
+            "frames/s",
+            "valid sensors",
+            "dropped",
+            "corrupt",
+            "partial",
+            "text",
+        ],
+    )
+    print(
+        "('text': the legacy firmware's boot banner, counted apart from corrupt lines)"
+    )
+    import tempfile
+    from pathlib import Path
+
+    link = Path(tempfile.mkdtemp()) / "board"
+    emu = BoardEmulator(imu=imu, hx711=hx, rate_hz=100.0)
+    with emu.serve_pty(link=link):
+        board = IMUBoard(emu.server.device_url("imu-board"))
+        recoveries = cable_pulls(emu, board.open())
+    print(
+        f"\nCable pulled for 0.5 s and plugged back (pty): first frame "
+        f"{np.mean(recoveries):.2f} s after the replug on average (max "
+        f"{np.max(recoveries):.2f} s, {len(recoveries)} pulls)"
+    )
+
+
 def main() -> None:
     pin_one_core()
     parser_table()
     driver_table()
+    fault_table()
 
 
 if __name__ == "__main__":

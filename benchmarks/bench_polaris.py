@@ -1,7 +1,9 @@
 """NDI Polaris: BX/TX reply parsing and a live driver loop, on one core.
 
 Targets (issue 5): parse at least 50,000 BX replies/s, and keep up with a
-60 Hz Polaris with CPU to spare.
+60 Hz Polaris with CPU to spare. Issue 12: at least 55 frames/s from a 60 Hz
+camera with 5 % of replies dropped, and with 50 ms of link latency where
+polls are pipelined; ``open()`` through one fault at any setup reply.
 
 Peers, side by side in one process, on the same replies:
 
@@ -23,11 +25,12 @@ from __future__ import annotations
 
 import struct
 import time
+import warnings
 from functools import partial
 
 import numpy as np
 
-from benchmarks._util import pin_one_core, print_table
+from benchmarks._util import cable_pulls, pin_one_core, print_table
 from handtool.devices.polaris import Polaris, PolarisEmulator, synthetic_rom
 from handtool.devices.polaris.codec import (
     ReplyReader,
@@ -204,7 +207,7 @@ def driver_table(seconds: float = 2.0) -> None:
                         "frames": got,
                         "expected": round(rate * wall),
                         "skipped": dev.stats.dropped - d0,
-                        "repeats": dev.stats.duplicates,
+                        "repeats": dev.early_polls,
                         "corrupt": dev.stats.corrupt,
                         "driver CPU %": f"{100 * cpu / wall:.1f}",
                         "CPU us/frame": f"{1e6 * cpu / max(got, 1):.0f}",
@@ -232,10 +235,140 @@ def driver_table(seconds: float = 2.0) -> None:
     )
 
 
+def _frames_per_s(dev, seconds: float) -> tuple[float, int]:
+    """Frames/s read by iterating (errors ridden out), and the longest gap in ms."""
+    n, t0, last, gap = 0, time.perf_counter(), time.perf_counter(), 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # WARNING replies
+        for _ in dev:
+            now = time.perf_counter()
+            n, gap, last = n + 1, max(gap, now - last), now
+            if now - t0 >= seconds:
+                break
+    return n / (time.perf_counter() - t0), round(1e3 * gap)
+
+
+def fault_table(seconds: float = 5.0) -> None:
+    """Frames/s of a 60 Hz camera under each fault, over a pty."""
+    tools = {"wrist": synthetic_rom("wrist"), "tool": synthetic_rom("tool")}
+    cases = [
+        ("none", 1, {}),
+        ("5 % of replies dropped", 1, {"drop_rate": 0.05}),
+        ("5 % of replies dropped", 8, {"drop_rate": 0.05}),
+        ("5 % corrupt (one byte)", 1, {"corrupt_rate": 0.05}),
+        ("5 % truncated", 1, {"truncate_rate": 0.05}),
+        ("5 % split in two", 1, {"split_rate": 0.05}),
+        ("50 ms latency", 1, {"latency": 0.05}),
+        ("50 ms latency", 8, {"latency": 0.05}),
+        ("50 ms latency, 5 % dropped", 8, {"latency": 0.05, "drop_rate": 0.05}),
+    ]
+    rows = []
+    for label, in_flight, faults in cases:
+        emu = PolarisEmulator(seed=1)
+        with emu.serve_pty():
+            url = emu.server.device_url("polaris")
+            with Polaris(
+                url, tools=tools, init_delay=0, comm_delay=0.01, max_in_flight=in_flight
+            ) as dev:
+                dev.read(timeout=2.0)
+                for key, value in faults.items():
+                    setattr(emu.faults, key, value)
+                dev.read(timeout=2.0)
+                stats0 = dev.stats.as_dict()
+                rate, gap = _frames_per_s(dev, seconds)
+                emu.faults.clear()
+                stats = {k: v - stats0[k] for k, v in dev.stats.as_dict().items()}
+                rows.append(
+                    {
+                        "fault": label,
+                        "in flight": in_flight,
+                        "frames/s": f"{rate:.1f}",
+                        "longest gap ms": gap,
+                        "timeouts": stats["timeouts"],
+                        "corrupt": stats["corrupt"],
+                        "skipped": stats["dropped"],
+                    }
+                )
+    print(
+        f"\nTracking under faults (60 Hz camera, pty, BX, 2 tools), {seconds:.0f} s each:"
+    )
+    print_table(
+        rows,
+        [
+            "fault",
+            "in flight",
+            "frames/s",
+            "longest gap ms",
+            "timeouts",
+            "corrupt",
+            "skipped",
+        ],
+    )
+    print(
+        "(one poll in flight waits a round trip per frame: about 1 / (latency + "
+        "a frame period) frames/s over a slow link)"
+    )
+
+
+def recovery_table() -> None:
+    """Time to open with one fault at a setup reply; time to recover a cable pull."""
+    tools = {"wrist": synthetic_rom("wrist"), "tool": synthetic_rom("tool")}
+    emu = PolarisEmulator(reset_delay=0.0)
+    with emu.serve_pyserial() as address:
+        Polaris(
+            f"polaris+pyserial://{address}", tools=tools, init_delay=0
+        ).open().close()
+    n_setup = list(emu.commands).index("TSTART:5423") + 1  # INIT ... TSTART
+    rows = []
+    for kind in ("none", "drop", "corrupt", "truncate"):
+        times = []
+        for i in [0] if kind == "none" else range(n_setup):
+            emu = PolarisEmulator(reset_delay=0.0)
+            if kind != "none":
+                emu.faults.pass_next(i)
+                getattr(emu.faults, f"{kind}_next")()
+            with emu.serve_pyserial() as address:
+                t0 = time.perf_counter()
+                dev = Polaris(
+                    f"polaris+pyserial://{address}", tools=tools, init_delay=0
+                )
+                dev.open()
+                times.append(time.perf_counter() - t0)
+                dev.close()
+        rows.append(
+            {
+                "setup fault": kind
+                if kind == "none"
+                else f"one {kind}, each reply in turn",
+                "opens": len(times),
+                "mean open s": f"{np.mean(times):.3f}",
+                "max open s": f"{np.max(times):.3f}",
+            }
+        )
+    print("\nopen() with one fault at a setup reply (default timeouts, in process):")
+    print_table(rows, ["setup fault", "opens", "mean open s", "max open s"])
+    import tempfile
+    from pathlib import Path
+
+    link = Path(tempfile.mkdtemp()) / "ttyPOL"
+    emu = PolarisEmulator(reset_on_disconnect=False)
+    with emu.serve_pty(link=link):
+        dev = Polaris(emu.server.device_url("polaris"), tools=tools, init_delay=0)
+        recoveries = cable_pulls(emu, dev.open())
+    print(
+        f"\nCable pulled for 0.5 s and plugged back (pty): first frame "
+        f"{np.mean(recoveries):.2f} s after the replug on average (max "
+        f"{np.max(recoveries):.2f} s, {len(recoveries)} pulls; outage per pull "
+        f"{dev.stats.outage_s / dev.stats.outages:.2f} s)"
+    )
+
+
 def main() -> None:
     pin_one_core()
     parser_table()
     driver_table()
+    fault_table()
+    recovery_table()
 
 
 if __name__ == "__main__":

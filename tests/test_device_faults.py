@@ -381,3 +381,44 @@ def test_the_board_over_a_cable_pull_and_replug_records_an_outage(tmp_path):
         board.close()
     assert waited >= 0.25 and board.stats.outages == 1
     assert board.stats.outage_s >= waited and len(frames) == 5
+
+
+def test_the_recorder_records_a_cable_pull_as_a_gap_with_the_outage(tmp_path):
+    from handtool.recording import Recorder, read_session
+
+    emu = BoardEmulator(rate_hz=200.0)
+    path = tmp_path / "pulled.mcap"
+    with emu.serve_pty(link=tmp_path / "board"):
+        board = IMUBoard(emu.server.device_url("imu-board"))
+        with Recorder(board, path, foxglove=False) as rec:
+
+            def count():
+                st = rec.status().streams.get("imu")
+                return 0 if st is None else st.count
+
+            deadline = time.monotonic() + 10
+            while count() < 20 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            emu.disconnect(hold=True)
+            while board.connection_lost is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+            held = time.monotonic()
+            while time.monotonic() - held < 0.3:  # the cable stays out a while
+                time.sleep(0.01)
+            emu.reconnect()
+            while board.stats.outages < 1 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            n = count()
+            while count() < n + 20 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            status = rec.status()
+    back = read_session(path)
+    imu = back.streams["imu"]
+    gaps = np.diff(imu.host_ns) / 1e9
+    assert status.devices["imu-board"]["outages"] == 1
+    outage = status.devices["imu-board"]["outage_s"]
+    assert outage >= 0.3 and gaps.max() >= 0.3  # a gap, nothing filled in
+    assert np.all(np.diff(imu.counter) > 0)
+    end = back.metadata["handtool.session_end"]
+    assert '"outages": 1' in end["device_stats"]
+    assert any("reconnected after" in m for _, _, m in back.logs["imu-board"])

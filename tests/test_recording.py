@@ -117,7 +117,7 @@ def test_recorder_logs_device_errors_and_reconnects(tmp_path, streams):
     assert len(back.streams["hx711"]) == 20
     messages = [m for _, _, m in back.logs["player"]]
     assert any("player unplugged" in m for m in messages)
-    assert "reconnected" in messages
+    assert any(m.startswith("reconnected after") for m in messages)
 
 
 def wait_for(rec, stream, n, timeout=10.0):
@@ -191,7 +191,7 @@ def test_errors_in_a_row_count_as_a_failure_and_reconnect(tmp_path):
     messages = [m for _, _, m in read_session(path).logs["polaris"]]
     assert sum("polling goes on" in m for m in messages) == 2
     assert any(m.startswith("device error: NDI error F1") for m in messages)
-    assert "reconnected" in messages
+    assert any(m.startswith("reconnected after") for m in messages)
     with pytest.raises(ValueError, match="max_transient_errors=-1"):
         Recorder(dev, tmp_path / "x.mcap", max_transient_errors=-1)
 

@@ -19,6 +19,7 @@ from ._url import DeviceURL, parse_device_url
 __all__ = ["CorruptRecord", "Device", "DeviceInfo", "DeviceStats", "Frame"]
 
 _log = logging.getLogger("handtool.devices")
+_log.addHandler(logging.NullHandler())  # a library logs; the application shows
 
 
 @dataclass(frozen=True, slots=True)
@@ -217,7 +218,7 @@ class Device(abc.ABC):
         Parameters
         ----------
         timeout : float, default=0.0
-            Keep trying this many seconds, with a back-off from 0.1 s to 2 s
+            Keep trying this many seconds, with a back-off from 0.1 s to 1 s
             between tries (a port that vanished while its cable was out
             comes back when it is plugged in again); 0 tries once.
             :meth:`close` from another thread ends the tries.
@@ -251,7 +252,7 @@ class Device(abc.ABC):
                     raise DeviceError(
                         f"could not reconnect to {self.url.raw!r}: {err}"
                     ) from err
-                backoff = min(backoff * 2, 2.0)
+                backoff = min(backoff * 1.5, 1.0)
                 continue
             break
         if self._closed.is_set():  # close() came from another thread meanwhile

@@ -79,7 +79,10 @@ class Recorder:
         skeleton is a straight hand in the static pose.
     reconnect : bool, default=True
         When a device fails mid-session, log it and keep trying to
-        reconnect (with back-off) until stopped.
+        reconnect (with back-off) until stopped. The time without it is a
+        gap in its streams (no sample is invented for it), logged, and in
+        the device's ``outages`` and ``outage_s`` in the status and the
+        session's end record.
     max_transient_errors : int, default=5
         An error the device itself reports (a
         :class:`~handtool.exceptions.ProtocolError` with a ``code``, such as
@@ -531,8 +534,20 @@ class Recorder:
                     break
                 backoff = min(backoff * 2, 5.0)
                 try:
+                    before = dev.stats.outage_s
                     dev.reconnect()
-                    self._put(("l", name, time.monotonic_ns(), 2, "reconnected"))
+                    gap = dev.stats.outage_s - before
+                    self._put(
+                        (
+                            "l",
+                            name,
+                            time.monotonic_ns(),
+                            2,
+                            f"reconnected after {gap:.3f} s without the device "
+                            "(its streams have a gap there: nothing is recorded "
+                            "for it)",
+                        )
+                    )
                 except (DeviceError, OSError) as err2:
                     self._put(
                         ("l", name, time.monotonic_ns(), 4, f"reconnect failed: {err2}")

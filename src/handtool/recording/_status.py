@@ -158,7 +158,7 @@ class RecorderStatus:
     elapsed_s: float = 0.0
     running: bool = False
     streams: dict[str, StreamStatus] = field(default_factory=dict)
-    devices: dict[str, dict[str, int]] = field(default_factory=dict)
+    devices: dict[str, dict[str, int | float]] = field(default_factory=dict)
     backlog: int = 0
     dropped: int = 0
     messages: int = 0
@@ -187,11 +187,13 @@ class RecorderStatus:
         for name, st in self.streams.items():
             parts.append(f"{name} {st.count:,} @{st.rate_hz:.1f} Hz")
         reconnects = sum(d.get("reconnects", 0) for d in self.devices.values())
+        outage = sum(d.get("outage_s", 0.0) for d in self.devices.values())
         errors = self.transient_errors
         parts.append(
             f"drops {self.device_dropped + self.dropped:,}  corrupt {self.corrupt:,}"
             + (f"  errors {errors}" if errors else "")
             + (f"  reconnects {reconnects}" if reconnects else "")
+            + (f"  outage {outage:.1f} s" if outage else "")
         )
         parts.append(f"{self.bytes_written / 1e6:.1f} MB")
         if self.backlog > 1000:
