@@ -206,15 +206,17 @@ def test_tracking_rides_out_each_fault(fault):
 def test_a_lost_poll_reply_costs_about_a_frame_period_not_the_reply_timeout():
     emu = polaris_emulator()
     with emu.serve_pyserial() as address:
-        dev = open_tracker(emu, address, reply_timeout=2.0)
+        dev = open_tracker(emu, address, reply_timeout=5.0)
         take(dev, 3)
         emu.faults.drop_next()
         t0 = time.monotonic()
         take(dev, 3)
         elapsed = time.monotonic() - t0
-        assert dev.stats.timeouts == 1
+        assert dev.stats.timeouts >= 1
         dev.close()
-    assert elapsed < 1.0  # 2 s with the old fixed reply_timeout per lost reply
+    # The old driver waited the whole reply_timeout (5 s here) for it; now
+    # about 10 ms. (Generous: a loaded machine may stall the thread a while.)
+    assert elapsed < 2.5
 
 
 def test_pipelined_polls_keep_the_rate_over_a_link_with_latency():

@@ -232,8 +232,8 @@ def test_emulator_faults_are_counted_never_hidden(streams):
     emu.garbage_rate = 0.05
     emu.faults.truncate_rate = 0.05
     emu.faults.corrupt_rate = 0.05
-    # Lines in two pieces 2 ms apart: at 2000 Hz later lines overtake the
-    # second piece, so a split line is lost too (and the overtaking ones kept).
+    # Lines in two pieces 2 ms apart: at 2000 Hz the lines behind wait for
+    # the second piece, as on a real line, so a split costs no line.
     emu.faults.split_rate = 0.1
     emu.set_missing([2])
     with emu.serve_pyserial(), IMUBoard(emu.server.device_url("imu-board")) as board:
@@ -247,7 +247,7 @@ def test_emulator_faults_are_counted_never_hidden(streams):
     # Every frame the emulator sent is either delivered or counted as dropped.
     assert board.stats.dropped == counters[-1] - counters[0] + 1 - len(frames)
     # Frames were lost only to the injected faults, and each left a record.
-    faulty = sum(emu.faults.counts[k] for k in ("truncate", "corrupt", "split"))
+    faulty = sum(emu.faults.counts[k] for k in ("truncate", "corrupt"))  # not split
     assert 0 < board.stats.dropped <= faulty
     assert emu.faults.counts["truncate"] > 0 and emu.counters["errors"] == 0
     assert board.stats.corrupt >= board.stats.dropped + 1  # + the garbage bursts

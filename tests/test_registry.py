@@ -300,3 +300,46 @@ def test_emulator_class(dummy):
     assert emulator_class("polaris").__name__ == "PolarisEmulator"
     with pytest.raises(ValueError, match="ships no emulator"):
         emulator_class("test-dummy")
+
+
+# --------------------------------------------------------- the public edge
+def test_emulator_and_faults_are_public():
+    from handtool.devices import _emulation
+
+    assert devices.Emulator is _emulation.Emulator
+    assert devices.Faults is _emulation.Faults
+    assert {"Emulator", "Faults"} <= set(devices.__all__)
+
+
+def test_device_packages_export_what_users_need_and_codecs_apart():
+    import handtool.devices.imu_board as board
+    import handtool.devices.polaris as polaris
+    from handtool.devices.imu_board import codec as board_codec
+    from handtool.devices.polaris import codec as polaris_codec
+
+    assert "Polaris" in polaris.__all__ and "parse_bx" not in polaris.__all__
+    assert len(polaris.__all__) <= 12 and len(board.__all__) <= 12
+    assert "IMUBoard" in board.__all__ and "encode_v1_info" not in board.__all__
+    assert {"parse_bx", "ReplyReader", "crc16"} <= set(polaris_codec.__all__)
+    assert {"decode_line", "encode_v1_frame", "line_crc"} <= set(board_codec.__all__)
+
+
+def test_drivers_take_explicit_keyword_options():
+    import inspect
+
+    from handtool.devices.imu_board import IMUBoard
+    from handtool.devices.polaris import Polaris
+
+    for cls, names in (
+        (IMUBoard, {"baud", "dialect", "n_sensors", "salvage_truncated"}),
+        (Polaris, {"tools", "baud", "setup_tries", "max_in_flight"}),
+    ):
+        params = inspect.signature(cls).parameters
+        assert names <= set(params)
+        assert all(params[n].kind is inspect.Parameter.KEYWORD_ONLY for n in names)
+        assert not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    with pytest.raises(TypeError):
+        IMUBoard("imu-board:///dev/null", bogus=1)
+    with pytest.raises(ValueError, match="unknown imu-board option"):
+        IMUBoard("imu-board:///dev/null?bogus=1")  # the URL query is still read
+    assert IMUBoard("imu-board:///dev/null?baud=9600").baud == 9600

@@ -173,7 +173,7 @@ class Device(abc.ABC):
 
     plugin: ClassVar[str] = ""
     #: ``"module:Class"`` of the plugin's wire-level emulator (an
-    #: :class:`~handtool.devices._emulation.Emulator`), or ``None``; used by
+    #: :class:`~handtool.devices.Emulator`), or ``None``; used by
     #: ``handtool emulate <plugin>``.
     emulator: ClassVar[str | None] = None
     #: How many corrupt records are kept in memory (the count is exact).

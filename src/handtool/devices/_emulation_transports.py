@@ -200,9 +200,9 @@ class EmulatorServer:
         with self._wlock:
             now = time.monotonic()
             due = now + delay
-            if self._heap:
+            if self._heap:  # behind what waits, overdue or not
                 due = max(due, self._last_due)
-            if due > now:
+            if self._heap or delay > 0:
                 self._last_due = due
                 heapq.heappush(self._heap, (due, next(self._seq), data))
                 self._wake()

@@ -134,7 +134,7 @@ class BoardEmulator(Emulator):
     serving starts, whether a client listens or not (frames sent with no
     client are lost, as on a real board, and the driver sees the gap in the
     sequence). Serve it with ``serve_pty()``, ``serve_tcp()`` or
-    ``serve_pyserial()`` (see :mod:`handtool.devices._emulation`).
+    ``serve_pyserial()`` (see :class:`handtool.devices.Emulator`).
 
     Parameters
     ----------

@@ -129,7 +129,7 @@ class BoardParser:
 
     Examples
     --------
-    >>> from handtool.devices.imu_board import encode_v1_frame
+    >>> from handtool.devices.imu_board.codec import encode_v1_frame
     >>> def line(seq):
     ...     return encode_v1_frame(seq=seq, time_us=10_000 * seq, q=[16384, 0, 0, 0] * 12,
     ...                            cal=[255] * 12, hx=(seq, 500, 9_000))

@@ -101,7 +101,10 @@ class Polaris(SetupSession, Polling, Device):
     reset_frame_counter : bool, default=False
         ``TSTART:80``: restart the camera's frame counter at 0.
     reply_timeout : float, default=1.0
-        Seconds to wait for a reply.
+        Seconds to wait for a setup command's reply; while tracking, the
+        longest a poll waits (it is usually polled again much sooner, see
+        the user guide) and, with ``max_timeouts``, how long without any
+        reply before the device counts as lost.
     init_timeout : float, default=1.0
         Seconds to wait for the first INIT reply (before a break).
     reset_timeout : float, default=5.0

@@ -97,7 +97,10 @@ class SetupSession:
             self.mode.upper(), f"{self.reply_options:04X}", crc=self.crc
         )
         self._poll_text = f"{self.mode.upper()}:{self.reply_options:04X}"
-        self._reader.expect = _tx_shape(self.reply_options) if tx else None
+        # (BX: an ASCII reply can only be an ERROR or a WARNING)
+        self._reader.expect = (
+            _tx_shape(self.reply_options) if tx else _ERROR_OR_WARNING.fullmatch
+        )
 
     def _init(self) -> None:
         """INIT, where the device may be: at 9600 baud (powered up, or after a
