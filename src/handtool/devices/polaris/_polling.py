@@ -58,9 +58,7 @@ class Polling:
             if len(in_flight) < self.max_in_flight and now >= self._next_poll:
                 self._write(self._poll_command)
                 in_flight.append(now)
-                if (
-                    self.max_in_flight > 1
-                ):  # a steady stream a little faster than the camera
+                if self.max_in_flight > 1:  # steady, a little faster than the camera
                     self._next_poll = now + 0.8 * period
                 continue
             # Wait for bytes until the next thing to do: a poll due, the
@@ -89,8 +87,7 @@ class Polling:
             if reader.corrupt > corrupt_before and not reader.pending and in_flight:
                 in_flight.popleft()  # answered with bad bytes: ask again now
                 self._next_poll = min(self._next_poll, now)
-            for reply in replies:
-                self._take_reply(reply, now, period)
+            self._take_replies(replies, now, period)
             if self._ready:
                 return self._ready.popleft()
             # (A reply still arriving is not late: a poll now would only
@@ -104,17 +101,28 @@ class Polling:
                 more = self._read_some(0.0)  # arrived while this thread stalled?
                 if more:
                     self._rx_at = time.monotonic()
-                    for reply in reader.feed(more):
-                        self._take_reply(reply, self._rx_at, period)
+                    self._take_replies(reader.feed(more), self._rx_at, period)
                     continue
-                for reply in reader.finish():  # a reply cut short: settle it
-                    self._take_reply(reply, now, period)
+                # a reply cut short: settle it
+                self._take_replies(reader.finish(), now, period)
                 self._poll_timed_out(now)
                 if self._ready:
                     return self._ready.popleft()
                 continue
             if deadline is not None and now >= deadline:
                 return None
+
+    def _take_replies(self, replies: list[Reply], now: float, period: float) -> None:
+        """Take every reply; an ``ERRORxx`` among them is raised after the
+        others are taken (their frames wait in the queue for the next read)."""
+        error: ProtocolError | None = None
+        for reply in replies:
+            try:
+                self._take_reply(reply, now, period)
+            except ProtocolError as err:
+                error = error or err
+        if error is not None:
+            raise error
 
     def _take_reply(self, reply: Reply, now: float, period: float) -> None:
         """One reply to a poll: a frame (queued), a repeat, an error or junk."""
