@@ -183,12 +183,12 @@ def test_prompts_without_a_terminal_say_so(monkeypatch, capsys, tmp_path):
     board, tracker = BoardEmulator(rate_hz=200.0), PolarisEmulator()
     with board.serve_pyserial(), tracker.serve_pyserial():
         board_url = board.server.device_url("imu-board")
-        for argv in (
-            ["calibrate", "pose", "--board", board_url, "-o", "p.json"],
-            ["calibrate", "jaw", "--board", board_url, "-o", "j.json"],
+        for argv in (  # without a terminal they are hands-free unless told --keys
+            ["calibrate", "pose", "--board", board_url, "--keys", "-o", "p.json"],
+            ["calibrate", "jaw", "--board", board_url, "--keys", "-o", "j.json"],
         ):
             _fails_in_one_paragraph(
-                argv, capsys, "needs an interactive terminal", "or use --simulate"
+                argv, capsys, "needs an interactive terminal", "--hands-free"
             )
         demo = ["demo", "--board", board_url, "--tools", "emulated"]
         demo += ["--tracker", tracker.server.device_url("polaris"), "-o", "out"]
@@ -304,9 +304,10 @@ def test_emulate_prints_the_address_first_and_serves_until_stopped(tmp_path):
     finally:
         for proc in (board, tracker):
             proc.send_signal(signal.SIGTERM)
-    for proc in (board, tracker):
+    for proc, shown in ((board, f"imu-board://{path}"), (tracker, address)):
         assert proc.wait(timeout=10) == 0
-        assert "open it as" in proc.stderr.read()
+        err = proc.stderr.read()
+        assert "open it as" in err and shown in err, err  # the hint had no address
 
 
 def test_calibrate_record_align_on_the_emulators(tmp_path, capsys):

@@ -6,17 +6,19 @@
 False
 
 See :class:`Polaris` for the session it runs, :class:`PolarisEmulator` for
-the emulator and ``python -m handtool.devices.polaris --pty`` to serve one.
-The Combined API codecs (commands, CRC, BX/TX replies), for emulator and
-tool authors, are in :mod:`handtool.devices.polaris.codec`.
+the emulator and ``handtool emulate polaris --pty`` to serve one. The
+Combined API codecs (commands, CRC, BX/TX replies), for emulator and tool
+authors, are in :mod:`handtool.devices.polaris.codec`.
 """
 
 from ._driver import TX_FIRMWARE, Polaris, PolarisFrame, ToolPose
 from ._emulator import PolarisEmulator, default_poses
 from ._errors import ERROR_CODES, WARNING_CODES, PolarisWarning
-from ._rom import load_rom, synthetic_rom
+from ._poses import load_poses
+from ._rom import EMULATED_TOOLS, emulated_tools, load_rom, synthetic_rom
 
 __all__ = [
+    "EMULATED_TOOLS",
     "ERROR_CODES",
     "TX_FIRMWARE",
     "WARNING_CODES",
@@ -26,6 +28,8 @@ __all__ = [
     "PolarisWarning",
     "ToolPose",
     "default_poses",
+    "emulated_tools",
+    "load_poses",
     "load_rom",
     "synthetic_rom",
 ]
