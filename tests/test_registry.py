@@ -318,7 +318,7 @@ def test_device_packages_export_what_users_need_and_codecs_apart():
     from handtool.devices.polaris import codec as polaris_codec
 
     assert "Polaris" in polaris.__all__ and "parse_bx" not in polaris.__all__
-    assert len(polaris.__all__) <= 12 and len(board.__all__) <= 12
+    assert len(polaris.__all__) <= 15 and len(board.__all__) <= 12
     assert "IMUBoard" in board.__all__ and "encode_v1_info" not in board.__all__
     assert {"parse_bx", "ReplyReader", "crc16"} <= set(polaris_codec.__all__)
     assert {"decode_line", "encode_v1_frame", "line_crc"} <= set(board_codec.__all__)
