@@ -169,7 +169,9 @@ def test_polling_faster_than_the_camera_gives_each_frame_once(tools):
         ) as dev,
     ):
         frames = [dev.read() for _ in range(6)]
-        assert dev.stats.duplicates > 0  # polled at 600 Hz, the camera runs at 60
+        # Polled at 600 Hz, the camera runs at 60: the repeats are the
+        # driver's own early polls, not duplicates the device sent.
+        assert dev.early_polls > 0 and dev.stats.duplicates == 0
     counters = [f.counter for f in frames]
     assert all(b > a for a, b in itertools.pairwise(counters))
 
@@ -213,7 +215,7 @@ def test_error_reply_raises_with_code_then_polling_goes_on(tools):
 
 def test_error_during_open_names_the_command(tools):
     emu = make_emulator()
-    emu.inject_error("2D", command="PHRQ")
+    emu.inject_error("2D", command="PHRQ", n=3)  # on every try
     with emu.serve_pyserial() as address:
         dev = Polaris(f"polaris+pyserial://{address}", tools=tools, **FAST)
         with pytest.raises(ProtocolError, match="PHRQ") as info:
@@ -256,13 +258,13 @@ def test_dropped_and_split_replies(tools):
     ):
         emu.faults.drop_next()
         assert dev.read() is not None
-        assert "no reply" in dev.corrupt_log[-1].reason
+        assert dev.stats.timeouts == 1 and dev.stats.corrupt == 0  # nothing came
         emu.faults.split_next(3, parts=4, gap=0.003)
         frames = [dev.read() for _ in range(3)]
-        assert None not in frames and dev.stats.corrupt == 1
+        assert None not in frames and dev.stats.corrupt == 0
         emu.faults.corrupt_next()
         assert dev.read() is not None
-        assert dev.stats.corrupt >= 2
+        assert dev.stats.corrupt >= 1
 
 
 def test_a_stalled_driver_thread_does_not_cut_a_reply_short(tools, monkeypatch):
@@ -372,11 +374,23 @@ def test_auto_reset_recovers_a_device_left_at_another_baud(tools):
     emu = make_emulator(reset_on_disconnect=False)
     opts = {"tools": tools, "init_timeout": 0.1, "break_duration": 0.01, **FAST}
     with emu.serve_pyserial() as address:
-        Polaris(f"polaris+pyserial://{address}", **opts).open().close()
-        assert emu.baud == 115200  # left there; the next host starts at 9600
+        Polaris(f"polaris+pyserial://{address}", baud=230400, **opts).open().close()
+        # Left at 230400; the next host looks at 9600 and its own 115200.
+        assert emu.baud == 230400
         with Polaris(f"polaris+pyserial://{address}", **opts) as dev:
             assert dev.read() is not None
     assert emu.counters["baud_mismatch"] > 0 and emu.counters["breaks"] == 1
+
+
+def test_a_device_left_at_the_working_rate_is_found_there_without_a_break(tools):
+    emu = make_emulator(reset_on_disconnect=False)  # a cable pulled, not power
+    opts = {"tools": tools, "init_timeout": 0.1, **FAST}
+    with emu.serve_pty() as path:  # a pty cannot carry a break anyway
+        Polaris(f"polaris://{path}", **opts).open().close()
+        assert emu.baud == 115200
+        with Polaris(f"polaris://{path}", **opts) as dev:
+            assert dev.read() is not None
+    assert emu.counters["breaks"] == 0
 
 
 def test_a_pty_cannot_carry_the_break(tools):
@@ -389,7 +403,7 @@ def test_a_pty_cannot_carry_the_break(tools):
         **FAST,
     }
     with emu.serve_pty() as path:
-        Polaris(f"polaris://{path}", **opts).open().close()
+        Polaris(f"polaris://{path}", baud=230400, **opts).open().close()
         dev = Polaris(f"polaris://{path}", **opts)
         with pytest.raises(DeviceError, match="cannot carry a break"):
             dev.open()

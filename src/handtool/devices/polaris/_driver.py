@@ -3,51 +3,38 @@
 from __future__ import annotations
 
 import contextlib
+import logging
 import numbers
 import os
 import threading
 import time
-import warnings
+from collections import deque
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import serial
 
-from ...exceptions import DeviceError, ProtocolError
+from ...exceptions import DeviceError
 from .._base import Device, DeviceInfo, Frame
 from .._transport import PORT_CHECKLIST, open_transport
 from .._url import DeviceURL
 from ._codec import (
     COMM_CODES,
-    Reply,
     ReplyReader,
     check_options,
-    encode_command,
-    freeze_tag,
-    hex_chunks,
-    parse_bx,
-    parse_phsr,
-    parse_tx,
 )
-from ._errors import PolarisWarning, error_from_reply, warning_from_reply
+from ._errors import PolarisWarning
 from ._frame import PolarisFrame, ToolPose, _parse_tools
+from ._polling import Polling
 from ._rom import load_rom
+from ._session import TX_FIRMWARE, SetupSession
 
 __all__ = ["TX_FIRMWARE", "Polaris", "PolarisFrame", "ToolPose"]
 
-#: Firmware (``Freeze Tag``) known to misreport BX with three or more tools;
-#: polled with TX whatever the tool count, to be safe.
-TX_FIRMWARE = frozenset(
-    {
-        "polaris spectra rev 006",
-        "polaris spectra rev 007",
-        "polaris vega 008",
-        "aurora rev 007",
-        "aurora rev 008",
-    }
-)
-#: A reply that pauses this long (s) mid-way is taken as ended.
-_IDLE_GAP = 0.05
+_log = logging.getLogger("handtool.devices")
+
+#: The port's read timeout (s): the longest a read blocks without bytes.
+_READ_SLICE = 0.005
 _DEFAULTS: dict[str, Any] = {
     "tools": None,
     "baud": 115200,
@@ -65,10 +52,12 @@ _DEFAULTS: dict[str, Any] = {
     "break_duration": 0.25,
     "frame_rate": 60.0,
     "max_timeouts": 3,
+    "setup_tries": 3,
+    "max_in_flight": 1,
 }
 
 
-class Polaris(Device):
+class Polaris(SetupSession, Polling, Device):
     """NDI Polaris (Spectra, Vicra) or Vega, through the Combined API.
 
     ``open()`` runs the whole session: serial break and RESET when needed,
@@ -114,7 +103,10 @@ class Polaris(Device):
     reset_frame_counter : bool, default=False
         ``TSTART:80``: restart the camera's frame counter at 0.
     reply_timeout : float, default=1.0
-        Seconds to wait for a reply.
+        Seconds to wait for a setup command's reply; while tracking, the
+        longest a poll waits (it is usually polled again much sooner, see
+        the user guide) and, with ``max_timeouts``, how long without any
+        reply before the device counts as lost.
     init_timeout : float, default=1.0
         Seconds to wait for the first INIT reply (before a break).
     reset_timeout : float, default=5.0
@@ -126,8 +118,23 @@ class Polaris(Device):
     frame_rate : float, default=60.0
         The camera's rate, to pace polling.
     max_timeouts : int, default=3
-        Polls in a row without a reply before the device counts as lost
-        (at least 1).
+        Polls in a row without a reply, and at least ``reply_timeout``
+        seconds without any, before the device counts as lost (at least 1).
+    setup_tries : int, default=3
+        Tries of each setup command (INIT ... TSTART) before ``open()`` or
+        ``reconnect()`` gives up: a reply that is lost, cut short, has a
+        bad CRC or is an ``ERRORxx`` is retried after a short back-off
+        (50, 100, 200 ms...) once the reply stream is re-synchronised. The
+        final error says what each try got.
+    max_in_flight : int, default=1
+        Polls sent before their replies arrive. The Combined API is one
+        reply per command; whether a device queues a second command while
+        it answers the first is not documented, so the default waits for
+        each reply, which bounds the frame rate at about one frame per
+        round trip (20 frames/s at 50 ms of link latency). Over a link with
+        latency to a device that queues commands (the emulator does), 8
+        keeps a 60 Hz camera at its rate. Replies are in the order of the
+        polls; each carries its frame number, so a lost one costs no frame.
 
     Notes
     -----
@@ -170,6 +177,8 @@ class Polaris(Device):
         break_duration: float | None = None,
         frame_rate: float | None = None,
         max_timeouts: int | None = None,
+        setup_tries: int | None = None,
+        max_in_flight: int | None = None,
     ) -> None:
         given = {k: v for k, v in locals().items() if k in _DEFAULTS and v is not None}
         super().__init__(url, **given)
@@ -254,6 +263,23 @@ class Polaris(Device):
                 "polls in a row without a reply before the device counts as lost)."
             )
         self.max_timeouts = int(max_timeouts)
+        for key in ("setup_tries", "max_in_flight"):
+            value = opts[key]
+            if (
+                not isinstance(value, numbers.Integral)
+                or isinstance(value, bool)
+                or not 1 <= value <= 64
+            ):
+                raise ValueError(
+                    f"{key} must be a whole number in [1, 64], got {value!r}."
+                )
+            setattr(self, key, int(value))
+        #: Polls answered with the frame already delivered: the driver polled
+        #: before the camera's next frame (it polls a little faster than the
+        #: camera so that no frame is missed). Not a fault.
+        self.early_polls = 0
+        #: Replies that came after their poll had timed out (still used).
+        self.late_replies = 0
         self._roms = {
             name: load_rom(src, tool=name) for name, src in self.tools.items()
         }
@@ -262,6 +288,9 @@ class Polaris(Device):
             self.url.transport == "pyserial" and not target.startswith("socket://")
         )
         self._port: serial.SerialBase | None = None
+        self._left_at = (
+            9600  # the baud rate a session of this driver left the device at
+        )
         self._reader = ReplyReader(on_corrupt=self._record_corrupt)
         self.handles: dict[str, int] = {}
         self.version_text = ""
@@ -276,11 +305,20 @@ class Polaris(Device):
     def _reset_session(self) -> None:
         self._tracking = False
         self._lost: DeviceError | None = None
-        self._sent_at: float | None = None
+        self._in_flight: deque[float] = deque()  # send times of unanswered polls
+        self._ready: deque[PolarisFrame] = deque()
         self._next_poll = 0.0
         self._last_frame: int | None = None
         self._timeouts = 0
         self._rx_at = 0.0
+        self._reply_at = time.monotonic()  # the last reply to a poll
+        self._srtt: float | None = None  # smoothed round trip of a poll
+        self._rttvar = 0.0
+        self._command_rtt: float | None = None  # of the last setup command
+        self._rtts: deque[float] = deque(maxlen=100)  # recent round trips
+        self._rtt_floor = 0.0
+        # Expiry times of timed-out polls whose replies may still come late.
+        self._presumed: deque[float] = deque()
 
     # ---------------------------------------------------------------- info
     def info(self) -> DeviceInfo:
@@ -311,83 +349,12 @@ class Polaris(Device):
     def _connect(self) -> None:
         self._reset_session()
         self._reader = ReplyReader(on_corrupt=self._record_corrupt)
-        self._port = open_transport(self.url, baudrate=9600, timeout=0.02)
+        self._port = open_transport(self.url, baudrate=9600, timeout=_READ_SLICE)
         try:
             self._start_session()
         except BaseException:
             self._close_port()
             raise
-
-    def _start_session(self) -> None:
-        if self.serial_line and self.reset is True:
-            self._break_reset()
-        try:
-            self._command("INIT", timeout=self.init_timeout)
-        except DeviceError:
-            if not self.serial_line or self.reset is False:
-                raise
-            self._break_reset()
-            self._command("INIT")
-        time.sleep(self.init_delay)
-        self.version_text = self._command("VER", "0").payload.decode("ascii", "replace")
-        self.firmware = freeze_tag(self.version_text)
-        if self.serial_line and self.baud != 9600:
-            self._command("COMM", f"{COMM_CODES[self.baud]}0000")
-            time.sleep(self.comm_delay)
-            self._port.baudrate = self.baud
-        for handle, _ in parse_phsr(self._command("PHSR", "01").payload):
-            self._command("PHF", f"{handle:02X}")
-        self.handles = {}
-        for name, rom in self._roms.items():
-            reply = self._command("PHRQ", "*********1****").payload
-            try:
-                handle = int(reply[:2], 16)
-            except ValueError:
-                raise ProtocolError(
-                    f"PHRQ answered {reply!r}, not a 2-hex handle.", raw=reply
-                ) from None
-            self.handles[name] = handle
-            for address, data in hex_chunks(rom):
-                self._command("PVWR", f"{handle:02X}{address:04X}{data}")
-        for handle in self.handles.values():
-            self._command("PINIT", f"{handle:02X}")
-        for handle in self.handles.values():
-            self._command("PENA", f"{handle:02X}{self.priority}")
-        self._command("TSTART", "80" if self.reset_frame_counter else "")
-        self._tracking = True
-        tx = self.poll == "tx" or (
-            self.poll == "auto" and self.firmware.lower() in TX_FIRMWARE
-        )
-        self.mode = "tx" if tx else "bx"
-        self.reply_options = check_options(self.reply_options, binary=not tx)
-        self._poll_command = encode_command(
-            self.mode.upper(), f"{self.reply_options:04X}", crc=self.crc
-        )
-        self._poll_text = f"{self.mode.upper()}:{self.reply_options:04X}"
-
-    def _break_reset(self) -> None:
-        port = self._port
-        assert port is not None
-        try:
-            if port.baudrate != 9600:
-                port.baudrate = 9600
-            port.reset_input_buffer()
-            port.send_break(self.break_duration)
-        except (serial.SerialException, OSError) as err:
-            raise self._lose(err) from err
-        self._reader.finish()
-        deadline = time.monotonic() + self.reset_timeout
-        while True:
-            reply = self._wait_reply(deadline, "break")
-            if reply is None:
-                raise DeviceError(
-                    f"no RESET from the Polaris at {self.url.target!r} within "
-                    f"{self.reset_timeout} s of a serial break. A pty or TCP link cannot "
-                    "carry a break; pass reset=False there.\n" + PORT_CHECKLIST
-                )
-            if reply.payload == b"RESET":
-                return
-            self._record_corrupt(reply.payload, "reply before RESET after a break")
 
     def _disconnect(self) -> None:
         with self._io_lock:
@@ -395,13 +362,16 @@ class Polaris(Device):
                 return
             try:
                 if self._tracking and self._lost is None:
-                    if self._sent_at is not None:
-                        # A poll in flight: take its answer first, so that it
-                        # is neither logged as stale nor taken for TSTOP's.
-                        wait = min(self.reply_timeout, 0.25)
-                        self._wait_reply(time.monotonic() + wait, self._poll_text)
-                        self._sent_at = None
-                    self._command("TSTOP", timeout=min(self.reply_timeout, 0.5))
+                    # Polls in flight: take their answers first, so that they
+                    # are neither logged as stale nor taken for TSTOP's.
+                    deadline = time.monotonic() + min(self.reply_timeout, 0.25)
+                    while self._in_flight and time.monotonic() < deadline:
+                        if self._wait_reply(deadline, self._poll_text) is not None:
+                            self._in_flight.popleft()
+                    self._in_flight.clear()
+                    self._command(
+                        "TSTOP", timeout=min(self.reply_timeout, 0.5), tries=1
+                    )
             except (DeviceError, OSError):
                 pass
             finally:
@@ -417,6 +387,7 @@ class Polaris(Device):
     # ------------------------------------------------------------------ io
     def _lose(self, err: BaseException) -> DeviceError:
         """Mark the connection lost (once); the error to raise now."""
+        self._note_down()
         if self._lost is None:
             self._lost = DeviceError(
                 f"lost the connection to the Polaris at {self.url.target!r} ({err}). Frames "
@@ -452,6 +423,10 @@ class Polaris(Device):
                 return port.read(n)
             if wait <= 0:
                 return b""
+            if wait < _READ_SLICE:  # a read would block a whole slice
+                time.sleep(wait)
+                n = port.in_waiting
+                return port.read(n) if n else b""
             end = time.monotonic() + wait
             while True:
                 first = port.read(1)
@@ -463,185 +438,10 @@ class Polaris(Device):
         except (serial.SerialException, OSError) as err:
             raise self._lose(err) from err
 
-    def _drain_stale(self, before: str) -> None:
-        """Log whatever arrived unasked (late replies of timed-out commands)."""
-        stale = self._reader.feed(self._read_some(0.0)) + self._reader.finish()
-        for reply in stale:
-            self._record_corrupt(
-                reply.payload,
-                f"stale reply before {before!r} (its command had timed out)",
-            )
-
-    def _wait_reply(self, deadline: float, command: str) -> Reply | None:
-        while True:
-            replies = self._reader.feed(self._read_some(0.0))
-            if not replies:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                replies = self._reader.feed(self._read_some(min(left, 0.05)))
-            if replies:
-                for extra in replies[1:]:
-                    self._record_corrupt(
-                        extra.payload, f"unexpected extra reply to {command!r}"
-                    )
-                return replies[0]
-
-    def _command(
-        self, name: str, params: str = "", *, timeout: float | None = None
-    ) -> Reply:
-        """Send one command and return its (non-error) reply."""
-        if self._lost is not None:
-            raise self._still_lost()
-        text = f"{name}:{params}"
-        self._drain_stale(text)
-        self._write(encode_command(name, params, crc=self.crc))
-        wait = self.reply_timeout if timeout is None else timeout
-        reply = self._wait_reply(time.monotonic() + wait, text)
-        if reply is None:
-            self._reader.finish()
-            raise DeviceError(
-                f"the Polaris at {self.url.target!r} did not answer {text!r} within {wait} s. "
-                "Is it powered and on this port, at the right baud rate?\n"
-                + PORT_CHECKLIST
-            )
-        if not reply.binary:
-            err = error_from_reply(reply.payload, text)
-            if err is not None:
-                raise err
-            warning = warning_from_reply(reply.payload, text)
-            if warning is not None:
-                self.warnings.append(warning)
-                warnings.warn(warning, stacklevel=3)
-        return reply
-
     # -------------------------------------------------------------- frames
     def _read_frame(self, timeout: float | None) -> Frame | None:
         with self._io_lock:
             return self._poll_frame(timeout)
-
-    def _poll_frame(self, timeout: float | None) -> Frame | None:
-        if not self._is_open:  # closed, from another thread
-            return None
-        if self._lost is not None:
-            raise self._still_lost()
-        deadline = None if timeout is None else time.monotonic() + timeout
-        period = 1.0 / self.frame_rate
-        while True:
-            if not self._is_open:  # close() is waiting for this read
-                return None
-            now = time.monotonic()
-            if self._sent_at is None:
-                wait = self._next_poll - now
-                if wait > 0:
-                    if deadline is not None and now + wait > deadline:
-                        if deadline > now:
-                            time.sleep(deadline - now)
-                        return None
-                    time.sleep(wait)
-                    continue
-                self._drain_stale(self._poll_text)
-                self._write(self._poll_command)
-                self._sent_at = now
-            left = self._sent_at + self.reply_timeout - time.monotonic()
-            if deadline is not None:
-                left = min(left, deadline - time.monotonic())
-            corrupt_before = self._reader.corrupt
-            data = self._read_some(max(min(left, _IDLE_GAP), 0.0))
-            replies = self._reader.feed(data)
-            if data:  # stamped after parsing: a slow parse is not a silent line
-                self._rx_at = time.monotonic()
-            if (
-                not replies
-                and self._reader.pending
-                and time.monotonic() - self._rx_at > _IDLE_GAP
-            ):
-                # A stall of this thread looks like a silent line too: take
-                # what has arrived meanwhile before cutting the reply short.
-                more = self._read_some(0.0)
-                if more:
-                    replies = self._reader.feed(more)
-                    self._rx_at = time.monotonic()
-                else:
-                    replies = self._reader.finish()  # the rest is not coming
-            if not replies:
-                if self._reader.corrupt > corrupt_before and not self._reader.pending:
-                    self._sent_at = None  # answered with bad bytes: ask again now
-                    continue
-                if time.monotonic() - self._sent_at >= self.reply_timeout:
-                    self._poll_timed_out()
-                    continue
-                if deadline is not None and time.monotonic() >= deadline:
-                    return None
-                continue
-            self._sent_at = None
-            self._timeouts = 0
-            for extra in replies[1:]:
-                self._record_corrupt(
-                    extra.payload, f"unexpected extra reply to {self._poll_text!r}"
-                )
-            frame = self._frame_from(replies[0], period)
-            if frame is not None:
-                return frame
-
-    def _poll_timed_out(self) -> None:
-        for reply in self._reader.finish():
-            self._record_corrupt(reply.payload, f"late reply to {self._poll_text!r}")
-        self._record_corrupt(
-            b"", f"no reply to {self._poll_text!r} within {self.reply_timeout} s"
-        )
-        self._sent_at = None
-        self._timeouts += 1
-        if self._timeouts >= self.max_timeouts:
-            raise self._lose(
-                TimeoutError(f"{self._timeouts} polls in a row without a reply")
-            )
-
-    def _frame_from(self, reply: Reply, period: float) -> PolarisFrame | None:
-        host_ns = time.monotonic_ns()
-        payload = reply.payload
-        if not reply.binary:
-            err = error_from_reply(payload, self._poll_text)
-            if err is not None:
-                # The device is there and answered: poll again a frame later
-                # (an ERROR repeated at once would only come back faster).
-                self._next_poll = time.monotonic() + period
-                raise err
-        if reply.binary != (self.mode == "bx"):
-            self._record_corrupt(
-                payload, f"reply of the wrong kind to {self._poll_text!r}"
-            )
-            return None
-        try:
-            parsed = (parse_bx if reply.binary else parse_tx)(
-                payload, self.reply_options
-            )
-        except ProtocolError as err:
-            self._record_corrupt(payload, str(err))
-            return None
-        counter = max((t.frame for t in parsed.tools), default=-1)
-        if counter < 0:
-            self._record_corrupt(
-                payload, "tracking reply without a frame number (no tool enabled)"
-            )
-            self._next_poll = time.monotonic() + period
-            return None
-        last = self._last_frame
-        if last is not None and counter <= last:
-            self.stats.duplicates += 1
-            self._next_poll = time.monotonic() + period / 8
-            return None
-        if last is not None and counter > last + 1:
-            self.stats.dropped += counter - last - 1
-        self._last_frame = counter
-        self._next_poll = time.monotonic() + 0.75 * period
-        records = {t.handle: t for t in parsed.tools}
-        tools = {
-            name: ToolPose.from_record(records.get(h), h)
-            for name, h in self.handles.items()
-        }
-        self.stats.received += 1
-        return PolarisFrame(host_ns, counter, tools, parsed.system_status)
 
     @property
     def last_frame_number(self) -> int | None:
