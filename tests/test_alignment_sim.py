@@ -211,3 +211,20 @@ def test_recorded_session_file_gives_the_same_dataset(tmp_path):
     assert from_file.y_true is None  # a recording has no ground truth
     with pytest.raises(CalibrationError, match="no jaw calibration"):
         build_dataset({"imu": sim.streams["imu"], "polaris": sim.streams["polaris"]})
+
+
+def test_a_jaw_calibration_of_another_instrument_warns_of_a_constant_jaw(sim, aligned):
+    """Counts far outside its range: every row clips to one end (30 deg)."""
+    import warnings
+
+    from handtool.exceptions import DataWarning
+
+    other = fit_jaw_calibration(
+        np.repeat([7e6, 7.1e6, 7.2e6, 7.3e6], 5), np.repeat(ANGLES, 5)
+    )
+    with pytest.warns(DataWarning, match=r"jaw is (0|30)\.00 on every row of session"):
+        ds = to_dataset(aligned, jaw_calibration=other)
+    assert np.ptp(ds.y[:, 3]) == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DataWarning)  # the right one: no warning
+        to_dataset(aligned, jaw_calibration=_jaw(sim))
