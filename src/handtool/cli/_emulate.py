@@ -34,11 +34,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "surgeon on the glove board (a pty) and the Polaris (--pty or --tcp) "
             "at once, on one clock; its first two lines are the board's and the "
             "tracker's device URLs, as 'handtool record --board URL --tracker URL' "
-            "takes them. Whenever a program opens the rig's board while nothing "
-            "tracks, the emulated operator lays the gloved hand flat and sets the "
-            "jaw to each of --angles in turn, holding each --hold seconds: what "
-            "'handtool calibrate jaw' and 'calibrate pose' wait for. Once the "
-            "tracker tracks, the surgeon performs the session."
+            "takes them. Until the tracker first tracks, whenever a program opens "
+            "the rig's board the emulated operator lays the gloved hand flat and "
+            "sets the jaw to each of --angles in turn, holding each --hold seconds: "
+            "what 'handtool calibrate jaw' and 'calibrate pose' wait for. From the "
+            "first recording on, the surgeon performs the session."
         ),
         example=EXAMPLE,
     )
