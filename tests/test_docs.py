@@ -29,7 +29,7 @@ import pytest
 import sklearn
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
-FENCE = re.compile(r"^```(\S*)\s*$")
+FENCE = re.compile(r"^```(\S*)(?:\s.*)?$")  # ```python, ```{directive} args
 NOT_RUN = re.compile(r"^<!-- not run: (.+?) -->$")
 RUN_WITH = re.compile(r"^<!-- run with: (.+?) -->$")
 URLS = {"imu-board:///dev/ttyACM0": "board", "polaris:///dev/ttyUSB0": "tracker"}
@@ -41,7 +41,7 @@ def blocks(path: Path) -> list[dict]:
     i = 0
     while i < len(lines):
         m = FENCE.match(lines[i])
-        if not m or not m.group(1):
+        if not m:
             i += 1
             continue
         start, body = i, []
@@ -123,10 +123,13 @@ def rig():
     emulator.close()
 
 
-def test_every_block_is_run_or_says_why_not():
-    """A python block is run; a skipped one names its reason; languages are named."""
+def test_every_block_names_its_language_and_a_skip_its_reason():
+    """An unlabelled block could be Python nobody runs; a skip says why."""
     for page in DOCS.rglob("*.md"):
+        if "_build" in page.parts:
+            continue
         for b in blocks(page):
+            assert b["lang"], f"{page.name}:{b['line']}: name the block's language"
             if b["skip"] is not None:
                 assert len(b["skip"]) > 10, (page, b["line"])
 

@@ -57,7 +57,8 @@ def test_hands_free_calibration_of_jaw_and_pose_on_the_rig(rig, tmp_path, capsys
     pose = StaticPose.load(pose_file)
     assert emulator.bench_routines == 2  # one per program that opened the board
     # the captured pose zeroes the session's own static pose (hand flat)
-    q = emulator._flat[:50].reshape(50, -1)
+    imu = emulator.session.streams["imu"]
+    q = imu["quaternion"][10:60].reshape(50, -1)  # the session's own static pose
     zero = JointAngles(static_pose=pose.reference).fit_transform(q)
     assert np.abs(zero).max() < 3.0, np.abs(zero).max()
     assert zero.shape[1] == default_hand_model().n_joints
