@@ -96,6 +96,7 @@ def test_examples_refuse_to_guess_without_devices(monkeypatch, capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # four CLI runs with training: minutes on a loaded machine
 def test_workflow_recipe_runs_on_the_emulated_rig(tmp_path):
     """examples/workflow.sh, the recipe of docs/guide/workflow.md, as written.
 
