@@ -183,11 +183,16 @@ def test_gaps_are_masked_never_interpolated(lost, jitter, rate):
         t, q, grid, period_ns=period, valid=valid, lowpass_hz=12.0
     )
     tv = t[valid]
+    index_v = np.flatnonzero(valid)
     for g, m, o in zip(grid, mask, out, strict=True):
         i = np.searchsorted(tv, g, side="right") - 1
         on_sample = g in tv  # a grid point on a valid sample is that sample
+        # between two valid samples that are neighbours (a lost sample between
+        # them is a gap, however short the time) and close enough in time
         inside = on_sample or (
-            0 <= i < len(tv) - 1 and tv[i + 1] - tv[i] <= 1.5 * period
+            0 <= i < len(tv) - 1
+            and index_v[i + 1] - index_v[i] == 1
+            and tv[i + 1] - tv[i] <= 1.5 * period
         )
         assert m == inside
         assert np.isfinite(o).all() == m
