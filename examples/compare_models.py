@@ -24,7 +24,8 @@ from sklearn.linear_model import Ridge
 from sklearn.model_selection import GridSearchCV, GroupKFold
 from sklearn.tree import DecisionTreeRegressor
 
-from handtool.datasets import Dataset, make_hand_tool_dataset
+from handtool.dataset import Dataset
+from handtool.datasets import make_hand_tool_dataset
 from handtool.estimators import DFNNRegressor, make_study_pipeline
 from handtool.metrics import regression_report
 from handtool.model_selection import study_scoring

@@ -27,7 +27,8 @@ import sklearn
 from dask.distributed import Client, LocalCluster
 from sklearn.model_selection import GridSearchCV, GroupKFold
 
-from handtool.datasets import Dataset, make_hand_tool_dataset
+from handtool.dataset import Dataset
+from handtool.datasets import make_hand_tool_dataset
 from handtool.estimators import make_study_pipeline
 from handtool.model_selection import search_grid, study_scoring
 

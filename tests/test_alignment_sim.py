@@ -13,7 +13,8 @@ import pytest
 
 from handtool.alignment import align_session, build_dataset, fit_clock, to_dataset
 from handtool.calibration import StaticPose, fit_jaw_calibration
-from handtool.datasets import Dataset, simulate_session
+from handtool.dataset import Dataset
+from handtool.datasets import simulate_session
 from handtool.exceptions import CalibrationError
 from handtool.preprocessing import JointAngles
 from handtool.recording import write_session

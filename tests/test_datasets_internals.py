@@ -192,3 +192,12 @@ def test_every_surgeon_closes_the_grip_on_the_same_instrument():
     # the instrument's jaw: closed and open stops in pad distance, smooth between
     jaw = gr.jaw_from_aperture(np.array([20.0, 22.5, 28.25, 34.0, 40.0]))
     assert jaw.tolist() == pytest.approx([0.0, 0.0, 15.0, 30.0, 30.0])
+
+
+def test_dataset_lives_in_the_base_layer_and_datasets_re_exports_it():
+    import handtool.dataset as base
+    import handtool.datasets as sim
+
+    assert sim.Dataset is base.Dataset is Dataset
+    assert sim.TARGET_NAMES is base.TARGET_NAMES
+    assert sim.TOOL_EULER_SEQ == base.TOOL_EULER_SEQ == "xyz"

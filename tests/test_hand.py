@@ -178,3 +178,23 @@ def test_frozen_and_hashable():
     with pytest.raises(dataclasses.FrozenInstanceError):
         model.name = "x"  # type: ignore[misc]
     assert hash(model) == hash(HandModel.from_dict(model.to_dict()))
+
+
+def test_kinematic_plan_is_public_and_read_only():
+    model = default_hand_model()
+    plan = model.kinematic_plan
+    assert plan.order[0] == model.sensor_index(model.root)
+    # every sensor after its parent; every joint read from exactly one edge slot
+    position = {s: k for k, s in enumerate(plan.order)}
+    assert all(position[plan.parents[i]] < position[i] for i in plan.order[1:]), (
+        plan.order
+    )
+    columns = sorted(c for e in plan.edges for c in e.columns if c >= 0)
+    assert columns == list(range(model.n_joints))
+    assert sum(len(g.parents) for g in plan.groups) == len(plan.edges)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        plan.order = ()  # type: ignore[misc]
+    with pytest.raises(ValueError, match="read-only"):
+        plan.groups[0].parents[0] = 3
+    with pytest.raises(AttributeError):
+        model.kinematic_plan = plan  # type: ignore[misc]

@@ -9,14 +9,11 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
+from handtool._quaternion import qcanonical
 from handtool.rotations import (
     angle_difference,
-    canonical_quaternion,
     check_quaternions,
     geodesic_angle,
-    quaternions_to_rotation,
-    relative_rotation,
-    rotation_to_quaternions,
     wrap_degrees,
 )
 
@@ -55,35 +52,27 @@ def test_wrap_known_values():
 
 @given(quat)
 def test_canonical_picks_one_representative(q):
-    c1, c2 = canonical_quaternion(q), canonical_quaternion(-q)
+    c1, c2 = qcanonical(q), qcanonical(-q)
     np.testing.assert_allclose(c1, c2)
     assert c1[np.argmax(c1 != 0)] > 0
 
 
-@given(quat, quat)
-def test_relative_rotation_recovers_child(qp, qc):
-    p = quaternions_to_rotation(qp, norm_tolerance=np.inf)
-    c = quaternions_to_rotation(qc, norm_tolerance=np.inf)
-    rel = relative_rotation(p, c)
-    assert geodesic_angle(p * rel, c) < 1e-6
+def _rotation(q):
+    return Rotation.from_quat(
+        check_quaternions(q, norm_tolerance=np.inf), scalar_first=True
+    )
 
 
 @given(quat, quat)
 def test_geodesic_angle_symmetric_sign_blind_and_bounded(qa, qb):
-    a = quaternions_to_rotation(qa, norm_tolerance=np.inf)
-    b = quaternions_to_rotation(qb, norm_tolerance=np.inf)
-    b_neg = quaternions_to_rotation(-qb, norm_tolerance=np.inf)
+    a = _rotation(qa)
+    b = _rotation(qb)
+    b_neg = _rotation(-qb)
     d = geodesic_angle(a, b)
     assert 0.0 <= d <= 180.0 + 1e-9
     assert d == pytest.approx(geodesic_angle(b, a), abs=1e-6)
     assert d == pytest.approx(geodesic_angle(a, b_neg), abs=1e-6)
-
-
-def test_rotation_to_quaternions_is_scalar_first():
-    r = Rotation.from_euler("z", 90, degrees=True)
-    np.testing.assert_allclose(
-        rotation_to_quaternions(r), [np.sqrt(0.5), 0, 0, np.sqrt(0.5)]
-    )
+    assert geodesic_angle(a * (a.inv() * b), b) < 1e-6
 
 
 @pytest.mark.parametrize(
@@ -103,3 +92,12 @@ def test_check_quaternions_errors_name_the_problem(q, message):
 def test_check_quaternions_accepts_q14_rounding():
     raw = np.round(np.array([0.5, 0.5, 0.5, 0.5]) * 2**14) / 2**14 * 1.001
     np.testing.assert_allclose(np.linalg.norm(check_quaternions(raw)), 1.0)
+
+
+def test_check_quaternions_names_the_labelled_block():
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (3, 2, 1))
+    q[2, 1] = [0.0, 3.0, 0.0, 0.0]
+    with pytest.raises(ValueError, match=r"X\[2\], wrist \(columns 4-7\) = .* norm 3"):
+        check_quaternions(q, name="X", labels=["hand", "wrist"])
+    with pytest.raises(ValueError, match="one label per entry"):
+        check_quaternions(q, labels=["hand"])

@@ -42,7 +42,8 @@ def data():
 
 
 def _stepped(stepper, X):
-    return np.array([stepper.step(row).copy() for row in X])
+    # No copy: every step returns an array of its own.
+    return np.array([stepper.step(row) for row in X])
 
 
 def _assert_steps_like(model, X, method="predict", atol=1e-10):
@@ -200,14 +201,34 @@ def test_target_transformer_identity_and_scaler(data):
     assert make_stepper(plain).step(X[0]).shape == (1,)
 
 
-def test_steps_write_into_buffers(data):
+@pytest.mark.parametrize("final", ["ridge", "dfnn", "lstm"])
+def test_a_list_of_steps_equals_predict(data, final):
+    X, y = data
+    last = {
+        "ridge": Ridge(),
+        "dfnn": DFNNRegressor(n_units=8, max_epochs=2, random_state=0),
+        "lstm": LSTMRegressor(
+            n_units=8, sequence_length=16, burn_in=4, max_epochs=2, random_state=0
+        ),
+    }[final]
+    model = make_pipeline(StandardScaler(), PCA(3), last).fit(X, y)
+    stepper = make_stepper(model)
+    steps = [stepper.step(row) for row in X[:40]]
+    np.testing.assert_allclose(np.array(steps), model.predict(X[:40]), atol=1e-5)
+    assert len({id(a) for a in steps}) == len(steps)
+
+
+def test_step_writes_into_out_when_given(data):
     X, y = data
     stepper = make_stepper(make_pipeline(StandardScaler(), PCA(3), Ridge()).fit(X, y))
     first = stepper.step(X[0])
-    value = first.copy()
-    second = stepper.step(X[1])
-    assert second is first  # the same buffer, overwritten
-    assert not np.array_equal(first, value)
+    kept = first.copy()
+    buf = np.empty(3)
+    assert stepper.step(X[1], out=buf) is buf
+    np.testing.assert_array_equal(first, kept)  # the step after left it alone
+    np.testing.assert_allclose(buf, stepper.step(X[1]))
+    with pytest.raises(ValueError, match="broadcast"):
+        stepper.step(X[1], out=np.empty(2))
 
 
 def test_step_input_is_checked(data):

@@ -119,7 +119,7 @@ def qcanonical(q: ArrayLike) -> NDArray[np.float64]:
     """The sign of each quaternion (``q`` or ``-q``) with ``w > 0``.
 
     With ``w == 0`` the first non-zero of x, y, z is made positive, so the
-    representative is unique (:func:`handtool.rotations.canonical_quaternion`).
+    representative is unique.
     """
     q = np.asarray(q, dtype=np.float64)
     w = q[..., 0]

@@ -40,10 +40,11 @@ import time
 from inspect import signature
 
 import numpy as np
+import sklearn
 from sklearn.metrics import check_scoring, make_scorer
 from sklearn.utils.metadata_routing import MetadataRequest, get_routing_for_object
 
-from .estimators._meta import final_estimator, routing_enabled
+from .estimators import final_estimator
 from .metrics import rmse_per_output
 
 __all__ = [
@@ -58,7 +59,7 @@ __all__ = [
 
 def _predict_takes_groups(estimator) -> bool:
     """Whether ``estimator.predict(X, groups=...)`` hands the groups to a consumer."""
-    if routing_enabled():
+    if sklearn.get_config()["enable_metadata_routing"]:
         try:
             return bool(
                 get_routing_for_object(estimator).consumes("predict", ["groups"])

@@ -11,20 +11,16 @@ before it is used, so 179 and -179 are 2 degrees apart, not 358.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from ._quaternion import qcanonical
-
 __all__ = [
     "angle_difference",
-    "canonical_quaternion",
     "check_quaternions",
     "geodesic_angle",
-    "quaternions_to_rotation",
-    "relative_rotation",
-    "rotation_to_quaternions",
     "wrap_degrees",
 ]
 
@@ -74,13 +70,19 @@ def angle_difference(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
 
 
 def check_quaternions(
-    q: ArrayLike, *, norm_tolerance: float = 0.05, name: str = "q"
+    q: ArrayLike,
+    *,
+    norm_tolerance: float = 0.05,
+    name: str = "q",
+    labels: Sequence[str] | None = None,
 ) -> NDArray[np.float64]:
     """Validate (w, x, y, z) quaternions and return them normalised.
 
     Raw sensor quaternions are not exactly unit length (BNO055: Q14 fixed
     point); they are accepted when their norm is within ``norm_tolerance`` of
-    one. Zero, NaN, infinite or clearly non-unit quaternions are errors.
+    one. Zero, NaN, infinite or clearly non-unit quaternions are errors. The
+    one quaternion check of handtool: the transformers call it on their
+    input reshaped to (n_samples, n_sensors, 4), with the sensor names.
 
     Parameters
     ----------
@@ -91,6 +93,11 @@ def check_quaternions(
         non-zero quaternion.
     name : str, default="q"
         Name used in error messages.
+    labels : sequence of str, optional
+        A name for each quaternion along the second-to-last axis (the
+        sensors of a (n_samples, n_sensors, 4) array): an error then names
+        the row, the sensor and its columns in the (n_samples, 4 *
+        n_sensors) input, e.g. ``X[2], th_base (columns 8-11)``.
 
     Returns
     -------
@@ -111,6 +118,10 @@ def check_quaternions(
     Traceback (most recent call last):
     ...
     ValueError: q[0] = [0.0, 0.0, 0.0, 0.0] is a zero quaternion; ...
+    >>> check_quaternions(np.zeros((1, 2, 4)), name="X", labels=["hand", "wrist"])
+    Traceback (most recent call last):
+    ...
+    ValueError: X[0], hand (columns 0-3) = [0.0, 0.0, 0.0, 0.0] is a zero quaternion; ...
     """
     arr = np.asarray(q, dtype=np.float64)
     if arr.ndim == 0 or arr.shape[-1] != 4:
@@ -118,142 +129,46 @@ def check_quaternions(
             f"{name} must have 4 components (w, x, y, z) on its last axis, "
             f"got shape {arr.shape!r}."
         )
-    flat = arr.reshape(-1, 4)
-    finite = np.isfinite(flat).all(axis=1)
-    if not finite.all():
-        i = int(np.flatnonzero(~finite)[0])
+    if labels is not None and (arr.ndim < 2 or len(labels) != arr.shape[-2]):
         raise ValueError(
-            f"{name}[{i}] = {flat[i].tolist()!r} contains NaN or infinity; "
-            "drop or mark missing samples before converting them."
+            f"labels names {len(labels)} quaternions, but {name} has shape "
+            f"{arr.shape!r}; give one label per entry of the second-to-last axis."
         )
-    norms = np.linalg.norm(flat, axis=1)
-    zero = norms < 1e-12
-    if zero.any():
-        i = int(np.flatnonzero(zero)[0])
-        raise ValueError(
-            f"{name}[{i}] = {flat[i].tolist()!r} is a zero quaternion; "
-            "a sensor that reports zeros is not delivering orientation."
-        )
-    off = np.abs(norms - 1.0) > norm_tolerance
-    if off.any():
-        i = int(np.flatnonzero(off)[0])
-        raise ValueError(
-            f"{name}[{i}] = {flat[i].tolist()!r} has norm {norms[i]:.6g}, more "
-            f"than norm_tolerance={norm_tolerance!r} away from 1. Quaternions "
-            "must be (w, x, y, z) unit quaternions; check the scale of the "
-            "raw values (BNO055: divide by 2**14) or raise norm_tolerance."
-        )
-    return (flat / norms[:, None]).reshape(arr.shape)
-
-
-def quaternions_to_rotation(
-    q: ArrayLike, *, norm_tolerance: float = 0.05, name: str = "q"
-) -> Rotation:
-    """Build a scipy :class:`Rotation` from (w, x, y, z) quaternions.
-
-    Parameters
-    ----------
-    q : array-like of shape (4,) or (n, 4)
-        Quaternions, scalar first. Validated by :func:`check_quaternions`.
-    norm_tolerance : float, default=0.05
-        See :func:`check_quaternions`.
-    name : str, default="q"
-        Name used in error messages.
-
-    Returns
-    -------
-    rotation : scipy.spatial.transform.Rotation
-
-    Examples
-    --------
-    >>> r = quaternions_to_rotation([0.0, 0.0, 0.0, 1.0])
-    >>> np.round(r.as_euler("xyz", degrees=True), 6) + 0.0
-    array([  0.,   0., 180.])
-    """
-    return Rotation.from_quat(
-        check_quaternions(q, norm_tolerance=norm_tolerance, name=name),
-        scalar_first=True,
-    )
-
-
-def rotation_to_quaternions(
-    rotation: Rotation, *, canonical: bool = True
-) -> NDArray[np.float64]:
-    """Return (w, x, y, z) quaternions of a scipy :class:`Rotation`.
-
-    Parameters
-    ----------
-    rotation : scipy.spatial.transform.Rotation
-    canonical : bool, default=True
-        Return the representative with ``w >= 0`` (see
-        :func:`canonical_quaternion`).
-
-    Returns
-    -------
-    q : ndarray of shape (4,) or (n, 4)
-
-    Examples
-    --------
-    >>> rotation_to_quaternions(Rotation.identity())
-    array([1., 0., 0., 0.])
-    """
-    return rotation.as_quat(canonical=canonical, scalar_first=True)
-
-
-def canonical_quaternion(q: ArrayLike) -> NDArray[np.float64]:
-    """Pick the sign of each quaternion so that ``w > 0``.
-
-    ``q`` and ``-q`` are the same rotation. With ``w == 0`` the first
-    non-zero of x, y, z is made positive, so the choice is unique.
-
-    Parameters
-    ----------
-    q : array-like of shape (..., 4)
-        Quaternions, scalar first (w, x, y, z). Not normalised.
-
-    Returns
-    -------
-    q_canonical : ndarray of the same shape
-
-    Examples
-    --------
-    >>> canonical_quaternion([[-1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0]])
-    array([[ 1., -0., -0., -0.],
-           [-0., -0.,  1., -0.]])
-    """
-    arr = np.asarray(q, dtype=np.float64)
-    if arr.ndim == 0 or arr.shape[-1] != 4:
-        raise ValueError(
-            f"q must have 4 components (w, x, y, z) on its last axis, "
-            f"got shape {arr.shape!r}."
-        )
-    return qcanonical(arr)
-
-
-def relative_rotation(parent: Rotation, child: Rotation) -> Rotation:
-    """Rotation of ``child`` expressed in the frame of ``parent``.
-
-    With both mapping their sensor frame to the world (scipy's convention),
-    this is ``inv(parent) * child``: the anatomical joint rotation when
-    ``parent`` and ``child`` are two segments of a limb.
-
-    Parameters
-    ----------
-    parent, child : scipy.spatial.transform.Rotation
-        Single rotations or stacks of equal length (one broadcasts).
-
-    Returns
-    -------
-    relative : scipy.spatial.transform.Rotation
-
-    Examples
-    --------
-    >>> parent = Rotation.from_euler("z", 30, degrees=True)
-    >>> child = Rotation.from_euler("z", 75, degrees=True)
-    >>> float(np.round(relative_rotation(parent, child).magnitude(), 12))
-    0.785398163397
-    """
-    return parent.inv() * child
+    norms = np.sqrt(np.einsum("...i,...i->...", arr, arr))
+    finite = np.isfinite(arr).all(axis=-1)
+    zero = finite & (norms < 1e-12)
+    off = finite & ~zero & (np.abs(norms - 1.0) > norm_tolerance)
+    bad = ~finite | zero | off
+    if bad.any():
+        flat = int(np.flatnonzero(bad.reshape(-1))[0])
+        value = arr.reshape(-1, 4)[flat].tolist()
+        norm = float(norms.reshape(-1)[flat])
+        if labels is not None:
+            block = flat % arr.shape[-2]
+            row = np.unravel_index(flat // arr.shape[-2], arr.shape[:-2] or (1,))
+            index = ", ".join(str(int(i)) for i in row)
+            where = f"{name}[{index}], {labels[block]} (columns {4 * block}-{4 * block + 3})"
+        else:
+            where = f"{name}[{flat}]"
+        if not finite.reshape(-1)[flat]:
+            problem = (
+                "contains NaN or infinity; drop or mark missing samples before "
+                "converting them."
+            )
+        elif zero.reshape(-1)[flat]:
+            problem = (
+                "is a zero quaternion; a sensor that reports zeros is not "
+                "delivering orientation."
+            )
+        else:
+            problem = (
+                f"has norm {norm:.6g}, more than norm_tolerance={norm_tolerance!r} "
+                "away from 1. Quaternions must be (w, x, y, z) unit quaternions; "
+                "check the scale of the raw values (BNO055: divide by 2**14, the "
+                "legacy board format by 10000) or raise norm_tolerance."
+            )
+        raise ValueError(f"{where} = {value!r} {problem}")
+    return arr / norms[..., None]
 
 
 def geodesic_angle(

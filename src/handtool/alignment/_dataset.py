@@ -13,8 +13,9 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from .._quaternion import qcanonical, qconj, qmul
+from ..calibration import static_pose_reference
+from ..dataset import TARGET_NAMES, TOOL_EULER_SEQ, Dataset
 from ..exceptions import AlignmentError, CalibrationError
-from ..hand import HandModel
 from ._clock import summarize
 from ._resample import resample_linear, resample_orientation
 from ._session import AlignedSession, align_session
@@ -47,26 +48,6 @@ def _jaw_function(calibration: Any, where: str) -> Callable[[NDArray], NDArray]:
     )
 
 
-def _static_reference(
-    static_pose: Any, hand_model: HandModel
-) -> NDArray[np.float64] | None:
-    """The (48,) reference in ``hand_model``'s sensor order.
-
-    A :class:`~handtool.calibration.StaticPose` (or its dict) is matched to
-    the model by sensor name; a bare array is taken to be in its order.
-    """
-    if static_pose is None:
-        return None
-    if isinstance(static_pose, Mapping):
-        from ..calibration import StaticPose
-
-        static_pose = StaticPose.from_dict(dict(static_pose))
-    for_model = getattr(static_pose, "for_model", None)
-    if callable(for_model):
-        return np.asarray(for_model(hand_model), dtype=np.float64)
-    return np.asarray(getattr(static_pose, "reference", static_pose), np.float64)
-
-
 def _from_session(session: Any, key: str) -> Any:
     """A calibration stored with a recording (``None`` if it has none)."""
     calibration = getattr(session, "calibration", None)
@@ -89,7 +70,6 @@ def _truth_targets(session: Any, aligned: AlignedSession) -> NDArray[np.float64]
     truth = getattr(session, "truth", None)
     if truth is None or not hasattr(truth, "evaluate") or not len(aligned):
         return None
-    from ..datasets import TOOL_EULER_SEQ
 
     latency_ns = round(truth.clocks["board"].latency_s * 1e9)
     rate = 4.0 * aligned.rate
@@ -133,8 +113,8 @@ def to_dataset(
     wrist_tool: str = "wrist",
     y_true: NDArray[np.float64] | None = None,
     skip_s: float = 0.0,
-) -> Any:
-    """The rows of one aligned session as a :class:`~handtool.datasets.Dataset`.
+) -> Dataset:
+    """The rows of one aligned session as a :class:`~handtool.dataset.Dataset`.
 
     Parameters
     ----------
@@ -158,7 +138,7 @@ def to_dataset(
     tool, wrist_tool : str
         The Polaris tools: y is the pose of ``tool`` relative to
         ``wrist_tool``, ``inv(P_W) * P_T``, as roll/pitch/yaw in
-        :data:`~handtool.datasets.TOOL_EULER_SEQ`.
+        :data:`~handtool.dataset.TOOL_EULER_SEQ`.
     y_true : ndarray of shape (m, 4), optional
         Noise-free targets on the grid (simulated sessions).
     skip_s : float, default=0.0
@@ -171,8 +151,6 @@ def to_dataset(
         ``meta["dropped"]`` (by reason; a row may have several) and
         ``meta["n_dropped"]``.
     """
-    from ..datasets import TOOL_EULER_SEQ, Dataset
-    from ..datasets._dataset import TARGET_NAMES
 
     if representation not in REPRESENTATIONS:
         raise ValueError(
@@ -220,7 +198,7 @@ def to_dataset(
     poses: dict[str, Any] = {}
     if representation == "quaternions":
         X, names = q, hm.quaternion_feature_names
-        reference = _static_reference(static_pose, hm)
+        reference = static_pose_reference(static_pose, hm)
         if reference is not None:
             poses[aligned.name] = reference.tolist()
     else:
@@ -228,7 +206,7 @@ def to_dataset(
 
         ja = JointAngles(
             hand_model=hm,
-            static_pose=_static_reference(static_pose, hm),
+            static_pose=static_pose_reference(static_pose, hm),
             **dict(joint_angles_options or {}),
         )
         X = ja.fit_transform(q) if len(q) else np.empty((0, hm.n_joints))
@@ -284,15 +262,16 @@ def build_dataset(
     skip_s: float = 0.0,
     joint_angles_options: Mapping[str, Any] | None = None,
     tool: str = "tool",
+    on_session: Callable[[Any, AlignedSession], None] | None = None,
     **align_options: Any,
-) -> Any:
+) -> Dataset:
     """Align one or several sessions and stack their rows into one Dataset.
 
-    The same :class:`~handtool.datasets.Dataset` as
+    The same :class:`~handtool.dataset.Dataset` as
     :func:`~handtool.datasets.make_hand_tool_dataset` gives: ``X`` (48 raw
     quaternion columns or 15 joint angles), ``y`` (the tool's roll, pitch,
     yaw relative to the wrist marker, ``inv(P_W) * P_T``, in
-    :data:`~handtool.datasets.TOOL_EULER_SEQ`, and the jaw from the
+    :data:`~handtool.dataset.TOOL_EULER_SEQ`, and the jaw from the
     calibrated gauge, degrees), ``groups`` (one per session), ``t`` (s since
     the session's first grid point). Rows where any input or target was
     masked (occlusion, sensor dropout, a gap) are dropped and counted, never
@@ -324,6 +303,11 @@ def build_dataset(
         See :func:`to_dataset`.
     tool : str, default="tool"
         The Polaris tool whose pose relative to ``wrist_tool`` is the target.
+    on_session : callable, optional
+        ``on_session(session, aligned)`` after each session is read and
+        aligned, before its rows are built: the loaded session (e.g. the
+        :class:`~handtool.recording.Recording`) and its
+        :class:`AlignedSession`, for progress or status lines.
     **align_options
         Passed to :func:`align_session` (``lag``, ``max_gap``...).
 
@@ -349,7 +333,6 @@ def build_dataset(
     >>> bool(np.all(ds.meta["n_dropped"] >= 0)), ds.y_true is not None
     (True, True)
     """
-    from ..datasets import Dataset
 
     single = isinstance(sessions, str | Path | Mapping | AlignedSession)
     if single or hasattr(sessions, "streams"):
@@ -394,6 +377,8 @@ def build_dataset(
             # Sessions are told apart by name; two unnamed ones must not merge.
             aligned.name = f"{aligned.name}-{i}"
         seen.add(aligned.name)
+        if on_session is not None:
+            on_session(session, aligned)
         pose = (
             poses[i] if poses[i] is not None else _from_session(session, "static_pose")
         )

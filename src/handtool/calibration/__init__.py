@@ -17,7 +17,9 @@ Static pose
     :meth:`scipy.spatial.transform.Rotation.mean` (never component-wise) and
     checks that the hand held still; the result's
     :attr:`StaticPose.reference` is the ``static_pose`` that
-    :class:`handtool.preprocessing.JointAngles` takes.
+    :class:`handtool.preprocessing.JointAngles` takes, and
+    :func:`static_pose_reference` turns a pose in any accepted form (the
+    object, its dict, an array) into that reference for a hand model.
 
 Both are saved to and loaded from small JSON files, and have functions the
 command line calls with an open board (:func:`calibrate_jaw`,
@@ -26,7 +28,7 @@ command line calls with an open board (:func:`calibrate_jaw`,
 
 from ._capture import calibrate_jaw, capture_frames, capture_hx711, capture_static_pose
 from ._jaw import JawCalibration, fit_jaw_calibration
-from ._pose import StaticPose, fit_static_pose
+from ._pose import StaticPose, fit_static_pose, static_pose_reference
 
 __all__ = [
     "JawCalibration",
@@ -37,4 +39,5 @@ __all__ = [
     "capture_static_pose",
     "fit_jaw_calibration",
     "fit_static_pose",
+    "static_pose_reference",
 ]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -15,7 +15,7 @@ from ..exceptions import CalibrationError
 from ..hand import HandModel, default_hand_model
 from ._files import _FILE_VERSION, _POSE_KIND, _check_kind, _load, _now, _save
 
-__all__ = ["StaticPose", "fit_static_pose"]
+__all__ = ["StaticPose", "fit_static_pose", "static_pose_reference"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -235,3 +235,60 @@ def fit_static_pose(
         created=_now(),
         meta=dict(meta or {}),
     )
+
+
+def static_pose_reference(
+    static_pose: Any, hand_model: HandModel | None = None
+) -> NDArray[np.float64] | None:
+    """A static pose in any form handtool takes, as the ``4 * n_sensors`` reference.
+
+    The one converter behind every ``static_pose=`` argument (the alignment,
+    the glove stepper, the recorder's skeleton): a :class:`StaticPose`, or
+    its dict (:meth:`StaticPose.to_dict`, or any mapping with
+    ``sensor_names`` and ``quaternions``), is put in ``hand_model``'s sensor
+    order by name; an object with a ``reference``, or a bare array, is taken
+    to be in that order already.
+
+    Parameters
+    ----------
+    static_pose : StaticPose, mapping, array-like of shape (4 * n_sensors,) or None
+    hand_model : HandModel or None, default=None
+        The glove's model (:func:`~handtool.hand.default_hand_model`).
+
+    Returns
+    -------
+    reference : ndarray of shape (4 * n_sensors,) or None
+        (w, x, y, z) per sensor, in the model's order; ``None`` for ``None``.
+
+    Raises
+    ------
+    CalibrationError
+        A mapping that is not a static pose, or a pose without a sensor of
+        the model.
+
+    Examples
+    --------
+    >>> pose = StaticPose(quaternions=[[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]],
+    ...                   sensor_names=("hand", "forearm"))
+    >>> from handtool.hand import HandModel, Joint, Sensor
+    >>> model = HandModel(
+    ...     sensors=[Sensor("forearm"), Sensor("hand", parent="forearm")],
+    ...     joints=[Joint("wr_j1", "forearm", "hand", 0)],
+    ... )
+    >>> static_pose_reference(pose.to_dict(), model).tolist()
+    [0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
+    """
+    if static_pose is None:
+        return None
+    if isinstance(static_pose, Mapping):
+        if "kind" not in static_pose and "sensor_names" in static_pose:
+            static_pose = StaticPose(
+                quaternions=np.asarray(static_pose["quaternions"], dtype=np.float64),
+                sensor_names=tuple(str(s) for s in static_pose["sensor_names"]),
+            )
+        else:
+            static_pose = StaticPose.from_dict(dict(static_pose))
+    for_model = getattr(static_pose, "for_model", None)
+    if callable(for_model):
+        return np.asarray(for_model(hand_model), dtype=np.float64)
+    return np.asarray(getattr(static_pose, "reference", static_pose), np.float64)

@@ -85,51 +85,52 @@ def _lag(text: str) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..alignment import align_session, to_dataset
+    from ..alignment import build_dataset
     from ..calibration import JawCalibration, StaticPose
-    from ..datasets import Dataset
-    from ..recording import read_session
     from ._common import progress
 
     jaw = JawCalibration.load(args.jaw) if args.jaw else None
     pose = StaticPose.load(args.pose) if args.pose else None
-    aligned, jaws, poses = [], [], []
-    for path in progress(args.sessions, desc="aligning", unit="session"):
-        p = Path(path)
+    paths = [Path(path) for path in args.sessions]
+    for p in paths:
         if not p.exists():
-            raise FileNotFoundError(f"session file {path!r} does not exist.")
-        rec = read_session(p)
+            raise FileNotFoundError(f"session file {str(p)!r} does not exist.")
+    lag = _lag(args.lag)
+    bar = progress(total=len(paths), desc="aligning", unit="session")
+
+    def on_session(rec: Any, aligned: Any) -> None:
+        name = Path(rec.path).name
         if not rec.report.complete:
-            status(f"{p.name}: {rec.report}")
-        a = align_session(rec, rate=args.rate, lag=_lag(args.lag), name=p.stem)
-        status(a.report())
-        aligned.append(a)
-        jaws.append(jaw if jaw is not None else _stored(rec, "jaw"))
-        stored_pose = pose if pose is not None else _stored(rec, "static_pose")
-        if stored_pose is None and args.representation == "angles":
-            status(
-                f"{p.name}: no static pose stored or given (--pose); joint angles assume every "
-                "IMU is aligned with its segment"
-            )
-        elif stored_pose is None:
-            status(
-                f"{p.name}: no static pose stored or given (--pose); 'handtool train' and "
-                "'reproduce' refuse raw quaternions without their session's pose"
-            )
-        poses.append(stored_pose)
-    # to_dataset per session, so each gets its own jaw calibration and pose
-    parts = [
-        to_dataset(
-            a,
-            jaw_calibration=j,
+            status(f"{name}: {rec.report}")
+        status(aligned.report())
+        if pose is None and _stored(rec, "static_pose") is None:
+            if args.representation == "angles":
+                status(
+                    f"{name}: no static pose stored or given (--pose); joint angles assume every "
+                    "IMU is aligned with its segment"
+                )
+            else:
+                status(
+                    f"{name}: no static pose stored or given (--pose); 'handtool train' and "
+                    "'reproduce' refuse raw quaternions without their session's pose"
+                )
+        bar.update(1)
+
+    try:
+        # each session gets its own stored jaw calibration and pose unless given
+        data = build_dataset(
+            [str(p) for p in paths],
             representation=args.representation,
-            static_pose=p,
+            jaw_calibration=jaw,
+            static_pose=pose,
+            names=[p.stem for p in paths],
+            rate=args.rate,
             skip_s=args.skip,
+            lag=lag,
+            on_session=on_session,
         )
-        for a, j, p in zip(aligned, jaws, poses, strict=True)
-    ]
-    data = Dataset.concatenate(parts) if len(parts) > 1 else parts[0]
-    data.meta["n_dropped"] = int(sum(p.meta["n_dropped"] for p in parts))
+    finally:
+        bar.close()
     out = data.save(args.output)
     status(
         f"{len(data):,} rows, {data.X.shape[1]} features, {data.n_sessions} sessions; {data.meta.get('n_dropped', 0)} invalid rows dropped"

@@ -10,6 +10,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from .._json import json_default
 from ..exceptions import HandtoolError
 
 __all__ = [
@@ -128,8 +129,8 @@ def progress(
 
 # ---------------------------------------------------------------- files
 def load_dataset(path: str | Path) -> Any:
-    """A :class:`~handtool.datasets.Dataset` from a ``.npz`` file, with a clear error."""
-    from ..datasets import Dataset
+    """A :class:`~handtool.dataset.Dataset` from a ``.npz`` file, with a clear error."""
+    from ..dataset import Dataset
 
     p = Path(path)
     if not p.exists():
@@ -242,8 +243,16 @@ def make_device(url: str, *, tools: str | None = None, **opts: Any) -> Any:
     return cls(url, **opts)
 
 
+def _json_or_str(value: Any) -> Any:
+    try:
+        return json_default(value)
+    except TypeError:
+        return str(value)
+
+
 def write_json(path: str | Path, data: Any) -> Path:
     """Write plain data as indented JSON."""
     p = Path(path)
-    p.write_text(json.dumps(data, indent=2, default=str) + "\n", encoding="utf-8")
+    text = json.dumps(data, indent=2, default=_json_or_str)
+    p.write_text(text + "\n", encoding="utf-8")
     return p

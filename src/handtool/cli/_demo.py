@@ -243,13 +243,9 @@ def _record_real(
 
 # -------------------------------------------------------------- aligning
 def _align(paths: list[Path]) -> Any:
-    from ..alignment import align_session, to_dataset
-    from ..recording import read_session
+    from ..alignment import build_dataset
 
-    aligned, jaws, poses = [], [], []
-    for path in paths:
-        rec = read_session(path)
-        a = align_session(rec, name=path.stem)
+    def on_session(rec: Any, a: Any) -> None:
         lag = (
             "not estimated"
             if a.lag is None
@@ -260,22 +256,17 @@ def _align(paths: list[Path]) -> Any:
             f"{k} {100 * v['mask'].mean():.0f} %" for k, v in a.tools.items()
         )
         status(
-            f"  {path.stem}: {len(a)} grid points at {a.rate:g} Hz; glove-tracker lag {lag}; tracker visible {cover}"
+            f"  {a.name}: {len(a)} grid points at {a.rate:g} Hz; glove-tracker lag {lag}; tracker visible {cover}"
         )
-        aligned.append(a)
-        jaws.append(rec.calibration("jaw"))
-        poses.append(rec.calibration("static_pose"))
-    from ..datasets import Dataset
 
-    # to_dataset per session: each session's own jaw calibration and static pose
-    parts = [
-        to_dataset(
-            a, jaw_calibration=j, representation="angles", static_pose=p, skip_s=2.0
-        )
-        for a, j, p in zip(aligned, jaws, poses, strict=True)
-    ]
-    data = Dataset.concatenate(parts) if len(parts) > 1 else parts[0]
-    data.meta["n_dropped"] = int(sum(p.meta["n_dropped"] for p in parts))
+    # each session with its own stored jaw calibration and static pose
+    data = build_dataset(
+        [str(p) for p in paths],
+        representation="angles",
+        names=[p.stem for p in paths],
+        skip_s=2.0,
+        on_session=on_session,
+    )
     status(
         f"  {len(data):,} rows from {data.n_sessions} recorded sessions ({data.meta['n_dropped']} invalid rows dropped)"
     )
@@ -284,7 +275,7 @@ def _align(paths: list[Path]) -> Any:
 
 def _plain(ds: Any) -> Any:
     """The dataset without per-row metadata, so sources can be joined."""
-    from ..datasets import Dataset
+    from ..dataset import Dataset
 
     meta = {
         k: v for k, v in ds.meta.items() if k not in ("rows", "parts", "static_pose")
@@ -315,8 +306,9 @@ def _fit_lstm_windows(config: Any, data: Any) -> Any:
 
 # ------------------------------------------------------------------- run
 def run(args: argparse.Namespace) -> int:
-    from ..datasets import Dataset, make_hand_tool_dataset
-    from ..estimators._torch import one_torch_thread
+    from ..dataset import Dataset
+    from ..datasets import make_hand_tool_dataset
+    from ..estimators import one_torch_thread
     from ..report import StudyConfig, run_study, write_report
     from ._rig import emulated_jaw_calibration, instrument_gauge, surgeon_pool
 

@@ -85,7 +85,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..estimators._torch import one_torch_thread
+    from ..estimators import one_torch_thread
     from ..report import StudyConfig, reproduce
     from ._train import dask_backend
 

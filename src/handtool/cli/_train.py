@@ -269,7 +269,7 @@ def _param(item: str) -> tuple[str, Any]:
 
 
 def _is_sequence(model: Any) -> bool:
-    from ..estimators._meta import is_sequence_model
+    from ..estimators import is_sequence_model
 
     return is_sequence_model(model)
 
@@ -285,7 +285,7 @@ _NETWORK_FLAGS = (
 
 def _check_train_arguments(args: argparse.Namespace, name: str) -> None:
     """Counts and network-only flags, before any data are loaded or simulated."""
-    from ..estimators._pipeline import ESTIMATORS
+    from ..estimators import ESTIMATORS
 
     if name not in ESTIMATORS:
         raise ValueError(
@@ -315,10 +315,8 @@ def _check_train_arguments(args: argparse.Namespace, name: str) -> None:
 
 # ---------------------------------------------------------------- train
 def run_train(args: argparse.Namespace) -> int:
-    from ..estimators import make_study_pipeline
-    from ..estimators._torch import one_torch_thread
-    from ..report import study_arrays
-    from ..report._models import fit_model
+    from ..estimators import make_study_pipeline, one_torch_thread
+    from ..report import fit_model, study_arrays
 
     conf = _config_file(args.config)
     name = args.model or conf.get("model", "dfnn")
@@ -406,7 +404,7 @@ def _table(
 ) -> str:
     """Table 1 of one model on (X, y), optionally with the train r2."""
     from ..metrics import regression_report
-    from ..report._models import predict_model, timed_predict
+    from ..report import predict_model, timed_predict
 
     pred, per_row = timed_predict(model, X, groups)
     kwargs: dict[str, Any] = {}
@@ -422,8 +420,7 @@ def _table(
 
 # ------------------------------------------------------------- evaluate
 def run_evaluate(args: argparse.Namespace) -> int:
-    from ..report import study_arrays
-    from ..report._models import score, step_time_us, timed_predict
+    from ..report import score, step_time_us, study_arrays, timed_predict
 
     check_data_arguments(args)
     model, meta = load_model(args.model)
@@ -501,7 +498,7 @@ def dask_backend(address: str | None) -> Iterator[Any]:
 
 
 def run_sweep(args: argparse.Namespace) -> int:
-    from ..estimators._torch import one_torch_thread
+    from ..estimators import one_torch_thread
     from ..report import StudyConfig, study_arrays, sweep_architectures
 
     check_data_arguments(args)
@@ -554,7 +551,7 @@ def run_sweep(args: argparse.Namespace) -> int:
 
     write_json(args.output, results)
     if args.figure:
-        from ..report._figures import sweep_figure
+        from ..report import sweep_figure
 
         both = {k: results[k] for k in args.models}
         if len(both) == 2:

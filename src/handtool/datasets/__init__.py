@@ -16,10 +16,9 @@ runs along its shaft, so roll turns the tool about its shaft. With scipy::
     Rotation.from_quat(q_rel, scalar_first=True).as_euler(TOOL_EULER_SEQ, degrees=True)
 """
 
-from ._dataset import TARGET_NAMES, Dataset
+from ..dataset import TARGET_NAMES, TOOL_EULER_SEQ, Dataset
 from ._hardware import DeviceClock, JawGauge
 from ._make import make_hand_tool_dataset
-from ._model import TOOL_EULER_SEQ
 from ._session import SimulatedSession, simulate_session
 from ._surgeon import SYNERGY_NAMES, TASKS, Surgeon
 from ._truth import SessionTruth

@@ -32,18 +32,18 @@ def segment_components(
     n = angles_deg.shape[0]
     rad = np.radians(np.asarray(angles_deg, dtype=np.float64).T)  # (n_joints, n)
     rel: dict[int, Components] = {}
-    for _p, c, seq, cols in model._edges:
-        rel[c] = euler_components(
-            seq, [rad[col] if col >= 0 else None for col in cols], n
+    plan = model.kinematic_plan
+    for edge in plan.edges:
+        rel[edge.child] = euler_components(
+            edge.seq, [rad[col] if col >= 0 else None for col in edge.columns], n
         )
-    order = model._order
+    order = plan.order
     comps: list[Components | None] = [None] * model.n_sensors
     if root is not None:
         r = np.broadcast_to(np.asarray(root, dtype=np.float64), (n, 4))
         comps[order[0]] = tuple(np.ascontiguousarray(r[:, k]) for k in range(4))  # type: ignore[assignment]
-    index = {s.name: i for i, s in enumerate(model.sensors)}
     for i in order[1:]:
-        parent = comps[index[model.sensors[i].parent]]  # type: ignore[index]
+        parent = comps[plan.parents[i]]
         if i not in rel:
             comps[i] = parent
         elif parent is None:

@@ -10,10 +10,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._quaternion import qcanonical, qconj, qexp, qmul
+from ..dataset import TARGET_NAMES, TOOL_EULER_SEQ, Dataset
 from ..hand import HandModel, default_hand_model
-from ._dataset import TARGET_NAMES, Dataset
 from ._kinematics import euler_of, segment_quaternions
-from ._model import TOOL_EULER_SEQ, SessionModel
+from ._model import SessionModel
 from ._params import _check_tasks, _draw_gauge
 from ._random import as_generator, children
 from ._session import _RNG_PARTS

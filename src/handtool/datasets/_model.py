@@ -23,6 +23,7 @@ from .._quaternion import (
     qmul,
     qrotate,
 )
+from ..dataset import TOOL_EULER_SEQ
 from ..hand import HandModel
 from . import _grip as gr
 from ._kinematics import euler_of, segment_components, segment_quaternions
@@ -30,8 +31,6 @@ from ._motion import Motion
 from ._signals import chunks
 from ._surgeon import SYNERGY_NAMES, Surgeon
 
-#: Euler convention of the tool's roll/pitch/yaw relative to the wrist marker.
-TOOL_EULER_SEQ = "xyz"
 # The handles are squeezed directly, so the jaw lags the fingers less than
 # the tool's orientation does (a share of the surgeon's grip lag).
 JAW_LAG_SHARE = 0.25
@@ -114,7 +113,11 @@ class SessionModel:
                 f"hand_model {hand_model.name!r}: the 'hand' sensor must hang from "
                 "'forearm' (the wrist joints), as in the default glove."
             )
-        edge = [(seq, cols) for p, c, seq, cols in hand_model._edges if c == self._hand]
+        edge = [
+            (e.seq, e.columns)
+            for e in hand_model.kinematic_plan.edges
+            if e.child == self._hand
+        ]
         self._wrist_edge = edge[0] if edge else ("YZX", (-1, -1, -1))
         self._wrist_cols = [col for col in self._wrist_edge[1] if col >= 0]
         self.grip = gr.Grip.of(surgeon)

@@ -9,10 +9,11 @@ from typing import Any
 
 import numpy as np
 
+from ..dataset import TOOL_EULER_SEQ
 from ..hand import HandModel, default_hand_model
 from ..timeseries import Stream
 from ._hardware import JawGauge
-from ._model import TOOL_EULER_SEQ, SessionModel
+from ._model import SessionModel
 from ._params import (
     _check_positive,
     _check_tasks,

@@ -34,10 +34,6 @@ class UniformSpline:
         self.t0 = float(t0)
 
     @property
-    def n_channels(self) -> int:
-        return int(self.coef.shape[1])
-
-    @property
     def t_end(self) -> float:
         return self.t0 + (self.coef.shape[0] - 3) * self.h
 

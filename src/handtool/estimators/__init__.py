@@ -1,6 +1,6 @@
 """scikit-learn regressors for the hand-to-tool map: DFNN, LSTM and baselines.
 
-The torch networks are composition over skorch (DESIGN.md): plain
+The torch networks are composition over skorch: plain
 hyperparameters, a skorch net built in ``fit``. Both share ``n_layers`` and
 ``n_units``, so one grid ``{"n_layers": [...], "n_units": [...]}`` sweeps
 either, and both implement the stepper protocol of :mod:`handtool.streaming`.
@@ -13,19 +13,38 @@ either, and both implement the stepper protocol of :mod:`handtool.streaming`.
 - :func:`save_weights` / :func:`load_weights`: weights-only persistence
   (``torch.load(weights_only=True)``), GPU-trained models load on a CPU.
 - :func:`export_onnx`: the DFNN, or one LSTM step, as an ONNX graph.
+- What the streaming, the search, the report and the command line ask of a
+  model: :func:`final_estimator`, :func:`is_sequence_model`,
+  :func:`contains_sequence_model`, :func:`session_indices` (the rows of
+  each session) and :func:`one_torch_thread`.
 """
 
 from ._dfnn import DFNNRegressor
 from ._lstm import LSTMRegressor
+from ._meta import contains_sequence_model, final_estimator, is_sequence_model
 from ._persist import export_onnx, load_weights, save_weights
-from ._pipeline import make_baseline, make_study_pipeline
+from ._pipeline import (
+    ESTIMATORS,
+    SessionTargetRegressor,
+    make_baseline,
+    make_study_pipeline,
+)
+from ._sequences import session_indices
+from ._torch import one_torch_thread
 
 __all__ = [
+    "ESTIMATORS",
     "DFNNRegressor",
     "LSTMRegressor",
+    "SessionTargetRegressor",
+    "contains_sequence_model",
     "export_onnx",
+    "final_estimator",
+    "is_sequence_model",
     "load_weights",
     "make_baseline",
     "make_study_pipeline",
+    "one_torch_thread",
     "save_weights",
+    "session_indices",
 ]

@@ -74,7 +74,7 @@ class SessionTargetRegressor(TransformedTargetRegressor):
     --------
     >>> import numpy as np
     >>> from sklearn.linear_model import LinearRegression
-    >>> from handtool.estimators._pipeline import SessionTargetRegressor
+    >>> from handtool.estimators import SessionTargetRegressor
     >>> X = np.arange(20.0).reshape(10, 2); y = X @ [1.0, 2.0]
     >>> model = SessionTargetRegressor(regressor=LinearRegression()).fit(X, y)
     >>> round(model.score(X, y), 6)

@@ -1,6 +1,6 @@
 """One-row numpy forward passes of the fitted torch modules (private).
 
-These implement the stepper protocol of :mod:`handtool.streaming`:
+These implement :class:`~handtool.streaming.StepperProtocol`:
 ``step(row) -> ndarray`` (an internal buffer, overwritten by the next call)
 and ``reset()``. Weights are copied out of torch once, as float64, and every
 intermediate lives in a buffer allocated here, so a step allocates no array.
@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.special import expit
+
+from .._stepper import Stateless
 
 __all__ = ["LSTMStepper", "MLPStepper"]
 
@@ -26,7 +28,7 @@ def _activation(name: str):
     raise ValueError(f"no stepper for activation={name!r}")
 
 
-class MLPStepper:
+class MLPStepper(Stateless):
     """``x -> act(W1 x + b1) -> ... -> W_out h + b_out`` on preallocated buffers."""
 
     def __init__(
@@ -38,9 +40,6 @@ class MLPStepper:
         self._act = _activation(activation)
         self.n_in = self._w[0].shape[1]
         self.n_out = self._w[-1].shape[0]
-
-    def reset(self) -> None:
-        """Stateless; nothing to reset."""
 
     def step(self, row: np.ndarray) -> np.ndarray:
         h = row

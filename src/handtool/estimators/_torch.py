@@ -3,7 +3,7 @@
 The estimators are composition over skorch: plain hyperparameters on our
 class, a :class:`skorch.NeuralNetRegressor` built inside ``fit`` as ``net_``.
 This module holds the pieces that make that net fast and reproducible and
-avoid skorch's traps (DESIGN.md):
+avoid skorch's traps:
 
 - :class:`BatchIterator` replaces torch's ``DataLoader``: it holds the data
   as two tensors, once, and slices mini-batches from a seeded permutation
@@ -117,7 +117,7 @@ def one_torch_thread():
     Examples
     --------
     >>> import torch
-    >>> from handtool.estimators._torch import one_torch_thread
+    >>> from handtool.estimators import one_torch_thread
     >>> before = torch.get_num_threads()
     >>> with one_torch_thread():
     ...     torch.get_num_threads()

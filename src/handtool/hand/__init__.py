@@ -18,11 +18,24 @@ rotation about z. Joint rotations are decomposed flexion first, abduction in
 the middle slot (intrinsic ``"YZX"``, the ISB recommendation), so gimbal
 lock only happens at +-90 degrees of abduction.
 
+:attr:`HandModel.kinematic_plan` is the tree compiled for kinematics (a
+read-only :class:`KinematicPlan`): what the joint angles, the simulator and
+the steppers loop over.
+
 A user with a different glove describes it in a TOML or JSON file and loads
 it with :meth:`HandModel.load`.
 """
 
 from ._default import default_hand_model
 from ._model import HandModel, Joint, Sensor
+from ._plan import Edge, EdgeGroup, KinematicPlan
 
-__all__ = ["HandModel", "Joint", "Sensor", "default_hand_model"]
+__all__ = [
+    "Edge",
+    "EdgeGroup",
+    "HandModel",
+    "Joint",
+    "KinematicPlan",
+    "Sensor",
+    "default_hand_model",
+]

@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from ..exceptions import HandModelError
 from ._io import model_from_dict, model_to_dict, read_model, write_model
+from ._plan import Edge, KinematicPlan
 
 _SEQ_RE = re.compile(r"^(?:[XYZ]{3}|[xyz]{3})$")
 
@@ -116,13 +117,7 @@ class HandModel:
     joints: tuple[Joint, ...]
     reference_sensor: str | None = None
     name: str = "custom"
-    _order: tuple[int, ...] = field(init=False, repr=False, compare=False)
-    _edges: tuple[tuple[int, int, str, tuple[int, ...]], ...] = field(
-        init=False, repr=False, compare=False
-    )
-    _edge_groups: list[tuple[str, Any, Any, list[tuple[int, ...]]]] = field(
-        init=False, repr=False, compare=False
-    )
+    _plan: KinematicPlan = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sensors", tuple(self.sensors))
@@ -151,7 +146,6 @@ class HandModel:
                 f"found {len(roots)}: {roots!r}."
             )
         order = _topological_order(self.sensors, index)
-        object.__setattr__(self, "_order", order)
 
         _reject_duplicates([j.name for j in self.joints], "joint")
         if not self.joints:
@@ -209,9 +203,19 @@ class HandModel:
             cols = [-1, -1, -1]
             for out_col, j in members:
                 cols[j.component] = out_col
-            compiled.append((index[p], index[c], members[0][1].seq, tuple(cols)))
-        object.__setattr__(self, "_edges", tuple(compiled))
-        object.__setattr__(self, "_edge_groups", self._group_edges())
+            compiled.append(
+                Edge(
+                    parent=index[p],
+                    child=index[c],
+                    seq=members[0][1].seq,
+                    columns=(cols[0], cols[1], cols[2]),
+                )
+            )
+        parents = tuple(
+            -1 if s.parent is None else index[s.parent] for s in self.sensors
+        )
+        plan = KinematicPlan.from_edges(order, parents, tuple(compiled))
+        object.__setattr__(self, "_plan", plan)
         ref = self.reference_sensor
         if ref is not None and ref not in index:
             raise HandModelError(
@@ -219,6 +223,23 @@ class HandModel:
             )
 
     # -------------------------------------------------------------- properties
+    @property
+    def kinematic_plan(self) -> KinematicPlan:
+        """The compiled tree: sensor order, joint edges, edges by Euler sequence.
+
+        What forward and inverse kinematics loop over (here, in the
+        simulator and in :class:`~handtool.preprocessing.JointAngles`);
+        read-only.
+
+        Examples
+        --------
+        >>> from handtool.hand import default_hand_model
+        >>> edge = default_hand_model().kinematic_plan.edges[-1]
+        >>> edge.parent, edge.child, edge.seq
+        (0, 1, 'YZX')
+        """
+        return self._plan
+
     @property
     def sensor_names(self) -> tuple[str, ...]:
         """Sensor names in column order."""
@@ -242,7 +263,7 @@ class HandModel:
     @property
     def root(self) -> str:
         """The sensor at the root of the kinematic tree."""
-        return self.sensors[self._order[0]].name
+        return self.sensors[self._plan.order[0]].name
 
     @property
     def axes_sensor(self) -> str:
@@ -290,7 +311,7 @@ class HandModel:
         """
         return [
             (self.sensors[i].parent, self.sensors[i].name)  # type: ignore[misc]
-            for i in self._order[1:]
+            for i in self._plan.order[1:]
         ]
 
     # -------------------------------------------------------------- kinematics
@@ -338,7 +359,13 @@ class HandModel:
         if n == 0:
             return out
         rows = np.arange(n)
-        for seq, parents, children, cols in self._edge_groups:
+        for group in self._plan.groups:
+            seq, parents, children, cols = (
+                group.seq,
+                group.parents,
+                group.children,
+                group.columns,
+            )
             p_idx = (parents[:, None] * n + rows).ravel()
             c_idx = (children[:, None] * n + rows).ravel()
             rel = rots[p_idx].inv() * rots[c_idx]
@@ -349,20 +376,6 @@ class HandModel:
                     if col >= 0:
                         out[:, col] = euler[e, :, k]
         return out
-
-    def _group_edges(self) -> list[tuple[str, NDArray, NDArray, list[tuple[int, ...]]]]:
-        groups: dict[str, list[tuple[int, int, tuple[int, ...]]]] = {}
-        for p, c, seq, cols in self._edges:
-            groups.setdefault(seq, []).append((p, c, cols))
-        return [
-            (
-                seq,
-                np.array([m[0] for m in members]),
-                np.array([m[1] for m in members]),
-                [m[2] for m in members],
-            )
-            for seq, members in groups.items()
-        ]
 
     def segment_quaternions(
         self, angles: ArrayLike, root: Rotation | None = None
@@ -423,21 +436,20 @@ class HandModel:
             )
         n = a.shape[0]
         rel: dict[int, Rotation] = {}
-        for _p, c, seq, cols in self._edges:
+        for edge in self._plan.edges:
             euler = np.zeros((n, 3))
-            for k, col in enumerate(cols):
+            for k, col in enumerate(edge.columns):
                 if col >= 0:
                     euler[:, k] = a[:, col]
-            rel[c] = Rotation.from_euler(seq, euler, degrees=True)
+            rel[edge.child] = Rotation.from_euler(edge.seq, euler, degrees=True)
         if root is None:
             root = Rotation.identity(n)
         elif root.single:
             root = Rotation.from_quat(np.tile(root.as_quat(), (n, 1)))
         rots: list[Rotation | None] = [None] * self.n_sensors
-        rots[self._order[0]] = root
-        index = {s.name: i for i, s in enumerate(self.sensors)}
-        for i in self._order[1:]:
-            parent = rots[index[self.sensors[i].parent]]  # type: ignore[index]
+        rots[self._plan.order[0]] = root
+        for i in self._plan.order[1:]:
+            parent = rots[self._plan.parents[i]]
             rots[i] = parent * rel[i] if i in rel else parent
         return rots  # type: ignore[return-value]
 

@@ -10,6 +10,7 @@ from sklearn.utils.validation import (
     validate_data,
 )
 
+from .._stepper import Stateless
 from ..rotations import wrap_degrees
 from ._base import StepperTransformerMixin
 
@@ -186,7 +187,7 @@ class AngleEncoder(StepperTransformerMixin, TransformerMixin, BaseEstimator):
         return _InverseStepper(self)
 
 
-class _ForwardStepper:
+class _ForwardStepper(Stateless):
     """One-row ``transform``: angles to (sin, cos), the rest copied."""
 
     def __init__(self, fitted: AngleEncoder):
@@ -198,9 +199,6 @@ class _ForwardStepper:
         self._scale = np.pi / 180.0 if fitted.degrees else 1.0
         self._out = np.empty(self.n_out)
 
-    def reset(self) -> None:
-        """Stateless; nothing to reset."""
-
     def step(self, row: np.ndarray) -> np.ndarray:
         rad = row[self._angle] * self._scale
         self._out[self._sin] = np.sin(rad)
@@ -209,7 +207,7 @@ class _ForwardStepper:
         return self._out
 
 
-class _InverseStepper:
+class _InverseStepper(Stateless):
     def __init__(self, fitted: AngleEncoder):
         self.n_in = fitted._n_out
         self.n_out = fitted.n_features_in_
@@ -218,9 +216,6 @@ class _InverseStepper:
         self._plain_src = fitted._out_start[~fitted._is_angle]
         self._degrees = fitted.degrees
         self._out = np.empty(self.n_out)
-
-    def reset(self) -> None:
-        """Stateless; nothing to reset."""
 
     def step(self, row: np.ndarray) -> np.ndarray:
         angle = np.arctan2(row[self._sin], row[self._sin + 1])

@@ -16,6 +16,7 @@ from sklearn.utils.validation import (
 )
 
 from .._quaternion import euler_from_matrices, is_tait_bryan, qto_matrix
+from .._stepper import Stateless
 from ._base import StepperTransformerMixin
 from ._validation import check_quaternion_blocks
 
@@ -138,15 +139,12 @@ class QuaternionToEuler(StepperTransformerMixin, TransformerMixin, BaseEstimator
         return np.asarray(out, dtype=object)
 
 
-class _EulerStepper:
+class _EulerStepper(Stateless):
     def __init__(self, fitted: QuaternionToEuler):
         self.n_in = fitted.n_features_in_
         self.n_out = 3 * (self.n_in // 4)
         self._fitted = fitted
         self._fast = is_tait_bryan(fitted.seq)
-
-    def reset(self) -> None:
-        """Stateless; nothing to reset."""
 
     def step(self, row: np.ndarray) -> np.ndarray:
         if not self._fast:

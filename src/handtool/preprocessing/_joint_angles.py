@@ -17,6 +17,7 @@ from sklearn.utils.validation import (
 )
 
 from .._quaternion import euler_plan, is_tait_bryan, qconj, qmul
+from .._stepper import Stateless
 from ..hand import HandModel, default_hand_model
 from ..rotations import check_quaternions
 from ._base import StepperTransformerMixin
@@ -216,7 +217,7 @@ class JointAngles(StepperTransformerMixin, TransformerMixin, BaseEstimator):
         return np.asarray(self.hand_model_.joint_names, dtype=object)
 
 
-class _JointAnglesStepper:
+class _JointAnglesStepper(Stateless):
     """Single-row JointAngles with a handful of numpy calls; same numbers as ``transform``."""
 
     def __init__(self, fitted: JointAngles):
@@ -234,7 +235,13 @@ class _JointAnglesStepper:
         mounting = fitted.offset == "mounting"
         corr = fitted.corrections_
         eye = np.eye(4)
-        for seq, parents, children, cols in model._edge_groups:
+        for group in model.kinematic_plan.groups:
+            seq, parents, children, cols = (
+                group.seq,
+                group.parents,
+                group.children,
+                group.columns,
+            )
             if not is_tait_bryan(seq):
                 self._groups = None
                 break
@@ -278,9 +285,6 @@ class _JointAnglesStepper:
         self._mounting = mounting
         # |q|^2 within (1 +- tol)^2 of 1 <=> |q| within tol of 1
         self._norm2_tolerance = (1.0 + fitted.norm_tolerance) ** 2 - 1.0
-
-    def reset(self) -> None:
-        """Stateless; nothing to reset."""
 
     def step(self, row: np.ndarray) -> np.ndarray:
         q = row.reshape(-1, 4)

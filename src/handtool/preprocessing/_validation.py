@@ -7,6 +7,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from ..rotations import check_quaternions
+
 
 def check_quaternion_blocks(
     X: NDArray[np.float64],
@@ -14,9 +16,11 @@ def check_quaternion_blocks(
     block_names: Sequence[str] | None = None,
     norm_tolerance: float,
 ) -> NDArray[np.float64]:
-    """Return X as (n, k, 4) unit quaternions, or raise a ValueError naming the block.
+    """X as (n, k, 4) unit quaternions, checked by :func:`~handtool.rotations.check_quaternions`.
 
-    ``X`` is already 2-D, finite float64 (``validate_data`` saw to that).
+    ``X`` is already 2-D, finite float64 (``validate_data`` saw to that); an
+    error names the row, the block (``block_names``, else its number) and
+    its columns.
     """
     n, width = X.shape
     if width % 4:
@@ -24,24 +28,12 @@ def check_quaternion_blocks(
             f"X has {width} columns; quaternion input needs 4 columns (w, x, y, z) "
             "per sensor, so the column count must be a multiple of 4."
         )
-    q = X.reshape(n, width // 4, 4)
-    norms = np.sqrt(np.einsum("nki,nki->nk", q, q))
-    bad = (norms < 1e-12) | (np.abs(norms - 1.0) > norm_tolerance)
-    if bad.any():
-        row, block = (int(v) for v in np.argwhere(bad)[0])
-        name = block_names[block] if block_names is not None else f"quaternion {block}"
-        cols = f"columns {4 * block}-{4 * block + 3}"
-        value = q[row, block].tolist()
-        if norms[row, block] < 1e-12:
-            problem = "is a zero quaternion (a sensor that reports zeros gives no orientation)"
-        else:
-            problem = (
-                f"has norm {norms[row, block]:.6g}, more than norm_tolerance="
-                f"{norm_tolerance!r} from 1 (are the values scaled? BNO055 raw "
-                "values are divided by 2**14, the legacy board format by 10000)"
-            )
-        raise ValueError(
-            f"X[{row}], {name} ({cols}) = {value!r} {problem}. Pass unit "
-            "quaternions (w, x, y, z), or raise norm_tolerance."
-        )
-    return q / norms[..., None]
+    k = width // 4
+    labels = (
+        list(block_names)
+        if block_names is not None
+        else [f"quaternion {b}" for b in range(k)]
+    )
+    return check_quaternions(
+        X.reshape(n, k, 4), norm_tolerance=norm_tolerance, name="X", labels=labels
+    )

@@ -6,38 +6,11 @@ import json
 from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
+from .._json import jsonable
 
 _dumps = json.JSONEncoder(
     ensure_ascii=True, allow_nan=False, separators=(",", ":"), check_circular=False
 ).encode
-
-
-def jsonable(value: Any) -> Any:
-    """A JSON-ready copy of a field value: arrays to lists, NaN/inf to None.
-
-    Examples
-    --------
-    >>> jsonable(np.array([1.0, np.nan]))
-    [1.0, None]
-    >>> jsonable(np.int64(3)), jsonable(np.array([[True, False]]))
-    (3, [[True, False]])
-    """
-    if isinstance(value, np.ndarray):
-        if value.dtype.kind == "f":
-            finite = np.isfinite(value)
-            if not finite.all():
-                obj = value.astype(object)
-                obj[~finite] = None
-                return obj.tolist()
-        return value.tolist()
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    if isinstance(value, list | tuple):
-        return jsonable(np.asarray(value))
-    return value
 
 
 def encode_sample(host_ns: int, counter: int, fields: Mapping[str, Any]) -> bytes:
@@ -45,6 +18,7 @@ def encode_sample(host_ns: int, counter: int, fields: Mapping[str, Any]) -> byte
 
     Examples
     --------
+    >>> import numpy as np
     >>> encode_sample(10, 3, {"counts": np.int32(-5)})
     b'{"counter":3,"host_ns":10,"counts":-5}'
     """

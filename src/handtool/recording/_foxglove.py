@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from .._quaternion import qconj, qmul
+from ..calibration import static_pose_reference
 from ..hand import HandModel, default_hand_model
 from ._codec import foxglove_time
 
@@ -215,23 +216,9 @@ def mounts_from_static_pose(static_pose: Any, hand_model: HandModel | None) -> A
     a plain mapping with ``sensor_names`` is read the same way.
     """
     model = hand_model or default_hand_model()
-    if isinstance(static_pose, Mapping) and "sensor_names" in static_pose:
-        from ..calibration import StaticPose
-
-        static_pose = StaticPose(
-            quaternions=static_pose["quaternions"],
-            sensor_names=static_pose["sensor_names"],
-        )
-    for_model = getattr(static_pose, "for_model", None)
-    if callable(for_model):
-        q = np.asarray(for_model(model), dtype=np.float64).reshape(-1, 4)
-    else:
-        q = getattr(static_pose, "quaternions", None)
-        if q is None and isinstance(static_pose, Mapping):
-            q = static_pose.get("quaternions")
-        if q is None:
-            return None
-        q = np.asarray(q, dtype=np.float64)  # taken as in the model's order
-    if q.shape != (model.n_sensors, 4):
+    if isinstance(static_pose, Mapping) and "sensor_names" not in static_pose:
+        return None  # not a pose this can place on the skeleton
+    reference = static_pose_reference(static_pose, model)
+    if reference is None or reference.shape != (4 * model.n_sensors,):
         return None
-    return qconj(q)
+    return qconj(reference.reshape(-1, 4))

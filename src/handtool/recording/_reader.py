@@ -131,10 +131,6 @@ class Recording:
     report: RecoveryReport
     logs: dict[str, list[tuple[int, int, str]]] = field(default_factory=dict)
 
-    def _json_meta(self, name: str, key: str) -> Any:
-        value = self.metadata.get(name, {}).get(key)
-        return None if value is None else json.loads(value)
-
     @property
     def session(self) -> dict[str, str]:
         """The ``handtool.session`` metadata (start time, notes, versions)."""

@@ -16,6 +16,7 @@ from typing import IO, Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from .._json import json_default
 from ..exceptions import RecordingError
 from ..hand import HandModel
 from ._codec import encode, encode_sample, foxglove_time
@@ -44,10 +45,9 @@ DEFAULT_MIN_FREE_BYTES = 200 * 1024 * 1024
 
 
 def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
+    # Metadata is best effort: numpy as data, then bytes, paths, to_dict(), repr.
+    if isinstance(obj, np.ndarray | np.generic):
+        return json_default(obj)
     if isinstance(obj, bytes):
         return obj.decode("latin-1")
     if isinstance(obj, Path):

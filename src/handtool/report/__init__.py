@@ -26,7 +26,8 @@ and the cividis colour map); every number is also in ``results.json``.
 
 from ._arrays import study_arrays
 from ._config import BASELINES, StudyConfig
-from ._figures import PALETTE
+from ._figures import PALETTE, sweep_figure
+from ._models import fit_model, predict_model, score, step_time_us, timed_predict
 from ._reproduce import reproduce, study_dataset
 from ._study import StudyResults, run_study
 from ._sweep import sweep_architectures
@@ -37,10 +38,16 @@ __all__ = [
     "PALETTE",
     "StudyConfig",
     "StudyResults",
+    "fit_model",
+    "predict_model",
     "reproduce",
     "run_study",
+    "score",
+    "step_time_us",
     "study_arrays",
     "study_dataset",
     "sweep_architectures",
+    "sweep_figure",
+    "timed_predict",
     "write_report",
 ]

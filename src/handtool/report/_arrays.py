@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ..datasets import Dataset
+from ..dataset import Dataset
 from ..hand import default_hand_model
 
 __all__ = ["study_arrays"]
@@ -18,7 +18,7 @@ def study_arrays(dataset: Dataset) -> tuple[NDArray[np.float64], tuple[str, ...]
     quaternion data set (48 columns: w, x, y, z per IMU, scalar first) is
     turned into joint angles session by session with
     :class:`handtool.preprocessing.JointAngles` and that session's static
-    pose (:attr:`Dataset.static_poses <handtool.datasets.Dataset.static_poses>`,
+    pose (:attr:`Dataset.static_poses <handtool.dataset.Dataset.static_poses>`,
     by session name), as ``handtool teleop --pose`` does live. Raw
     quaternions carry each IMU's mounting on its segment, which only the
     static pose removes, so a session without one is an error, unless

@@ -134,7 +134,7 @@ class StudyConfig:
             raise ValueError(
                 f"random_split must be a fraction in (0, 1), got {self.random_split!r}."
             )
-        from ..estimators._pipeline import ESTIMATORS
+        from ..estimators import ESTIMATORS
 
         baselines = tuple(self.baselines)
         unknown = [b for b in baselines if b not in ESTIMATORS or b in ("dfnn", "lstm")]

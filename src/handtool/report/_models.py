@@ -1,4 +1,10 @@
-"""Building, fitting, timing and scoring the study's models (private helpers)."""
+"""Building, fitting, timing and scoring the study's models.
+
+:func:`fit_model`, :func:`predict_model`, :func:`timed_predict`,
+:func:`step_time_us` and :func:`score` are public through
+:mod:`handtool.report` (the command line's ``train`` and ``evaluate`` use
+them); the rest is the study's own.
+"""
 
 from __future__ import annotations
 
@@ -9,21 +15,24 @@ import numpy as np
 from numpy.typing import NDArray
 from sklearn.compose import TransformedTargetRegressor
 
-from ..estimators import make_study_pipeline
-from ..estimators._meta import final_estimator, is_sequence_model
+from ..estimators import (
+    final_estimator,
+    is_sequence_model,
+    make_study_pipeline,
+    session_indices,
+)
 from ..metrics import normalized_mse, r2_per_output, rmse_per_output
 from ._config import StudyConfig
 
 __all__ = [
     "build_model",
-    "final_estimator",
     "fit_model",
-    "is_sequence_model",
     "predict_model",
     "random_windows",
     "score",
     "sequence_length",
     "step_time_us",
+    "timed_predict",
 ]
 
 #: Display names of the models, as Table 1 prints them.
@@ -128,8 +137,6 @@ def random_windows(
     train), is the test set. Returns the window of every row (an id unique
     across sessions, usable as ``groups``) and the mask of the test rows.
     """
-    from ..estimators._sequences import session_indices
-
     window = np.empty(len(groups), dtype=np.int64)
     n_windows = 0
     for rows in session_indices(groups, len(groups), owner="random_windows"):

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..datasets import Dataset, make_hand_tool_dataset
+from ..dataset import Dataset
+from ..datasets import make_hand_tool_dataset
 from ._config import StudyConfig
 from ._study import StudyResults, run_study
 from ._write import write_report
@@ -48,7 +49,7 @@ def reproduce(
     Parameters
     ----------
     dataset : Dataset, path or None, default=None
-        The data: a :class:`~handtool.datasets.Dataset`, a file written by
+        The data: a :class:`~handtool.dataset.Dataset`, a file written by
         :meth:`Dataset.save` (e.g. by ``handtool align``), or ``None`` for the
         simulator (:func:`study_dataset`).
     out_dir : str or Path, default="report"

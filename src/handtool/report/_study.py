@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..datasets import Dataset
+from .._json import json_default
+from ..dataset import Dataset
 from ._arrays import study_arrays
 from ._config import StudyConfig
 from ._models import (
@@ -109,15 +110,7 @@ class StudyResults:
             "splits": self.splits,
             "timings": self.timings,
         }
-        return json.dumps(data, indent=1, default=_plain)
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"{type(value).__name__} is not JSON-serialisable")
+        return json.dumps(data, indent=1, default=json_default)
 
 
 # ----------------------------------------------------------------- inputs
@@ -249,7 +242,7 @@ def run_study(
     config = StudyConfig() if config is None else config
     if not isinstance(dataset, Dataset):
         raise ValueError(
-            f"dataset must be a handtool.datasets.Dataset, got {type(dataset).__name__}."
+            f"dataset must be a handtool.dataset.Dataset, got {type(dataset).__name__}."
         )
     if dataset.y.shape[1] != 4:
         raise ValueError(

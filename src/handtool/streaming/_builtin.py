@@ -21,6 +21,8 @@ from sklearn.preprocessing import (
 )
 from sklearn.tree import DecisionTreeRegressor, ExtraTreeRegressor
 
+from .._stepper import Stateless
+
 __all__ = ["builtin_inverse_stepper", "builtin_stepper"]
 
 # Linear regressors whose predict is exactly X @ coef_.T + intercept_ (exact
@@ -57,12 +59,7 @@ _LINEAR = tuple(
 )
 
 
-class _Stateless:
-    def reset(self) -> None:
-        """Stateless; nothing to reset."""
-
-
-class _ScaleShift(_Stateless):
+class _ScaleShift(Stateless):
     """out = row * mul + add (MinMaxScaler's direction of operations)."""
 
     def __init__(self, n: int, mul, add, clip=None):
@@ -81,7 +78,7 @@ class _ScaleShift(_Stateless):
         return out
 
 
-class _Divide(_Stateless):
+class _Divide(Stateless):
     """out = (row - shift) / div, as sklearn's scalers divide (not multiply by 1/scale)."""
 
     def __init__(self, n: int, shift, div):
@@ -101,7 +98,7 @@ class _Divide(_Stateless):
         return out
 
 
-class _Project(_Stateless):
+class _Project(Stateless):
     """out = W @ row - offset [/ div]: PCA and linear models."""
 
     def __init__(self, weight, offset=None, div=None, add=None):
@@ -124,7 +121,7 @@ class _Project(_Stateless):
         return out
 
 
-class _Take(_Stateless):
+class _Take(Stateless):
     """out = row[indices]: any fitted selector."""
 
     def __init__(self, n_in: int, indices):
@@ -138,7 +135,7 @@ class _Take(_Stateless):
         return self._out
 
 
-class _Tree(_Stateless):
+class _Tree(Stateless):
     """Walk a fitted regression tree; compares float32(x) <= threshold as sklearn does."""
 
     def __init__(self, tree):

@@ -12,8 +12,8 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import FunctionTransformer
 from sklearn.utils.validation import check_is_fitted
 
-from ..estimators._meta import contains_sequence_model
-from ..estimators._sequences import session_indices
+from .._stepper import Stateless
+from ..estimators import contains_sequence_model, session_indices
 from ._builtin import builtin_inverse_stepper, builtin_stepper
 
 __all__ = ["Stepper", "make_stepper"]
@@ -21,7 +21,7 @@ __all__ = ["Stepper", "make_stepper"]
 OWN, BUILTIN, FALLBACK = "own", "built-in", "fallback"
 
 
-class _Fallback:
+class _Fallback(Stateless):
     """Calls ``transform``/``predict``/``inverse_transform`` on a (1, n) view of the row.
 
     Refuses an estimator that wraps a sequence model (an LSTM inside an
@@ -42,9 +42,6 @@ class _Fallback:
         self._fn = getattr(est, method)
         self.n_in = getattr(est, "n_features_in_", None)
         self.n_out = None
-
-    def reset(self) -> None:
-        """Stateless; nothing to reset."""
 
     def step(self, row: np.ndarray) -> np.ndarray:
         return np.asarray(self._fn(row.reshape(1, -1)), dtype=np.float64).reshape(-1)
@@ -158,9 +155,11 @@ class Stepper:
     """A fitted model as a one-row function: ``step(row) -> prediction``.
 
     Made by :func:`make_stepper`; holds one stage per Pipeline step. Each
-    stage writes into its own preallocated buffer, so a step allocates no
-    array (except in stages listed as slower in the repr, which call the
-    estimator's ``transform``/``predict`` on a (1, n) row).
+    stage writes into its own preallocated buffer; :meth:`step` returns a
+    copy of the last one (``step(row, out=buf)`` writes it into ``buf``
+    instead, allocating nothing, except in stages listed as slower in the
+    repr, which call the estimator's ``transform``/``predict`` on a (1, n)
+    row).
 
     Attributes
     ----------
@@ -214,7 +213,7 @@ class Stepper:
             )
         return np.ascontiguousarray(arr)
 
-    def step(self, row) -> np.ndarray:
+    def step(self, row, out: np.ndarray | None = None) -> np.ndarray:
         """Predict one row.
 
         Parameters
@@ -222,11 +221,27 @@ class Stepper:
         row : ndarray of shape (n_features,)
             One sample of ``n_features_in_`` values, float64 (other dtypes are
             converted).
+        out : ndarray of shape (n_outputs,), optional
+            Where to write the prediction, for a caller who allocates nothing
+            per step (a control loop); by default a new array is returned.
 
         Returns
         -------
         y : ndarray of shape (n_outputs,)
-            An internal buffer, overwritten by the next call: copy it to keep it.
+            A new array, or ``out``; the next step never changes it.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from sklearn.linear_model import LinearRegression
+        >>> from handtool.streaming import make_stepper
+        >>> X = np.arange(8.0).reshape(4, 2)
+        >>> stepper = make_stepper(LinearRegression().fit(X, X.sum(axis=1)))
+        >>> [float(y[0]) for y in [stepper.step(r) for r in X]]
+        [1.0, 5.0, 9.0, 13.0]
+        >>> buf = np.empty(1)
+        >>> stepper.step(X[0], out=buf) is buf
+        True
         """
         if self._check:
             if (
@@ -242,7 +257,11 @@ class Stepper:
                 )
         for call in self._calls:
             row = call(row)
-        return row
+        # Stages write into buffers they reuse; the caller gets its own copy.
+        if out is None:
+            return row.copy()
+        out[...] = row
+        return out
 
     def reset(self) -> None:
         """Forget any state (LSTM): call at the start of every session."""
@@ -273,10 +292,12 @@ class Stepper:
         for rows in session_indices(groups, len(X), owner="Stepper.run"):
             self.reset()
             for i in rows:
-                y = self.step(X[i])
                 if out is None:
-                    out = np.empty((len(X), len(y)))
-                out[i] = y
+                    first = self.step(X[i])
+                    out = np.empty((len(X), len(first)))
+                    out[i] = first
+                else:
+                    self.step(X[i], out=out[i])
         self.reset()
         return np.empty((0, self.n_outputs_ or 0)) if out is None else out
 

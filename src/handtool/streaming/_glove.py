@@ -2,25 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
+from ..calibration import static_pose_reference
 from ._core import Stepper, make_stepper
 
 __all__ = ["make_glove_stepper"]
-
-
-def _reference(static_pose: Any, hand_model: Any) -> np.ndarray:
-    """A StaticPose, its dict, or an array -> the 48 reference values in sensor order."""
-    if isinstance(static_pose, Mapping):
-        from ..calibration import StaticPose
-
-        static_pose = StaticPose.from_dict(dict(static_pose))
-    if hasattr(static_pose, "for_model"):
-        return np.asarray(static_pose.for_model(hand_model), dtype=np.float64)
-    return np.asarray(static_pose, dtype=np.float64)
 
 
 def make_glove_stepper(
@@ -113,7 +102,8 @@ def make_glove_stepper(
         reference = None
         first = np.tile([1.0, 0.0, 0.0, 0.0], hand.n_sensors)[None]
     else:
-        reference = _reference(static_pose, hand)
+        reference = static_pose_reference(static_pose, hand)
+        assert reference is not None
         first = reference.reshape(-1, n_quaternion)[:1]
     angles = JointAngles(hand_model=hand, static_pose=reference).fit(first)
     return make_stepper(

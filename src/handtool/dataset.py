@@ -1,4 +1,20 @@
-"""Dataset: the X, y, groups container shared by the simulator and the recordings."""
+"""The learning problem's container and its conventions (base layer).
+
+:class:`Dataset` holds X, y, groups and t, whoever built it: the simulator
+(:func:`handtool.datasets.make_hand_tool_dataset`) or the alignment of
+recorded sessions (:func:`handtool.alignment.build_dataset`). The target
+conventions live here too, so that every layer reads them from one place:
+
+- :data:`TARGET_NAMES`: the target columns, the tool's roll, pitch and yaw
+  relative to the wrist marker and its jaw, degrees;
+- :data:`TOOL_EULER_SEQ` = ``"xyz"``: the Euler sequence of roll, pitch and
+  yaw, extrinsic rotations about the wrist marker's x (roll), y (pitch) and
+  z (yaw) axes (the same as intrinsic z-y'-x'', ``R = Rz(yaw) Ry(pitch)
+  Rx(roll)``) of the tool marker's orientation relative to the wrist
+  marker, ``inv(P_W) * P_T``; the tool's x axis runs along its shaft.
+
+Quaternions are (w, x, y, z), scalar first, and angles are degrees.
+"""
 
 from __future__ import annotations
 
@@ -11,10 +27,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["TARGET_NAMES", "Dataset"]
+from ._json import json_default
+
+__all__ = ["TARGET_NAMES", "TOOL_EULER_SEQ", "Dataset"]
 
 #: Target columns: the tool's orientation relative to the wrist and its jaw, degrees.
 TARGET_NAMES: tuple[str, ...] = ("roll", "pitch", "yaw", "jaw")
+#: Euler sequence of the tool's roll/pitch/yaw relative to the wrist marker.
+TOOL_EULER_SEQ = "xyz"
 _FORMAT = "handtool.Dataset/1"
 
 
@@ -41,8 +61,9 @@ def _finite_2d(name: str, value: ArrayLike, n: int | None) -> NDArray[np.float64
 class Dataset:
     """A learning problem: features, targets and the session of every row.
 
-    Built by :func:`make_hand_tool_dataset` from the simulator, and by the
-    alignment from recorded sessions; both give the same container.
+    Built by :func:`~handtool.datasets.make_hand_tool_dataset` from the
+    simulator, and by :func:`~handtool.alignment.build_dataset` from recorded
+    sessions; both give the same container.
 
     Parameters
     ----------
@@ -369,7 +390,7 @@ class Dataset:
             else:
                 plain[key] = value
         try:
-            text = json.dumps({"format": _FORMAT, "meta": plain}, default=_json_default)
+            text = json.dumps({"format": _FORMAT, "meta": plain}, default=json_default)
         except TypeError as err:
             raise ValueError(
                 f"Dataset.meta must hold JSON-serialisable values or numpy arrays: {err}"
@@ -463,13 +484,3 @@ def _same(a: Any, b: Any) -> bool:
         return bool(a == b)
     except Exception:
         return False
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, tuple):
-        return list(value)
-    raise TypeError(f"{type(value).__name__} is not JSON-serialisable")
