@@ -81,6 +81,23 @@ class SessionTargetRegressor(TransformedTargetRegressor):
     1.0
     """
 
+    def __init__(
+        self,
+        *,
+        regressor=None,
+        transformer=None,
+        func=None,
+        inverse_func=None,
+        check_inverse=True,
+    ):
+        super().__init__(
+            regressor=regressor,
+            transformer=transformer,
+            func=func,
+            inverse_func=inverse_func,
+            check_inverse=check_inverse,
+        )
+
     def score(self, X, y, sample_weight=None, **params):
         """R² of ``predict(X, **params)`` against ``y``.
 
