@@ -133,7 +133,10 @@ def violations(root: Path, top: str = "handtool") -> list[str]:
         where = (
             f"{imp.module}:{imp.line}{' (in a function)' if imp.in_function else ''}"
         )
-        if src == dst:
+        if src == dst or (imp.module == top and imp.in_function):
+            # The package root is the facade: ``handtool.save_model`` imports
+            # its owner on first use (a module ``__getattr__``), so that
+            # ``import handtool`` (which every import runs) stays light.
             continue
         try:
             lo, hi = layer_of(src), layer_of(dst)
@@ -156,9 +159,13 @@ def violations(root: Path, top: str = "handtool") -> list[str]:
                 f"{where} imports {imp.name} from {target}, another package's private name"
             )
     # Packages of one layer may use each other, but never in a circle.
-    for a, targets in edges.items():
+    same = {
+        a: {b for b in targets if layer_of(b) == layer_of(a)}
+        for a, targets in edges.items()
+    }
+    for a, targets in same.items():
         for b in targets:
-            if layer_of(a) == layer_of(b) and a in _reachable(edges, b):
+            if a in _reachable(same, b):
                 found.append(f"packages {a!r} and {b!r} of one layer import each other")
     return sorted(set(found))
 
@@ -265,6 +272,13 @@ def test_a_circle_within_a_layer_fails(tmp_path):
         },
     )
     assert any("import each other" in v for v in violations(root))
+
+
+def test_the_package_root_may_import_lazily_but_not_eagerly(tmp_path):
+    lazy = "def __getattr__(name):\n    from . import cli\n    return cli\n"
+    assert violations(_fake_handtool(tmp_path, **{"handtool/__init__.py": lazy})) == []
+    root = _fake_handtool(tmp_path, **{"handtool/__init__.py": "from . import cli\n"})
+    assert any("backward import" in v for v in violations(root))
 
 
 def test_a_package_without_a_layer_fails(tmp_path):
