@@ -7,8 +7,9 @@ Peers side by side, in one process, on one core:
   against real time;
 - its ground truth on the 100 Hz grid (computed lazily, on first access);
 - ``make_hand_tool_dataset()`` (the default ~10,000 rows);
-- the forward kinematics the streams need, numpy kernels against scipy's
-  Rotation (``HandModel.segment_quaternions``), per sample.
+- the forward kinematics the streams need, the numpy kernels
+  (``HandModel.segment_quaternions``) against the same tree walked with
+  scipy's Rotation (the tests' oracle), per sample.
 
 Run with ``python -m benchmarks simulator``.
 """
@@ -23,6 +24,27 @@ import numpy as np
 from benchmarks._util import pin_one_core, print_table
 
 TARGET_S = 5.0
+
+
+def _scipy_fk(model, angles):
+    """The hand model's forward kinematics through scipy's Rotation (the oracle)."""
+    from scipy.spatial.transform import Rotation
+
+    plan = model.kinematic_plan
+    n = len(angles)
+    rots = [None] * model.n_sensors
+    rots[plan.order[0]] = Rotation.identity(n)
+    rel = {}
+    for edge in plan.edges:
+        euler = np.zeros((n, 3))
+        for k, col in enumerate(edge.columns):
+            if col >= 0:
+                euler[:, k] = angles[:, col]
+        rel[edge.child] = Rotation.from_euler(edge.seq, euler, degrees=True)
+    for i in plan.order[1:]:
+        parent = rots[plan.parents[i]]
+        rots[i] = parent * rel[i] if i in rel else parent
+    return np.stack([r.as_quat(canonical=True, scalar_first=True) for r in rots], 1)
 
 
 def _best(fn, repeat: int) -> float:
@@ -46,7 +68,6 @@ def _best2(fn, repeat: int) -> tuple[float, float]:
 
 def main() -> None:
     pin_one_core()
-    from handtool.datasets import _kinematics as kin
     from handtool.datasets import make_hand_tool_dataset, simulate_session
     from handtool.hand import default_hand_model
 
@@ -99,18 +120,18 @@ def main() -> None:
     model = default_hand_model()
     n = 20_000
     angles = np.random.default_rng(0).uniform(-40.0, 40.0, (n, model.n_joints))
-    ours = _best(lambda: kin.segment_quaternions(model, angles), repeat=5)
-    scipy_fk = _best(lambda: model.segment_quaternions(angles), repeat=3)
+    ours = _best(lambda: model.segment_quaternions(angles), repeat=5)
+    scipy_fk = _best(lambda: _scipy_fk(model, angles), repeat=3)
     print()
     print_table(
         [
             {
-                "forward kinematics": "numpy kernels (_quaternion)",
+                "forward kinematics": "numpy kernels (HandModel)",
                 "us/sample": f"{ours / n * 1e6:.2f}",
                 "ratio": "1.00",
             },
             {
-                "forward kinematics": "scipy Rotation (HandModel)",
+                "forward kinematics": "scipy Rotation (oracle)",
                 "us/sample": f"{scipy_fk / n * 1e6:.2f}",
                 "ratio": f"{scipy_fk / ours:.1f}",
             },

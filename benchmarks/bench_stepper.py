@@ -10,6 +10,10 @@ Targets (issue 4), on one CPU core:
 
 Peers, side by side in one process, each called on one row:
 
+- ``step(row)`` (a new array each call) against ``step(row, out=buf)``
+  (nothing allocated), for the DFNN and the whole Pipeline: what the safe
+  default costs;
+
 - the stepper (:func:`handtool.streaming.make_stepper`), with its input
   check (width, finiteness) on;
 - a plain numpy forward pass of the same weights, written the obvious way
@@ -103,6 +107,7 @@ def _dfnn(X, y) -> None:
     nxt = _cycle(X)
     x0 = X[0]
     np.testing.assert_allclose(stepper.step(x0), numpy_forward(x0), rtol=1e-12)
+    buf = np.empty(stepper.n_outputs_)
     module = model.net_.module_
     x32 = torch.from_numpy(X[:1].astype(np.float32))
     with warnings.catch_warnings():
@@ -120,6 +125,9 @@ def _dfnn(X, y) -> None:
             lambda: numpy_forward(nxt()), repeat=REPEAT
         ),
         "DFNN stepper": timings_us(lambda: stepper.step(nxt()), repeat=REPEAT),
+        "DFNN stepper, out=buf": timings_us(
+            lambda: stepper.step(nxt(), out=buf), repeat=REPEAT
+        ),
         "torch module, no_grad": timings_us(torch_forward, repeat=REPEAT // 4),
         "DFNNRegressor.predict (1 row)": timings_us(
             lambda: model.predict(nxt()[None]), repeat=REPEAT // 10
@@ -142,6 +150,16 @@ def _dfnn(X, y) -> None:
     ratio = np.median(times["DFNN stepper"]) / ref
     print(
         f"DFNN stepper p50 / numpy forward p50 = {ratio:.2f} (target <= 2: {'met' if ratio <= 2 else 'NOT met'})"
+    )
+    _copy_cost("DFNN", times["DFNN stepper"], times["DFNN stepper, out=buf"])
+
+
+def _copy_cost(what: str, new: np.ndarray, out: np.ndarray) -> None:
+    """What returning a new array costs a step, against ``out=buf`` (issue 11)."""
+    a, b = float(np.median(new)), float(np.median(out))
+    print(
+        f"{what}: step(row) p50 {a:.2f} us (a new array), step(row, out=buf) p50 "
+        f"{b:.2f} us: the copy costs {a - b:+.2f} us ({a / b:.3f}x)"
     )
 
 
@@ -200,8 +218,12 @@ def _pipeline() -> None:
     stepper = make_stepper(model)
     print(f"\nwhole Pipeline, 48 quaternion columns -> 4 targets:\n{stepper!r}")
     nxt = _cycle(ds.X)
+    buf = np.empty(4)
     times = {
         "Pipeline stepper": timings_us(lambda: stepper.step(nxt()), repeat=REPEAT),
+        "Pipeline stepper, out=buf": timings_us(
+            lambda: stepper.step(nxt(), out=buf), repeat=REPEAT
+        ),
         "Pipeline.predict (1 row)": timings_us(
             lambda: model.predict(nxt()[None]), repeat=REPEAT // 20
         ),
@@ -234,6 +256,9 @@ def _pipeline() -> None:
         times["Pipeline stepper"]
     )
     print(f"Pipeline.predict / stepper (p50) = {ratio:.0f}x")
+    _copy_cost(
+        "Pipeline", times["Pipeline stepper"], times["Pipeline stepper, out=buf"]
+    )
 
 
 def main() -> None:

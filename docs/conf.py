@@ -36,3 +36,29 @@ myst_heading_anchors = 3
 html_theme = "alabaster"
 nitpicky = False
 suppress_warnings = ["myst.header"]
+
+# numpydoc validates every documented object's docstring; a failed check is a
+# warning, and `make test` builds with -W. "all" followed by codes means all
+# checks but those: the ones the docstrings do not meet yet (as of issue 11),
+# to be removed from this set as they are met.
+numpydoc_validation_checks = {
+    "all",
+    "ES01",  # extended summary
+    "EX01",  # examples section
+    "GL02",  # closing quotes on their own line
+    "GL07",  # section order
+    "GL08",  # a docstring on every member
+    "PR01",  # every parameter documented
+    "PR02",  # no unknown parameters
+    "PR03",  # parameter order
+    "PR04",  # parameter types
+    "PR07",  # parameter descriptions
+    "PR08",  # descriptions start with a capital
+    "RT01",  # returns section
+    "RT02",  # return name and type
+    "RT03",  # return description
+    "SA01",  # see also section
+    "SS03",  # summary ends with a period
+    "SS05",  # summary starts with an infinitive
+    "SS06",  # one-line summary
+}

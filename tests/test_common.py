@@ -22,14 +22,9 @@ FAST_PARAMS: dict[str, dict] = {
     # Few epochs at a higher learning rate: enough for check_regressors_train's
     # r2 > 0.5 on its 200 rows; the checks fit these nets a hundred times.
     "DFNNRegressor": {"max_epochs": 20, "lr": 1e-2, "n_units": 16},
-    # sklearn's check data have 1-20 rows: one sequence must fit in them.
-    "LSTMRegressor": {
-        "max_epochs": 10,
-        "lr": 1e-2,
-        "n_units": 8,
-        "sequence_length": 4,
-        "burn_in": 1,
-    },
+    # The default sequence_length (64) is longer than sklearn's check data (1-20
+    # rows): each check's data are one shorter sequence.
+    "LSTMRegressor": {"max_epochs": 40, "lr": 1e-2, "n_units": 8},
 }
 
 # sklearn's checks feed random data of 1-20 columns. The quaternion

@@ -444,16 +444,33 @@ def test_bad_input_at_predict(fitted, data):
         fitted.predict(Xb)
 
 
+def test_lstm_trains_on_sessions_shorter_than_a_sequence(data):
+    X, y, groups = data
+    # Every session shorter than one window: one window per session.
+    long = LSTMRegressor(**{**FAST_LSTM, "sequence_length": 1000})
+    assert long.fit(X, y, groups=groups).predict(X, groups=groups).shape == y.shape
+    # One short session among long ones: one shorter window, every row scored once.
+    short = groups.copy()
+    short[:5] = 99
+    sessions = session_indices(short, len(X), owner="test")
+    Xw, yw = training_windows(X, y.astype(np.float64), sessions, 10, 2)
+    assert Xw.shape[1] == 10
+    first = yw[0]  # session 99 comes first
+    assert np.isfinite(first[:5]).all() and np.isnan(first[5:]).all()
+    np.testing.assert_array_equal(Xw[0, :5], X[:5])
+    assert np.isfinite(yw).all(axis=-1).sum() == len(X)
+    LSTMRegressor(**FAST_LSTM).fit(X, y, groups=short)
+
+
+def test_lstm_defaults_fit_a_few_rows():
+    rng = np.random.default_rng(0)
+    X, y = rng.normal(size=(12, 3)), rng.normal(size=12)
+    model = LSTMRegressor(max_epochs=2).fit(X, y)
+    assert model.predict(X).shape == (12,)
+
+
 def test_lstm_sequence_errors(data):
     X, y, groups = data
-    with pytest.raises(
-        ValueError, match=r"fewer than one sequence \(sequence_length=100\)"
-    ):
-        LSTMRegressor(**{**FAST_LSTM, "sequence_length": 100}).fit(X, y, groups=groups)
-    short = groups.copy()
-    short[:5] = 99  # a session of 5 rows
-    with pytest.raises(ValueError, match="session 99 has 5 sample"):
-        LSTMRegressor(**FAST_LSTM).fit(X, y, groups=short)
     with pytest.raises(
         ValueError, match="burn_in=10 must be less than sequence_length=10"
     ):

@@ -198,3 +198,47 @@ def test_kinematic_plan_is_public_and_read_only():
         plan.groups[0].parents[0] = 3
     with pytest.raises(AttributeError):
         model.kinematic_plan = plan  # type: ignore[misc]
+
+
+def _scipy_forward(model, angles, root):
+    """The tree walked with scipy's Rotation: the oracle of the kinematics."""
+    plan = model.kinematic_plan
+    n = len(angles)
+    rots = [None] * model.n_sensors
+    rots[plan.order[0]] = root
+    for i in plan.order[1:]:
+        parent = rots[plan.parents[i]]
+        edge = [e for e in plan.edges if e.child == i]
+        if not edge:
+            rots[i] = parent
+            continue
+        euler = np.zeros((n, 3))
+        for k, col in enumerate(edge[0].columns):
+            if col >= 0:
+                euler[:, k] = angles[:, col]
+        rots[i] = parent * Rotation.from_euler(edge[0].seq, euler, degrees=True)
+    return rots
+
+
+@given(st.lists(joint_angles, min_size=1, max_size=4), st.sampled_from(["YZX", "xzy"]))
+def test_kinematics_match_scipy(rows, seq):
+    base = default_hand_model()
+    model = HandModel(
+        sensors=base.sensors,
+        joints=[dataclasses.replace(j, seq=seq) for j in base.joints],
+    )
+    lo, hi = model.joint_ranges.T
+    angles = lo + (np.asarray(rows) + 1) / 2 * (hi - lo)
+    root = Rotation.from_euler("xyz", [[10, -20, 30]] * len(angles), degrees=True)
+    ref = _scipy_forward(model, angles, root)
+    quats = model.segment_quaternions(angles, root=root)
+    for i, r in enumerate(ref):
+        got = Rotation.from_quat(quats[:, i], scalar_first=True)
+        assert np.all((got.inv() * r).magnitude() < 1e-9)
+    # inverse: each joint from its edge's relative rotation, by scipy
+    expected = np.empty_like(angles)
+    for j, joint in enumerate(model.joints):
+        p, c = model.sensor_index(joint.parent), model.sensor_index(joint.child)
+        rel = ref[p].inv() * ref[c]
+        expected[:, j] = rel.as_euler(joint.seq, degrees=True)[:, joint.component]
+    np.testing.assert_allclose(model.joint_angles(quats), expected, atol=1e-8)

@@ -20,6 +20,7 @@ quats = arrays(np.float64, (5, 4), elements=st.floats(-1.0, 1.0)).filter(
 rotvecs = arrays(np.float64, (6, 3), elements=st.floats(-3.0, 3.0))
 TAIT_BRYAN = ["xyz", "xzy", "yxz", "yzx", "zxy", "zyx", "XYZ", "XZY", "YXZ", "YZX"]
 TAIT_BRYAN += ["ZXY", "ZYX"]
+PROPER_EULER = ["xyx", "xzx", "yxy", "yzy", "zxz", "zyz", "XYX", "ZXZ", "YZY"]
 
 
 def _scipy(q):
@@ -196,27 +197,63 @@ def test_qfrom_frame_builds_the_frame():
     assert np.allclose(np.linalg.det(m), 1.0)
 
 
-@given(st.sampled_from(TAIT_BRYAN), quats, st.booleans())
-def test_euler_from_matrices_and_euler_plan_match_scipy(seq, q, degrees):
+@given(st.sampled_from(TAIT_BRYAN + PROPER_EULER), quats, st.booleans())
+def test_qto_euler_is_scipys_as_euler(seq, q, degrees):
     rot = _scipy(q)
     ref = rot.as_euler(seq, degrees=degrees, suppress_warnings=True)
-    # at gimbal lock the split of first and last angle is a choice
-    assume(np.all(np.abs(np.abs(ref[:, 1]) - (90.0 if degrees else np.pi / 2)) > 1e-3))
     tol = 1e-7 if degrees else 1e-9
-    got = q4.euler_from_matrices(rot.as_matrix(), seq, degrees=degrees)
-    _assert_same_angles(got, ref, 360.0 if degrees else 2 * np.pi, tol)
+    period = 360.0 if degrees else 2 * np.pi
+    # scipy's own unit quaternions: the same numbers, gimbal lock included
+    unit = rot.as_quat(scalar_first=True)
+    _assert_same_angles(q4.qto_euler(unit, seq, degrees=degrees), ref, period, tol)
+    # the raw, non-unit ones: the same away from gimbal lock, where scale
+    # rounding could tip the choice
+    lock = 0.0 if seq[0].lower() == seq[2].lower() else np.pi / 2
+    middle = np.abs(rot.as_euler(seq, suppress_warnings=True)[:, 1])
+    assume(np.all(np.minimum(np.abs(middle - lock), np.abs(middle - np.pi)) > 1e-5))
+    assume(np.all(np.abs(middle - lock) > 1e-5))
+    _assert_same_angles(q4.qto_euler(q, seq, degrees=degrees), ref, period, tol)
+
+
+@pytest.mark.parametrize("seq", ["xyz", "ZYX", "zxz", "XYX"])
+def test_qto_euler_at_gimbal_lock_makes_scipys_choice(seq):
+    angles = np.array([[30.0, 90.0, 0.0], [0.0, 0.0, 40.0], [10.0, 180.0, 5.0]])
+    rot = Rotation.from_euler(seq, angles, degrees=True)
+    q = rot.as_quat(scalar_first=True)
+    ref = rot.as_euler(seq, degrees=True, suppress_warnings=True)
+    _assert_same_angles(q4.qto_euler(q, seq), ref, 360.0, 1e-6)
+    assert np.isnan(q4.qto_euler(np.full((1, 4), np.nan), seq)).all()
+    with pytest.raises(ValueError, match="seq='xxy'"):
+        q4.qto_euler(q, "xxy")
+
+
+@given(st.sampled_from(TAIT_BRYAN), quats)
+def test_euler_plan_matches_scipy(seq, q):
+    rot = _scipy(q)
     # from the raw, non-unit quaternions with the plan's two products
     m, columns = q4.euler_plan(seq)
     e = ((q @ m).reshape(len(q), 5, 4) * q[:, None, :]).sum(-1)
     outer = np.arctan2(e[:, :2], e[:, 2:4])
     middle = np.arcsin(np.clip(e[:, 4] / np.sum(q * q, axis=1), -1.0, 1.0))
     angles = np.column_stack([outer, middle])[:, columns]
-    _assert_same_angles(angles, rot.as_euler(seq), 2 * np.pi, 1e-9)
+    ref = rot.as_euler(seq, suppress_warnings=True)
+    # at gimbal lock the split of first and last angle is a choice
+    assume(np.all(np.abs(np.abs(ref[:, 1]) - np.pi / 2) > 1e-5))
+    _assert_same_angles(angles, ref, 2 * np.pi, 1e-9)
 
 
 def test_proper_euler_sequences_are_refused_with_a_way_out():
     assert q4.is_tait_bryan("zYx") and not q4.is_tait_bryan("ZXZ")
-    with pytest.raises(ValueError, match=r"seq='ZXZ' is not a Tait-Bryan.*as_euler"):
-        q4.euler_from_matrices(np.eye(3)[None], "ZXZ")
+    with pytest.raises(ValueError, match=r"seq='ZXZ' is not a Tait-Bryan.*qto_euler"):
+        q4.euler_plan("ZXZ")
     with pytest.raises(ValueError, match="seq='xyx'"):
         q4.euler_plan("xyx")
+
+
+@given(quats)
+def test_qmean_is_scipys_mean(q):
+    ref = _scipy(q).mean().as_quat(canonical=True, scalar_first=True)
+    got = q4.qmean(q)
+    assert _same_rotation(got[None], ref[None], tol=1e-8)
+    assert got[0] >= 0
+    assert _same_rotation(q4.qmean(-q)[None], ref[None], tol=1e-8)

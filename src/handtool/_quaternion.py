@@ -1,24 +1,29 @@
-"""Vectorised (w, x, y, z) quaternion kernels shared inside handtool.
+"""Vectorised (w, x, y, z) quaternion kernels: the one rotation path of handtool.
 
-scipy's :class:`~scipy.spatial.transform.Rotation` is the reference for every
-rotation in handtool and the public API (:mod:`handtool.rotations`) is built
-on it. Three hot paths cannot afford its per-call and per-element overhead,
-and use these kernels on plain arrays instead:
+Every rotation handtool computes goes through these functions on plain
+arrays: the hand model's forward and inverse kinematics
+(:class:`~handtool.hand.HandModel`), the transformers' ``transform`` and
+their steppers (:class:`~handtool.preprocessing.JointAngles`,
+:class:`~handtool.preprocessing.QuaternionToEuler`), the simulator, the
+alignment. scipy's :class:`~scipy.spatial.transform.Rotation` is the oracle
+they are tested against (``tests/test_quaternion.py``), and what the public
+API hands out where it returns rotations. It is not the implementation
+because of its per-call and per-element overhead:
 
 - the simulator composes and applies millions of rotations per simulated
   hour (12 IMUs at 100 Hz): a Hamilton product through ``Rotation``
   (``from_quat``, ``*``, ``as_quat``) costs about 0.5 us per element against
   0.02 us here, and the 12-sensor forward kinematics about 13 us per sample
-  through ``HandModel.segment_quaternions`` against 0.5 us with these kernels
+  through ``Rotation`` against 0.5 us with these kernels
   (``python -m benchmarks simulator``);
 - the alignment resamples every grid point and window sample in one call
   (rotation vectors: ``as_rotvec`` about 0.3 us per element against 0.03 us
   for :func:`qlog`);
 - the real-time steppers handle one row at a time, where ``Rotation``'s
   fixed cost per call adds up: reading 15 joint angles from 12 sensors
-  through ``HandModel.joint_angles`` takes about 110 us, the JointAngles
-  stepper about 16 us, most of that Python; a rotation matrix is quadratic in
-  the quaternion, so it and the Euler angles' terms are small products with
+  through ``Rotation`` took about 110 us, the JointAngles stepper about
+  16 us, most of that Python; a rotation matrix is quadratic in the
+  quaternion, so it and the Euler angles' terms are small products with
   constant tensors (:func:`qto_matrix`, :func:`euler_plan`).
 
 (Figures on one core of the development machine, scipy 1.17, numpy 2.)
@@ -29,8 +34,7 @@ Conventions: quaternions are (w, x, y, z), scalar first, in arrays of shape
 warning. The *component* functions (``*_components``) take and return
 tuples of four arrays ``(w, x, y, z)`` instead, so that loops over many
 segments keep each component contiguous; both forms share one formula per
-operation. Every function is tested against scipy in
-``tests/test_quaternion.py``. Nothing here is public.
+operation. Nothing here is public.
 """
 
 from __future__ import annotations
@@ -45,7 +49,6 @@ __all__ = [
     "Components",
     "axis_mul_components",
     "euler_components",
-    "euler_from_matrices",
     "euler_indices",
     "euler_plan",
     "is_tait_bryan",
@@ -59,9 +62,11 @@ __all__ = [
     "qfrom_frame",
     "qfrom_matrix",
     "qlog",
+    "qmean",
     "qmul",
     "qrotate",
     "qslerp",
+    "qto_euler",
     "qto_matrix",
     "rotate_components",
 ]
@@ -283,6 +288,18 @@ def qslerp(a: ArrayLike, b: ArrayLike, frac: ArrayLike) -> NDArray[np.float64]:
     return qmul(a, qexp(qlog(rel) * np.asarray(frac)[..., None]))
 
 
+def qmean(q: ArrayLike) -> NDArray[np.float64]:
+    """The mean rotation of quaternions (n, 4), as scipy's ``Rotation.mean``.
+
+    The eigenvector of the largest eigenvalue of ``sum(q q^T)`` (Markley et
+    al., 2007), so ``q`` and ``-q`` count alike; canonical (w >= 0).
+    """
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    _, vectors = np.linalg.eigh(q.T @ q)
+    return qcanonical(vectors[:, -1])
+
+
 def qangle(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
     """Geodesic angle between the rotations ``a`` and ``b``, radians in [0, pi]."""
     rel = qmul(qconj(a), b)
@@ -383,11 +400,11 @@ def is_tait_bryan(seq: str) -> bool:
 
 
 def euler_indices(seq: str) -> tuple[NDArray[np.intp], float, bool]:
-    """Flat matrix indices, parity and order for :func:`euler_from_matrices`."""
+    """Flat matrix indices, parity and order of a Tait-Bryan sequence, for :func:`euler_plan`."""
     if not is_tait_bryan(seq):
         raise ValueError(
             f"seq={seq!r} is not a Tait-Bryan sequence; name three different "
-            "axes (e.g. 'xyz' or 'ZYX') or use scipy's Rotation.as_euler."
+            "axes (e.g. 'xyz' or 'ZYX'), or use qto_euler."
         )
     intrinsic = seq.isupper()
     axes = seq.lower()[::-1] if intrinsic else seq.lower()
@@ -398,24 +415,55 @@ def euler_indices(seq: str) -> tuple[NDArray[np.intp], float, bool]:
     return flat, parity, intrinsic
 
 
-def euler_from_matrices(
-    matrices: NDArray[np.float64], seq: str, *, degrees: bool = True
-) -> NDArray[np.float64]:
-    """Tait-Bryan angles (n, 3) of rotation matrices (n, 3, 3), as scipy's ``as_euler``.
+def qto_euler(q: ArrayLike, seq: str, *, degrees: bool = True) -> NDArray[np.float64]:
+    """Euler angles (..., 3) of (w, x, y, z) quaternions, exactly as scipy's ``as_euler``.
 
-    Proper Euler sequences (``"ZXZ"``...) are not supported; callers fall
-    back to scipy for them. Near gimbal lock (middle angle +-90 deg) the
-    split between first and last angle differs from scipy's choice.
+    Any sequence scipy takes (Tait-Bryan and proper Euler, intrinsic upper
+    case, extrinsic lower case); ``q`` need not be unit length (every term is
+    a ratio). The direct method of Bernardes & Viollet (2022), which scipy's
+    ``Rotation.as_euler`` uses, with its choice at gimbal lock (the third
+    angle zero); angles in [-180, 180). NaN rows give NaN.
     """
-    flat, parity, intrinsic = euler_indices(seq)
-    e = matrices.reshape(-1, 9)[:, flat]
-    first = np.arctan2(parity * e[:, 0], e[:, 1])
-    middle = np.arcsin(np.clip(-parity * e[:, 2], -1.0, 1.0))
-    last = np.arctan2(parity * e[:, 3], e[:, 4])
-    angles = np.stack(
-        [last, middle, first] if intrinsic else [first, middle, last], axis=-1
+    q = np.asarray(q, dtype=np.float64)
+    if (
+        len(seq) != 3
+        or not (set(seq) <= set("xyz") or set(seq) <= set("XYZ"))
+        or seq[0] == seq[1]
+        or seq[1] == seq[2]
+    ):
+        raise ValueError(
+            f"seq={seq!r} is not an Euler sequence; use three axes from 'xyz' "
+            "(extrinsic) or 'XYZ' (intrinsic), no two neighbours equal."
+        )
+    extrinsic = seq.islower()
+    i, j, k = (_AXIS[c] for c in (seq.lower() if extrinsic else seq.lower()[::-1]))
+    symmetric = i == k
+    if symmetric:
+        k = 3 - i - j
+    sign = (i - j) * (j - k) * (k - i) // 2
+    w, qi, qj, qk = q[..., 0], q[..., 1 + i], q[..., 1 + j], q[..., 1 + k]
+    if symmetric:
+        a, b, c, d = w, qi, qj, qk * sign
+    else:
+        a, b, c, d = w - qj, qi + qk * sign, qj + w, qk * sign - qi
+    half_sum = np.arctan2(b, a)
+    half_diff = np.arctan2(d, c)
+    out = np.zeros((*q.shape[:-1], 3))
+    out[..., 1] = 2.0 * np.arctan2(np.hypot(c, d), np.hypot(a, b))
+    lock_zero = np.abs(out[..., 1]) <= 1e-7
+    regular = ~(lock_zero | (np.abs(out[..., 1] - np.pi) <= 1e-7))
+    first, third = (0, 2) if extrinsic else (2, 0)
+    out[..., 0] = np.where(
+        lock_zero, 2.0 * half_sum, (-2.0 if extrinsic else 2.0) * half_diff
     )
-    return np.degrees(angles) if degrees else angles
+    out[..., first] = np.where(regular, half_sum - half_diff, out[..., first])
+    last = np.where(regular, half_sum + half_diff, out[..., third])
+    if not symmetric:
+        last = last * sign
+        out[..., 1] -= np.pi / 2
+    out[..., third] = last
+    out = (out + np.pi) % (2 * np.pi) - np.pi
+    return np.degrees(out) if degrees else out
 
 
 def euler_plan(seq: str) -> tuple[NDArray[np.float64], NDArray[np.intp]]:

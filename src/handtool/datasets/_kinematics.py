@@ -1,21 +1,20 @@
-"""The simulator's forward kinematics and random rotations, on component arrays.
+"""The simulator's view of the kinematics, and its random rotations.
 
-The quaternion arithmetic itself is :mod:`handtool._quaternion`'s (shared
-with the alignment and the steppers, tested against scipy there); what is
-here is specific to the simulator: forward kinematics that keep each
-sensor's (w, x, y, z) components as four contiguous arrays, so that the
-12-IMU stream of an hour is a few dozen whole-array operations, the small
-random rotations of its error models, and scipy's Euler angles with NaN
-rows kept. Nothing here is public.
+Forward kinematics are the hand model's
+(:meth:`~handtool.hand.KinematicPlan.segment_components`: each sensor's
+(w, x, y, z) components as four contiguous arrays, so that the 12-IMU
+stream of an hour is a few dozen whole-array operations); the quaternion
+arithmetic is :mod:`handtool._quaternion`'s. What is here is the
+simulator's own: the small random rotations of its error models. Nothing
+here is public.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
-from .._quaternion import Components, euler_components, mul_components
+from .._quaternion import Components, qto_euler
 from ..hand import HandModel
 
 
@@ -24,33 +23,8 @@ def segment_components(
     angles_deg: NDArray[np.float64],
     root: NDArray[np.float64] | None = None,
 ) -> list[Components | None]:
-    """Forward kinematics as per-sensor (w, x, y, z) component arrays.
-
-    The hot-path form of :func:`segment_quaternions`: one tuple of four
-    contiguous (n,) arrays per sensor (``None`` for the identity).
-    """
-    n = angles_deg.shape[0]
-    rad = np.radians(np.asarray(angles_deg, dtype=np.float64).T)  # (n_joints, n)
-    rel: dict[int, Components] = {}
-    plan = model.kinematic_plan
-    for edge in plan.edges:
-        rel[edge.child] = euler_components(
-            edge.seq, [rad[col] if col >= 0 else None for col in edge.columns], n
-        )
-    order = plan.order
-    comps: list[Components | None] = [None] * model.n_sensors
-    if root is not None:
-        r = np.broadcast_to(np.asarray(root, dtype=np.float64), (n, 4))
-        comps[order[0]] = tuple(np.ascontiguousarray(r[:, k]) for k in range(4))  # type: ignore[assignment]
-    for i in order[1:]:
-        parent = comps[plan.parents[i]]
-        if i not in rel:
-            comps[i] = parent
-        elif parent is None:
-            comps[i] = rel[i]
-        else:
-            comps[i] = mul_components(parent, rel[i])
-    return comps
+    """Forward kinematics as per-sensor (w, x, y, z) component arrays (the model's)."""
+    return model.kinematic_plan.segment_components(angles_deg, root)
 
 
 def stack_components(comps: list[Components | None], n: int) -> NDArray[np.float64]:
@@ -70,20 +44,7 @@ def segment_quaternions(
     angles_deg: NDArray[np.float64],
     root: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
-    """Forward kinematics as :meth:`HandModel.segment_rotations`, as arrays.
-
-    Parameters
-    ----------
-    model : HandModel
-    angles_deg : ndarray of shape (n, n_joints)
-    root : ndarray of shape (n, 4) or (4,), optional
-        World orientation of the root segment, (w, x, y, z).
-
-    Returns
-    -------
-    quaternions : ndarray of shape (n, n_sensors, 4)
-        Segment-to-world, (w, x, y, z), in sensor order.
-    """
+    """Forward kinematics as (n, n_sensors, 4) arrays (the model's), not canonicalised."""
     return stack_components(
         segment_components(model, angles_deg, root), angles_deg.shape[0]
     )
@@ -104,16 +65,5 @@ def small_rotation(
 
 
 def euler_of(q: NDArray[np.float64], seq: str) -> NDArray[np.float64]:
-    """Euler angles in degrees of (..., 4) (w, x, y, z) quaternions, by scipy.
-
-    NaN rows stay NaN.
-    """
-    q = np.asarray(q, dtype=np.float64)
-    flat = q.reshape(-1, 4)
-    out = np.full((flat.shape[0], 3), np.nan)
-    ok = np.isfinite(flat).all(axis=1)
-    if ok.any():
-        out[ok] = Rotation.from_quat(flat[ok], scalar_first=True).as_euler(
-            seq, degrees=True, suppress_warnings=True
-        )
-    return out.reshape(*q.shape[:-1], 3)
+    """Euler angles in degrees of (..., 4) (w, x, y, z) quaternions; NaN rows stay NaN."""
+    return qto_euler(q, seq)

@@ -43,8 +43,8 @@ class LSTMRegressor(TorchRegressorBase):
     n_units : int, default=20
         Hidden units per layer (the study's n).
     sequence_length : int, default=64
-        Rows per training window (the truncation length); every session
-        needs at least this many rows at fit.
+        Rows per training window (the truncation length). A session shorter
+        than this is one shorter window, every row of it scored.
     burn_in : int, default=16
         Leading rows of a window (other than a session's first) that only
         warm the state up; must be less than ``sequence_length``.
@@ -186,17 +186,6 @@ class LSTMRegressor(TorchRegressorBase):
             self, X, y, multi_output=True, y_numeric=True, dtype=np.float64
         )
         sessions = session_indices(groups, len(X), owner=name)
-        for rows in sessions:
-            if len(rows) < self.sequence_length:
-                if groups is None:
-                    which = "X"
-                else:
-                    which = f"session {np.asarray(groups)[rows[0]].item()!r}"
-                raise ValueError(
-                    f"{name}: {which} has {len(rows)} sample(s), fewer than one "
-                    f"sequence (sequence_length={self.sequence_length!r}); lower "
-                    "sequence_length or drop sessions that short."
-                )
         y_1d = y.ndim == 1
         y2 = y.reshape(len(y), -1)
         Xw, yw = training_windows(

@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-__all__ = ["ACTIVATIONS", "MLP", "LSTMNet", "LSTMStep", "MaskedMSELoss"]
+__all__ = ["ACTIVATIONS", "MLP", "LSTMNet", "LSTMStep", "MaskedMSELoss", "ModeOnce"]
 
 # activation name -> module class; the numpy steppers implement the same names.
 ACTIVATIONS: dict[str, type[nn.Module]] = {
@@ -20,7 +20,20 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {
 }
 
 
-class MLP(nn.Module):
+class ModeOnce(nn.Module):
+    """A module whose ``train(mode)`` is free when the mode is already ``mode``.
+
+    skorch switches the module's mode on every batch, and ``nn.Module.train``
+    walks every submodule; these modules only ever switch as a whole.
+    """
+
+    def train(self, mode: bool = True):
+        if self.training is mode:
+            return self
+        return super().train(mode)
+
+
+class MLP(ModeOnce):
     """``n_layers`` hidden ``Linear -> activation [-> Dropout]`` blocks, then a linear head."""
 
     def __init__(
@@ -51,7 +64,7 @@ class MLP(nn.Module):
         return [m for m in self.layers if isinstance(m, nn.Linear)]
 
 
-class LSTMNet(nn.Module):
+class LSTMNet(ModeOnce):
     """A stacked causal LSTM (batch first) with a linear head on every time step."""
 
     def __init__(

@@ -126,7 +126,9 @@ class SessionTargetRegressor(TransformedTargetRegressor):
         routing : MetadataRouter
         """
         return MetadataRouter(owner=self).add(
-            regressor=self._get_regressor(),
+            regressor=(
+                LinearRegression() if self.regressor is None else self.regressor
+            ),
             method_mapping=MethodMapping()
             .add(caller="fit", callee="fit")
             .add(caller="predict", callee="predict")

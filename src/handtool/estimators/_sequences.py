@@ -59,15 +59,34 @@ def training_windows(
     length: int,
     burn_in: int,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Stack the windows: X (n_windows, length, n_features), y with NaN on unscored rows."""
-    index, first_scored = [], []
+    """Stack the windows: X (n_windows, length, n_features), y with NaN on unscored rows.
+
+    A session shorter than ``length`` is one shorter window, from its first
+    row with the state at zero as in prediction, every row scored; it is
+    padded at its end (with its last row, targets NaN) to the common length,
+    which the causal model never looks back from. The common length is
+    ``length``, or the longest session when every session is shorter.
+    """
+    length = min(length, max((len(rows) for rows in sessions), default=length))
+    index, first_scored, n_real = [], [], []
     for rows in sessions:
+        if len(rows) < length:
+            padded = np.full(length, rows[-1])
+            padded[: len(rows)] = rows
+            index.append(padded)
+            first_scored.append(0)
+            n_real.append(len(rows))
+            continue
         for start, scored in _session_windows(len(rows), length, burn_in):
             index.append(rows[start : start + length])
             first_scored.append(scored)
+            n_real.append(length)
     index = np.asarray(index)
     Xw = X[index]
     yw = y[index]
-    unscored = np.arange(length)[None, :] < np.asarray(first_scored)[:, None]
+    at = np.arange(length)[None, :]
+    unscored = (at < np.asarray(first_scored)[:, None]) | (
+        at >= np.asarray(n_real)[:, None]
+    )
     yw[unscored] = np.nan
     return Xw, yw

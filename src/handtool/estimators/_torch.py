@@ -195,8 +195,8 @@ class BatchIterator:
 class _Net(NeuralNetRegressor):
     """skorch's regressor with three per-batch costs taken out.
 
-    - ``module.train()`` walks every submodule on every batch; skip it when
-      the mode is already right.
+    - ``module.train()`` walks every submodule on every batch; the modules
+      skip it when the mode is already right (``_modules.ModeOnce``).
     - skorch's default callbacks (epoch timer, print log) run on every batch
       even when nothing is printed; keep the ones that are read.
     - ``train_step`` wraps the step in an optimizer closure and notifies
@@ -205,14 +205,6 @@ class _Net(NeuralNetRegressor):
       step is the plain ``zero_grad / forward / loss / backward / step``
       (skorch's documented way to override it).
     """
-
-    def _set_training(self, training: bool = True) -> None:
-        if (
-            getattr(self, "module_", None) is not None
-            and self.module_.training is training
-        ):
-            return
-        super()._set_training(training)
 
     def get_default_callbacks(self):
         # Only what is read: the losses, and the epoch table when verbose.
@@ -231,9 +223,9 @@ class _Net(NeuralNetRegressor):
         return callbacks
 
     def train_step(self, batch, **fit_params):
-        self._zero_grad_optimizer()
+        self.optimizer_.zero_grad()
         step = self.train_step_single(batch, **fit_params)
-        self._step_optimizer(None)
+        self.optimizer_.step()
         return step
 
 

@@ -6,7 +6,7 @@ import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -341,48 +341,31 @@ class HandModel:
         >>> float(np.round(model.joint_angles(quats)[0, 13], 9))
         30.0
         """
-        if len(orientations) and isinstance(orientations[0], Rotation):
-            n = len(orientations[0])
-            rots = Rotation.concatenate(list(orientations))  # sensor-major
+        first = (
+            orientations[0]
+            if isinstance(orientations, Sequence) and len(orientations)
+            else None
+        )
+        if isinstance(first, Rotation):
+            rotations = cast(Sequence[Rotation], orientations)
+            q = np.stack([r.as_quat(scalar_first=True) for r in rotations], axis=1)
         else:
             q = np.asarray(orientations, dtype=np.float64)
-            if q.ndim != 3 or q.shape[1:] != (self.n_sensors, 4):
-                raise ValueError(
-                    f"orientations must have shape (n_samples, {self.n_sensors}, 4), "
-                    f"got {q.shape!r}."
-                )
-            n = q.shape[0]
-            rots = Rotation.from_quat(
-                q.transpose(1, 0, 2).reshape(-1, 4), scalar_first=True
+        if q.ndim != 3 or q.shape[1:] != (self.n_sensors, 4):
+            raise ValueError(
+                f"orientations must have shape (n_samples, {self.n_sensors}, 4), "
+                f"got {q.shape!r}."
             )
-        out = np.empty((n, self.n_joints), dtype=np.float64)
-        if n == 0:
-            return out
-        rows = np.arange(n)
-        for group in self._plan.groups:
-            seq, parents, children, cols = (
-                group.seq,
-                group.parents,
-                group.children,
-                group.columns,
-            )
-            p_idx = (parents[:, None] * n + rows).ravel()
-            c_idx = (children[:, None] * n + rows).ravel()
-            rel = rots[p_idx].inv() * rots[c_idx]
-            euler = rel.as_euler(seq, degrees=True, suppress_warnings=True)
-            euler = euler.reshape(len(parents), n, 3)
-            for e, edge_cols in enumerate(cols):
-                for k, col in enumerate(edge_cols):
-                    if col >= 0:
-                        out[:, col] = euler[e, :, k]
-        return out
+        return self._plan.joint_angles(q)
 
     def segment_quaternions(
         self, angles: ArrayLike, root: Rotation | None = None
     ) -> NDArray[np.float64]:
         """Forward kinematics as (w, x, y, z) quaternions.
 
-        Same as :meth:`segment_rotations`, stacked into an array.
+        Same as :meth:`segment_rotations`, stacked into an array (computed
+        by :meth:`KinematicPlan.segment_quaternions
+        <handtool.hand.KinematicPlan.segment_quaternions>`).
 
         Returns
         -------
@@ -395,10 +378,13 @@ class HandModel:
         >>> default_hand_model().segment_quaternions(np.zeros((1, 15)))[0, 0]
         array([1., 0., 0., 0.])
         """
-        rots = self.segment_rotations(angles, root)
-        return np.stack(
-            [r.as_quat(canonical=True, scalar_first=True) for r in rots], axis=1
-        )
+        a = np.asarray(angles, dtype=np.float64)
+        if a.ndim != 2 or a.shape[1] != self.n_joints:
+            raise ValueError(
+                f"angles must have shape (n_samples, {self.n_joints}), got {a.shape!r}."
+            )
+        q_root = None if root is None else root.as_quat(scalar_first=True)
+        return self._plan.segment_quaternions(a, q_root)
 
     def segment_rotations(
         self, angles: ArrayLike, root: Rotation | None = None
@@ -429,29 +415,10 @@ class HandModel:
         >>> len(rots), len(rots[0])
         (12, 2)
         """
-        a = np.asarray(angles, dtype=np.float64)
-        if a.ndim != 2 or a.shape[1] != self.n_joints:
-            raise ValueError(
-                f"angles must have shape (n_samples, {self.n_joints}), got {a.shape!r}."
-            )
-        n = a.shape[0]
-        rel: dict[int, Rotation] = {}
-        for edge in self._plan.edges:
-            euler = np.zeros((n, 3))
-            for k, col in enumerate(edge.columns):
-                if col >= 0:
-                    euler[:, k] = a[:, col]
-            rel[edge.child] = Rotation.from_euler(edge.seq, euler, degrees=True)
-        if root is None:
-            root = Rotation.identity(n)
-        elif root.single:
-            root = Rotation.from_quat(np.tile(root.as_quat(), (n, 1)))
-        rots: list[Rotation | None] = [None] * self.n_sensors
-        rots[self._plan.order[0]] = root
-        for i in self._plan.order[1:]:
-            parent = rots[self._plan.parents[i]]
-            rots[i] = parent * rel[i] if i in rel else parent
-        return rots  # type: ignore[return-value]
+        q = self.segment_quaternions(angles, root)
+        return [
+            Rotation.from_quat(q[:, i], scalar_first=True) for i in range(q.shape[1])
+        ]
 
     # ------------------------------------------------------------ persistence
     def to_dict(self) -> dict[str, Any]:

@@ -5,14 +5,13 @@ from __future__ import annotations
 import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin, _fit_context
 from sklearn.utils.validation import (
-    _check_feature_names_in,
     check_is_fitted,
     validate_data,
 )
 
 from .._stepper import Stateless
 from ..rotations import wrap_degrees
-from ._base import StepperTransformerMixin
+from ._base import StepperTransformerMixin, input_feature_names
 
 __all__ = ["AngleEncoder"]
 
@@ -175,7 +174,7 @@ class AngleEncoder(StepperTransformerMixin, TransformerMixin, BaseEstimator):
         feature_names_out : ndarray of str objects
         """
         check_is_fitted(self)
-        names = _check_feature_names_in(self, input_features)
+        names = input_feature_names(self, input_features)
         out = []
         for name, angle in zip(names, self._is_angle, strict=True):
             out += [f"{name}_sin", f"{name}_cos"] if angle else [str(name)]

@@ -6,18 +6,16 @@ import re
 from numbers import Real
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 from sklearn.base import BaseEstimator, TransformerMixin, _fit_context
 from sklearn.utils._param_validation import Interval
 from sklearn.utils.validation import (
-    _check_feature_names_in,
     check_is_fitted,
     validate_data,
 )
 
-from .._quaternion import euler_from_matrices, is_tait_bryan, qto_matrix
+from .._quaternion import qto_euler
 from .._stepper import Stateless
-from ._base import StepperTransformerMixin
+from ._base import StepperTransformerMixin, input_feature_names
 from ._validation import check_quaternion_blocks
 
 __all__ = ["QuaternionToEuler"]
@@ -114,9 +112,7 @@ class QuaternionToEuler(StepperTransformerMixin, TransformerMixin, BaseEstimator
         X = validate_data(self, X, dtype=np.float64, reset=False)
         q = check_quaternion_blocks(X, norm_tolerance=self.norm_tolerance)
         n, k, _ = q.shape
-        rot = Rotation.from_quat(q.reshape(-1, 4), scalar_first=True)
-        angles = rot.as_euler(self.seq, degrees=self.degrees, suppress_warnings=True)
-        return angles.reshape(n, 3 * k)
+        return qto_euler(q, self.seq, degrees=self.degrees).reshape(n, 3 * k)
 
     def get_feature_names_out(self, input_features=None):
         """Names ``<sensor>_<axis>``, from ``<sensor>_qw`` style input names.
@@ -130,7 +126,7 @@ class QuaternionToEuler(StepperTransformerMixin, TransformerMixin, BaseEstimator
         feature_names_out : ndarray of str objects
         """
         check_is_fitted(self)
-        names = _check_feature_names_in(self, input_features)
+        names = input_feature_names(self, input_features)
         out = []
         for b in range(len(names) // 4):
             first = str(names[4 * b])
@@ -140,21 +136,17 @@ class QuaternionToEuler(StepperTransformerMixin, TransformerMixin, BaseEstimator
 
 
 class _EulerStepper(Stateless):
+    """``transform`` of one row, on the same kernel, without its input check."""
+
     def __init__(self, fitted: QuaternionToEuler):
         self.n_in = fitted.n_features_in_
         self.n_out = 3 * (self.n_in // 4)
-        self._fitted = fitted
-        self._fast = is_tait_bryan(fitted.seq)
+        self._seq = fitted.seq
+        self._degrees = fitted.degrees
 
     def step(self, row: np.ndarray) -> np.ndarray:
-        if not self._fast:
-            return self._fitted.transform(row[None])[0]
-        q = row.reshape(-1, 4)
-        # qto_matrix is homogeneous of degree 2: divide by |q|^2 to normalise
-        m = qto_matrix(q) / np.einsum("ki,ki->k", q, q)[:, None, None]
-        return euler_from_matrices(
-            m, self._fitted.seq, degrees=self._fitted.degrees
-        ).ravel()
+        # qto_euler reads only ratios of the components: no normalisation needed
+        return qto_euler(row.reshape(-1, 4), self._seq, degrees=self._degrees).ravel()
 
 
 QuaternionToEuler._stepper_class = _EulerStepper

@@ -6,21 +6,19 @@ from numbers import Real
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 from sklearn.base import BaseEstimator, TransformerMixin, _fit_context
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import (
-    _check_feature_names_in,
     check_array,
     check_is_fitted,
     validate_data,
 )
 
-from .._quaternion import euler_plan, is_tait_bryan, qconj, qmul
+from .._quaternion import euler_plan, is_tait_bryan, qcanonical, qconj, qmean, qmul
 from .._stepper import Stateless
 from ..hand import HandModel, default_hand_model
 from ..rotations import check_quaternions
-from ._base import StepperTransformerMixin
+from ._base import StepperTransformerMixin, input_feature_names
 from ._validation import check_quaternion_blocks
 
 __all__ = ["JointAngles"]
@@ -164,13 +162,11 @@ class JointAngles(StepperTransformerMixin, TransformerMixin, BaseEstimator):
             norm_tolerance=self.norm_tolerance,
             name="static_pose",
         )
-        ref = [Rotation.from_quat(q[:, i], scalar_first=True).mean() for i in range(n)]
+        ref = np.array([qmean(q[:, i]) for i in range(n)])
         axes = ref[model.sensor_index(model.axes_sensor)]
         if self.offset == "mounting":
-            corr = [r.inv() * axes for r in ref]  # R_i * S_i == axes at rest
-        else:
-            corr = [axes * r.inv() for r in ref]  # C_i * R_i == axes at rest
-        return np.array([c.as_quat(canonical=True, scalar_first=True) for c in corr])
+            return qcanonical(qmul(qconj(ref), axes))  # R_i * S_i == axes at rest
+        return qcanonical(qmul(axes, qconj(ref)))  # C_i * R_i == axes at rest
 
     def _calibrated(self, q: np.ndarray) -> np.ndarray:
         corr = self.corrections_[None, :, :]
@@ -213,7 +209,7 @@ class JointAngles(StepperTransformerMixin, TransformerMixin, BaseEstimator):
         feature_names_out : ndarray of str objects
         """
         check_is_fitted(self)
-        _check_feature_names_in(self, input_features)
+        input_feature_names(self, input_features)
         return np.asarray(self.hand_model_.joint_names, dtype=object)
 
 

@@ -58,7 +58,7 @@ def _quat_dict(q: np.ndarray) -> dict[str, float]:
     return {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])}
 
 
-def _vec_dict(v: Sequence[float]) -> dict[str, float]:
+def _vec_dict(v: Sequence[float] | np.ndarray) -> dict[str, float]:
     return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
 
 
@@ -118,10 +118,10 @@ class GloveSkeleton:
         self.tips = []
         for i, n in enumerate(names):
             if n not in has_child and n != hand_model.root:
-                off = offsets.get(f"{n}_tip", FALLBACK_OFFSET_MM)
+                tip_mm = offsets.get(f"{n}_tip", FALLBACK_OFFSET_MM)
                 tip = n.rsplit("_", 1)[0] + "_tip" if "_" in n else n + "_tip"
                 self.tips.append(
-                    (i, f"glove/{tip}", _vec_dict(np.asarray(off) / 1000.0))
+                    (i, f"glove/{tip}", _vec_dict(np.asarray(tip_mm) / 1000.0))
                 )
         self._p = np.array([e[0] for e in self.edges], dtype=np.intp)
         self._c = np.array([e[1] for e in self.edges], dtype=np.intp)

@@ -325,7 +325,7 @@ def read_session(path: str | Path, *, strict: bool = False) -> Recording:
     by_channel: dict[int, int] = defaultdict(int)
     metadata: dict[str, dict[str, str]] = {}
     attachments: dict[str, bytes] = {}
-    state = {"first": None, "last": None, "orphans": 0, "damaged": 0}
+    state: dict[str, Any] = {"first": None, "last": None, "orphans": 0, "damaged": 0}
 
     def on_channel(ch: Channel) -> None:
         if ch.id in channels:
