@@ -222,7 +222,8 @@ def save_model(
 
     See Also
     --------
-    load_model, read_model_card
+    load_model : Read the model back.
+    read_model_card : Read only its model card.
 
     Examples
     --------
