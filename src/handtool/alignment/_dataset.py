@@ -16,6 +16,7 @@ from .._quaternion import qcanonical, qconj, qmul
 from ..calibration import static_pose_reference
 from ..dataset import TARGET_NAMES, TOOL_EULER_SEQ, Dataset
 from ..exceptions import AlignmentError, CalibrationError
+from ..metrics import check_data
 from ._clock import summarize
 from ._resample import resample_linear, resample_orientation
 from ._session import AlignedSession, align_session
@@ -231,6 +232,14 @@ def to_dataset(
     }
     if poses:
         meta["static_poses"] = poses
+    if len(y) >= 2:
+        check_data(
+            None,
+            y,
+            target_names=TARGET_NAMES,
+            session_names=[aligned.name or "(unnamed)"],
+            what="aligned rows",
+        )
     return Dataset(
         X=X,
         y=y,
