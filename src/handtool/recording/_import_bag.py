@@ -42,8 +42,8 @@ def _stamp_ns(msg: Any) -> int:
 
 def _pose_values(pose: Any) -> list[float]:
     """position then (x, y, z, w) of a Pose or a Transform."""
-    p = getattr(pose, "position", None) or getattr(pose, "translation", None)
-    q = getattr(pose, "orientation", None) or getattr(pose, "rotation", None)
+    p: Any = getattr(pose, "position", None) or getattr(pose, "translation", None)
+    q: Any = getattr(pose, "orientation", None) or getattr(pose, "rotation", None)
     return [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
 
 
