@@ -1,5 +1,9 @@
 """The private scikit-learn API handtool borrows, checked on the installed version.
 
+What is borrowed: the parameter constraints (``sklearn.utils._param_validation``:
+Interval, StrOptions, HasMethods), ``BaseEstimator._validate_params``,
+``sklearn.base._fit_context`` and ``sklearn.model_selection._search.BaseSearchCV``.
+
 pyproject.toml bounds scikit-learn from above because of these; a new
 version is allowed once this file passes on it. (skorch and torch are used
 through their public API only.)

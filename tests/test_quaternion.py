@@ -157,16 +157,15 @@ def test_nan_quaternions_give_nan_without_warnings():
         assert np.isnan(q4.qlog(nan)).all()
         assert np.isnan(q4.qexp(np.full((2, 3), np.nan))).all()
         assert np.isnan(q4.qmul(nan, [1.0, 0.0, 0.0, 0.0])).all()
-        assert np.isnan(q4.qangle(nan, nan)).all()
+        assert np.isnan(q4.qto_euler(nan, "xyz")).all()
 
 
-def test_qslerp_and_qangle_match_scipy():
+def test_qslerp_matches_scipy():
     rng = np.random.default_rng(0)
     a = Rotation.random(200, random_state=1)
     b = Rotation.random(200, random_state=2)
     qa, qb = a.as_quat(scalar_first=True), b.as_quat(scalar_first=True)
     qb[::3] *= -1
-    np.testing.assert_allclose(q4.qangle(qa, qb), (a.inv() * b).magnitude(), atol=1e-12)
     frac = rng.uniform(size=200)
     got = _scipy(q4.qslerp(qa, qb, frac))
     for k in range(0, 200, 37):

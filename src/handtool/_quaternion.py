@@ -48,12 +48,13 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = [
     "Components",
     "axis_mul_components",
+    "check_euler_seq",
     "euler_components",
     "euler_indices",
     "euler_plan",
+    "is_euler_seq",
     "is_tait_bryan",
     "mul_components",
-    "qangle",
     "qaxis",
     "qcanonical",
     "qconj",
@@ -300,13 +301,6 @@ def qmean(q: ArrayLike) -> NDArray[np.float64]:
     return qcanonical(vectors[:, -1])
 
 
-def qangle(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
-    """Geodesic angle between the rotations ``a`` and ``b``, radians in [0, pi]."""
-    rel = qmul(qconj(a), b)
-    v = np.sqrt(np.einsum("...i,...i->...", rel[..., 1:], rel[..., 1:]))
-    return 2.0 * np.arctan2(v, np.abs(rel[..., 0]))
-
-
 # ------------------------------------------------------------------ matrices
 def qfrom_matrix(m: ArrayLike) -> NDArray[np.float64]:
     """Quaternions of rotation matrices (..., 3, 3), with ``w >= 0``."""
@@ -415,6 +409,31 @@ def euler_indices(seq: str) -> tuple[NDArray[np.intp], float, bool]:
     return flat, parity, intrinsic
 
 
+def is_euler_seq(seq: object) -> bool:
+    """Whether ``seq`` is an Euler sequence in scipy's notation.
+
+    Three axes from ``"xyz"`` (extrinsic) or ``"XYZ"`` (intrinsic), no two
+    neighbours equal: Tait-Bryan (``"xyz"``) or proper Euler (``"ZXZ"``).
+    """
+    return (
+        isinstance(seq, str)
+        and len(seq) == 3
+        and (set(seq) <= set("xyz") or set(seq) <= set("XYZ"))
+        and seq[0] != seq[1]
+        and seq[1] != seq[2]
+    )
+
+
+def check_euler_seq(seq: object) -> str:
+    """``seq`` if :func:`is_euler_seq`, else a ValueError that says what to give."""
+    if not is_euler_seq(seq):
+        raise ValueError(
+            f"seq={seq!r} is not an Euler sequence; use three axes from 'xyz' "
+            "(extrinsic) or 'XYZ' (intrinsic), no two neighbours equal."
+        )
+    return str(seq)
+
+
 def qto_euler(q: ArrayLike, seq: str, *, degrees: bool = True) -> NDArray[np.float64]:
     """Euler angles (..., 3) of (w, x, y, z) quaternions, exactly as scipy's ``as_euler``.
 
@@ -425,16 +444,7 @@ def qto_euler(q: ArrayLike, seq: str, *, degrees: bool = True) -> NDArray[np.flo
     angle zero); angles in [-180, 180). NaN rows give NaN.
     """
     q = np.asarray(q, dtype=np.float64)
-    if (
-        len(seq) != 3
-        or not (set(seq) <= set("xyz") or set(seq) <= set("XYZ"))
-        or seq[0] == seq[1]
-        or seq[1] == seq[2]
-    ):
-        raise ValueError(
-            f"seq={seq!r} is not an Euler sequence; use three axes from 'xyz' "
-            "(extrinsic) or 'XYZ' (intrinsic), no two neighbours equal."
-        )
+    check_euler_seq(seq)
     extrinsic = seq.islower()
     i, j, k = (_AXIS[c] for c in (seq.lower() if extrinsic else seq.lower()[::-1]))
     symmetric = i == k

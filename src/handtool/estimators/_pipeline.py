@@ -45,7 +45,7 @@ _CLASSES = {
 def _check_params(name: str, params: dict) -> None:
     """Unknown constructor parameters as a ValueError that lists the valid ones."""
     cls = _CLASSES[name]
-    valid = set(cls._get_param_names())
+    valid = set(cls().get_params(deep=False))
     if name in ("dfnn", "lstm", "tree", "mlp"):
         valid.discard("random_state")  # make_baseline's own argument
     unknown = sorted(set(params) - valid)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,11 +11,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from .._quaternion import is_euler_seq
 from ..exceptions import HandModelError
 from ._io import model_from_dict, model_to_dict, read_model, write_model
 from ._plan import Edge, KinematicPlan
-
-_SEQ_RE = re.compile(r"^(?:[XYZ]{3}|[xyz]{3})$")
 
 
 @dataclass(frozen=True)
@@ -169,11 +167,7 @@ class HandModel:
                     f"joint {j.name!r} has component={j.component!r}; it must "
                     "be 0, 1 or 2 (the slot in the Euler sequence)."
                 )
-            if (
-                not _SEQ_RE.match(j.seq)
-                or j.seq[0] == j.seq[1]
-                or (j.seq[1] == j.seq[2])
-            ):
+            if not is_euler_seq(j.seq):
                 raise HandModelError(
                     f"joint {j.name!r} has seq={j.seq!r}; it must be three "
                     "axes from 'XYZ' (intrinsic) or 'xyz' (extrinsic) with no "

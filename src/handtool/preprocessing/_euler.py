@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 from numbers import Real
 
 import numpy as np
@@ -13,14 +12,12 @@ from sklearn.utils.validation import (
     validate_data,
 )
 
-from .._quaternion import qto_euler
+from .._quaternion import check_euler_seq, qto_euler
 from .._stepper import Stateless
 from ._base import StepperTransformerMixin, input_feature_names
 from ._validation import check_quaternion_blocks
 
 __all__ = ["QuaternionToEuler"]
-
-_SEQ_RE = re.compile(r"^(?:[XYZ]{3}|[xyz]{3})$")
 
 
 class QuaternionToEuler(StepperTransformerMixin, TransformerMixin, BaseEstimator):
@@ -83,15 +80,7 @@ class QuaternionToEuler(StepperTransformerMixin, TransformerMixin, BaseEstimator
         -------
         self : QuaternionToEuler
         """
-        if (
-            not _SEQ_RE.match(self.seq)
-            or self.seq[0] == self.seq[1]
-            or self.seq[1] == self.seq[2]
-        ):
-            raise ValueError(
-                f"seq={self.seq!r} is not an Euler sequence; use three axes from "
-                "'xyz' (extrinsic) or 'XYZ' (intrinsic), no two neighbours equal."
-            )
+        check_euler_seq(self.seq)
         X = validate_data(self, X, dtype=np.float64, reset=True)
         check_quaternion_blocks(X, norm_tolerance=self.norm_tolerance)
         return self
