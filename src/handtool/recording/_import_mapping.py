@@ -97,7 +97,7 @@ def euler_sequence(convention: str) -> str:
 def logged_euler_to_quaternion(
     angles: NDArray[np.float64], convention: str = "sxyz", *, unit: str = "deg"
 ) -> NDArray[np.float64]:
-    """w-first unit quaternions from logged Euler angles, shape ``(..., 3) -> (..., 4)``.
+    """Unit quaternions, w first, from logged Euler angles: ``(..., 3) -> (..., 4)``.
 
     Examples
     --------
