@@ -44,7 +44,7 @@ _AXES = set("xyz")
 
 
 def euler_sequence(convention: str) -> str:
-    """scipy's Euler sequence for a tf axes name or a scipy sequence.
+    """The scipy Euler sequence for a tf axes name or a scipy sequence.
 
     tf (``tf.transformations``, after Gohlke's ``transformations.py``)
     names a convention by its frame and axes: ``"s"`` (static, extrinsic)
