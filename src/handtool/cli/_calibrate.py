@@ -9,7 +9,14 @@ from typing import Any
 
 import numpy as np
 
-from ._common import add_command, at_least, make_device, operator_prompt, status
+from ._common import (
+    add_command,
+    at_least,
+    make_device,
+    operator_prompt,
+    refuse_overwrite,
+    status,
+)
 
 #: What to do when stdin ends while a prompt waits for Enter.
 _KEYS = "or give --hands-free (or --simulate)"
@@ -70,6 +77,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "--seed", type=int, default=0, help="with --simulate: simulation seed"
         )
         q.add_argument("-o", "--output", required=True, help="JSON file to write")
+        q.add_argument(
+            "--overwrite", action="store_true", help="replace an existing -o file"
+        )
         keys = q.add_mutually_exclusive_group()
         keys.add_argument(
             "--hands-free",
@@ -174,6 +184,7 @@ def run(args: argparse.Namespace) -> int:
     at_least("--frames", getattr(args, "frames", None), 1)
     if getattr(args, "hold", 1.0) <= 0:
         raise ValueError(f"--hold {args.hold!r} must be a positive number of seconds.")
+    refuse_overwrite("-o", args.output, args.overwrite)  # before the operator works
     if args.what == "jaw":
         cal = _jaw(args)
         path = cal.save(args.output)

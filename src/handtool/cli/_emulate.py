@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from ..devices._emulation import add_transport_arguments, transport_options
-from ._common import add_command, status
+from ._common import add_command, refuse_overwrite, status
 
 EXAMPLE = """\
 handtool emulate rig                        # prints the board's and the tracker's URLs
@@ -64,6 +64,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--write-roms",
         metavar="DIR",
         help="polaris: write wrist.rom and tool.rom, the tool files the emulator recognises",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="with --write-roms: replace existing tool files",
     )
     p.add_argument(
         "--poses",
@@ -153,12 +158,15 @@ def _device_emulator(args: argparse.Namespace) -> Any:
     )
 
 
-def _write_roms(folder: Path) -> None:
+def _write_roms(folder: Path, overwrite: bool = False) -> None:
     from ..devices.polaris import emulated_tools
 
+    roms = emulated_tools()
+    for name in roms:  # all refused before any is written
+        refuse_overwrite("--write-roms", folder / f"{name}.rom", overwrite)
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
-    for name, rom in emulated_tools().items():
+    for name, rom in roms.items():
         paths.append(folder / f"{name}.rom")
         paths[-1].write_bytes(rom)
     status(f"wrote {' and '.join(str(p) for p in paths)}")
@@ -171,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
         return _run_rig(args)
     emulator = _device_emulator(args)
     if args.write_roms and args.device == "polaris":
-        _write_roms(Path(args.write_roms))
+        _write_roms(Path(args.write_roms), args.overwrite)
     transport, options = transport_options(args)
 
     def hint(address: str) -> None:

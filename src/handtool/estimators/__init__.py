@@ -44,7 +44,7 @@ from ._pipeline import (
     make_study_pipeline,
 )
 from ._sequences import session_indices
-from ._torch import one_torch_thread
+from ._torch import fit_progress, one_torch_thread
 
 __all__ = [
     "ESTIMATORS",
@@ -58,6 +58,7 @@ __all__ = [
     "contains_sequence_model",
     "export_onnx",
     "final_estimator",
+    "fit_progress",
     "is_sequence_model",
     "load_model",
     "load_weights",

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from ..dataset import Dataset
 from ..datasets import make_hand_tool_dataset
@@ -41,7 +43,7 @@ def reproduce(
     config: StudyConfig | None = None,
     test_sessions: list[int | str] | None = None,
     figures: bool = True,
-    progress: bool = True,
+    progress: bool | Callable[..., Any] = True,
     preamble: str = "",
 ) -> tuple[StudyResults, Path]:
     """The study, end to end: data, analyses, report.
