@@ -20,12 +20,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import NonSeekingReader, SeekingReader, make_reader
 from scipy.spatial.transform import Rotation
 
 from handtool.exceptions import DeviceError, RecordingError
-from handtool.recording import Recorder, read_session
+from handtool.recording import (
+    Recorder,
+    decode_message,
+    read_session,
+    recover_recording,
+)
 from handtool.timeseries import Stream
-from recording_helpers import StreamPlayer, compose, make_streams
+from recording_helpers import StreamPlayer, assert_same_stream, compose, make_streams
 
 TESTS = Path(__file__).parent
 
@@ -326,6 +332,22 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
         assert s.host_ns[-1] >= t_kill - 1_000_000_000 - 2 * 1e9 / rate, name
         assert len(s) >= 1.4 * rate
     assert rec.devices["glove"]["firmware"] == "fw 1.2.3"  # metadata written at start
+    # mcap's own readers need the repaired copy: summary, chunk index, footer
+    assert rec.report.needs_recovery
+    fixed = recover_recording(path, tmp_path / "fixed.mcap")
+    assert fixed.messages == rec.report.messages and fixed.lost_messages == 0
+    assert fixed.last_ns >= t_kill - 1_000_000_000
+    with open(tmp_path / "fixed.mcap", "rb") as f:
+        summary = SeekingReader(f).get_summary()
+        assert summary.chunk_indexes
+        assert summary.statistics.message_count == fixed.messages
+    for reader in (make_reader, SeekingReader, NonSeekingReader):
+        with open(tmp_path / "fixed.mcap", "rb") as f:
+            assert sum(1 for _ in reader(f).iter_messages()) == fixed.messages
+    back = read_session(tmp_path / "fixed.mcap")
+    assert not back.report.needs_recovery
+    for name, s in rec.streams.items():
+        assert_same_stream(back.streams[name], s)
 
 
 def test_disk_filling_mid_session_stops_with_a_clear_error(tmp_path):
@@ -383,8 +405,8 @@ def test_static_pose_calibration_straightens_the_skeleton(tmp_path, order):
         wait_for(rec, "imu", 30)
     with open(path, "rb") as f:
         msgs = [
-            json.loads(m.data)
-            for _, c, m in make_reader(f).iter_messages(topics=["/glove/tf"])
+            decode_message(s.name, s.encoding, s.data, c.message_encoding, m.data)
+            for s, c, m in make_reader(f).iter_messages(topics=["/glove/tf"])
         ]
     assert msgs
     for finger in ("ff", "mf", "th"):

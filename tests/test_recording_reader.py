@@ -18,8 +18,14 @@ from hypothesis import strategies as st
 
 from handtool.exceptions import RecordingError
 from handtool.hand import default_hand_model
-from handtool.recording import SessionWriter, read_session, write_session
+from handtool.recording import (
+    SessionWriter,
+    decode_message,
+    read_session,
+    write_session,
+)
 from handtool.recording._foxglove import GloveSkeleton
+from handtool.recording._proto import StreamCodec
 from handtool.timeseries import Stream
 from recording_helpers import (
     assert_same_stream,
@@ -57,7 +63,20 @@ def test_round_trip_keeps_every_sample_dtype_nan_and_unit(written, streams):
     assert rec.hand_model == default_hand_model()
 
 
-def test_file_is_plain_mcap_with_json_schemas_foxglove_understands(written):
+def _without_handtool(schema, channel, data):
+    """Decode a message the way any MCAP tool does: from its schema alone."""
+    if channel.message_encoding == "json":
+        return json.loads(data)
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for fd in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+        pool.Add(fd)
+    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+    return cls.FromString(data)
+
+
+def test_file_is_plain_mcap_with_typed_schemas_foxglove_understands(written):
     from mcap.reader import make_reader
 
     with open(written, "rb") as f:
@@ -66,25 +85,51 @@ def test_file_is_plain_mcap_with_json_schemas_foxglove_understands(written):
         topics = {c.topic: c for c in summary.channels.values()}
         schemas = {s.id: s for s in summary.schemas.values()}
         assert {"/imu", "/hx711", "/polaris", "/glove/tf", "/polaris/tf"} <= set(topics)
-        assert {"/polaris/wrist/pose", "/polaris/tool/pose"} <= set(topics)
+        assert {"/polaris/wrist/pose", "/polaris/tool/pose", "/glove/bones"} <= set(
+            topics
+        )
         names = {schemas[c.schema_id].name for c in topics.values()}
-        assert {"foxglove.FrameTransforms", "foxglove.PoseInFrame"} <= names
-        for c in topics.values():
-            assert c.message_encoding == "json"
-            assert schemas[c.schema_id].encoding == "jsonschema"
+        assert {
+            "foxglove.FrameTransforms",
+            "foxglove.PoseInFrame",
+            "foxglove.SceneUpdate",
+            "handtool.imu",
+        } <= names
+        for topic, c in topics.items():
+            want = "json" if topic == "/glove/imus" else "protobuf"
+            assert c.message_encoding == want, topic
+            assert schemas[c.schema_id].encoding == (
+                "jsonschema" if want == "json" else "protobuf"
+            )
         seen: dict[str, int] = {}
         for schema, channel, message in reader.iter_messages():
             if seen.get(channel.topic, 0) >= 5:
                 continue
             seen[channel.topic] = seen.get(channel.topic, 0) + 1
-            validate_json(json.loads(message.data), json.loads(schema.data))
+            msg = _without_handtool(schema, channel, message.data)
+            if channel.message_encoding == "json":
+                validate_json(msg, json.loads(schema.data))
             assert message.log_time == message.publish_time
+            if channel.topic == "/imu":
+                assert msg.host_ns == message.log_time
+                assert len(msg.quaternion) == 48 and len(msg.valid) == 12
+            if channel.topic == "/polaris/wrist/pose":
+                t = msg.timestamp
+                assert t.seconds * 10**9 + t.nanos == message.log_time
+                assert msg.frame_id == "polaris"
     # the tool is missing during the occlusion: fewer tool poses than frames
     rec = read_session(written)
     counts = rec.report.messages_by_topic
     assert counts["/polaris/tool/pose"] == 120 - 12
     assert counts["/polaris/wrist/pose"] == 120
     assert 50 <= counts["/glove/tf"] <= 61  # 30 Hz skeleton from a 100 Hz IMU
+
+
+def _as_dict(msg):
+    schema = type(msg).get_schema()
+    return decode_message(
+        schema.name, schema.encoding, schema.data, "protobuf", msg.encode()
+    )
 
 
 def test_skeleton_follows_forward_kinematics():
@@ -97,7 +142,7 @@ def test_skeleton_follows_forward_kinematics():
     for angles in (straight, bent):
         rots = model.segment_rotations(angles)
         q = np.array([r.as_quat(scalar_first=True)[0] for r in rots])
-        msg = sk.message(0, q, np.ones(12, bool), origin_m=(1.0, 2.0, 3.0))
+        msg = _as_dict(sk.message(0, q, np.ones(12, bool), origin_m=(1.0, 2.0, 3.0)))
         tips.append(compose(msg["transforms"], "glove/ff_tip"))
     # straight: forearm 250 + MCP 85 + 45 + 25 + 20 mm along x, 20 mm radial
     np.testing.assert_allclose(tips[0], [1.0 + 0.425, 2.02, 3.0], atol=1e-9)
@@ -107,7 +152,7 @@ def test_skeleton_follows_forward_kinematics():
     q = np.tile([1.0, 0, 0, 0], (12, 1))
     valid = np.ones(12, bool)
     valid[7] = False
-    msg = sk.message(0, q, valid, origin_m=(0, 0, 0))
+    msg = _as_dict(sk.message(0, q, valid, origin_m=(0, 0, 0)))
     children = {t["child_frame_id"] for t in msg["transforms"]}
     assert "glove/ff_middle" not in children and "glove/ff_distal" not in children
     assert "glove/mf_distal" in children
@@ -196,9 +241,12 @@ def test_damaged_chunk_is_skipped_and_counted(tmp_path, streams):
         w.flush()
     w.close()
     raw = bytearray(path.read_bytes())
-    needle = b'"counter":45'
+    i = int(np.flatnonzero(s.counter == 45)[0])
+    needle = StreamCodec("hx711", {"counts": s["counts"][i]}).encode(
+        int(s.host_ns[i]), 45, {"counts": s["counts"][i]}
+    )
     pos = raw.index(needle)
-    raw[pos + len(needle) - 1] = ord("7")  # a flipped digit breaks that chunk's CRC
+    raw[pos + len(needle) - 1] ^= 0x01  # a flipped bit breaks that chunk's CRC
     path.write_bytes(bytes(raw))
     rec = read_session(path)
     assert rec.report.bad_chunks == 1

@@ -24,10 +24,12 @@ _COMMAND_MODULES = (
     "_emulate",
     "_calibrate",
     "_record",
+    "_recording",
     "_align",
     "_train",
     "_reproduce",
     "_teleop",
+    "_view",
 )
 
 

@@ -9,12 +9,14 @@ from pathlib import Path
 from typing import Any
 
 from ._common import add_command, make_device, progress, status
+from ._view import add_live_arguments, start_live
 
 EXAMPLE = """\
 handtool record --board imu-board:///dev/ttyACM0 --tracker polaris:///dev/ttyUSB0 \\
     --tools wrist=wrist.rom,tool=tool.rom --calibration jaw.json --calibration pose.json \\
     --duration 120 --notes "suturing, surgeon A" -o s01.mcap
 handtool record --simulate --duration 20 -o sim.mcap     # no hardware: the emulated rig
+handtool record --simulate --duration 60 --live -o sim.mcap   # and watch it in Foxglove
 """
 
 
@@ -80,6 +82,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="KEY=VALUE",
         help="extra metadata (repeatable)",
     )
+    add_live_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -194,7 +197,9 @@ def run(args: argparse.Namespace) -> int:
     devices = {
         k: v for k, v in (("imu-board", board), ("polaris", tracker)) if v is not None
     }
+    live = None
     try:
+        live = start_live(args.live, args.live_host)
         recorder = Recorder(
             devices,
             args.output,
@@ -202,9 +207,12 @@ def run(args: argparse.Namespace) -> int:
             metadata=metadata,
             calibrations=calibrations,
             overwrite=args.overwrite,
+            live=live,
         )
         final = record_session(recorder, args.duration)
     finally:
+        if live is not None:
+            live.close()
         if rig is not None:
             rig.close()
     status(str(final))

@@ -30,18 +30,28 @@ attachments ``hand_model.json`` and ``calibration/<name>.json``.
 """
 
 from ._convert import write_session
-from ._reader import Recording, RecoveryReport, read_session
+from ._live import DEFAULT_LIVE_PORT, LiveView, is_loopback, play_recording
+from ._proto import decode_message
+from ._reader import Recording, read_session
 from ._recorder import Recorder
+from ._recover import recover_recording
+from ._scan import RecoveryReport
 from ._status import RecorderStatus, StreamStatus
 from ._writer import SessionWriter
 
 __all__ = [
+    "DEFAULT_LIVE_PORT",
+    "LiveView",
     "Recorder",
     "RecorderStatus",
     "Recording",
     "RecoveryReport",
     "SessionWriter",
     "StreamStatus",
+    "decode_message",
+    "is_loopback",
+    "play_recording",
     "read_session",
+    "recover_recording",
     "write_session",
 ]

@@ -24,7 +24,6 @@ import numpy as np
 
 from .._quaternion import qconj, qmul
 from ..hand import HandModel, default_hand_model
-from ._codec import foxglove_time
 
 #: Joint positions of the default glove's segments in their parent segment's
 #: frame, mm (x distal, y radial, z dorsal). Names ending in ``_tip`` are
@@ -49,32 +48,48 @@ DEFAULT_SEGMENT_OFFSETS_MM: dict[str, tuple[float, float, float]] = {
 #: Offset used for a sensor of a custom hand model not in the table.
 FALLBACK_OFFSET_MM = (40.0, 0.0, 0.0)
 
-_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
-_ZERO = {"x": 0.0, "y": 0.0, "z": 0.0}
+
+def _msgs() -> Any:
+    import foxglove.messages as m
+
+    return m
 
 
-def _quat_dict(q: np.ndarray) -> dict[str, float]:
-    return {"x": float(q[1]), "y": float(q[2]), "z": float(q[3]), "w": float(q[0])}
+def _quat(q: np.ndarray) -> Any:
+    return _msgs().Quaternion(
+        x=float(q[1]), y=float(q[2]), z=float(q[3]), w=float(q[0])
+    )
 
 
-def _vec_dict(v: Sequence[float]) -> dict[str, float]:
-    return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
+def _vec(v: Sequence[float]) -> Any:
+    return _msgs().Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
-def _transform(
-    stamp: dict[str, int], parent: str, child: str, t: Any, r: Any
-) -> dict[str, Any]:
-    return {
-        "timestamp": stamp,
-        "parent_frame_id": parent,
-        "child_frame_id": child,
-        "translation": t,
-        "rotation": r,
-    }
+def _identity() -> Any:
+    return _msgs().Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+
+
+def stamp(host_ns: int) -> Any:
+    """A ``foxglove.messages.Timestamp`` from nanoseconds."""
+    sec, nsec = divmod(int(host_ns), 1_000_000_000)
+    return _msgs().Timestamp(sec=sec, nsec=nsec)
+
+
+def _transform(stamp: Any, parent: str, child: str, t: Any, r: Any) -> Any:
+    return _msgs().FrameTransform(
+        timestamp=stamp,
+        parent_frame_id=parent,
+        child_frame_id=child,
+        translation=t,
+        rotation=r,
+    )
 
 
 class GloveSkeleton:
     """Turns one IMU sample into a ``foxglove.FrameTransforms`` message.
+
+    Messages are ``foxglove.messages`` objects of the ``foxglove-sdk``
+    (``encode()`` gives their protobuf bytes).
 
     Parameters
     ----------
@@ -92,7 +107,7 @@ class GloveSkeleton:
     >>> sk = GloveSkeleton(default_hand_model())
     >>> q = np.tile([1.0, 0.0, 0.0, 0.0], (12, 1))
     >>> msg = sk.message(1_500_000_000, q, np.ones(12, bool), origin_m=(0, 0, 0))
-    >>> len(msg["transforms"]), msg["transforms"][2]["child_frame_id"]
+    >>> len(sk.last_frames), sk.last_frames[2]
     (16, 'glove/hand')
     """
 
@@ -112,16 +127,15 @@ class GloveSkeleton:
         self.edges = []  # (parent index, child index, offset in metres)
         for p, c in hand_model.edges():
             off = np.asarray(offsets.get(c, FALLBACK_OFFSET_MM), float) / 1000.0
-            self.edges.append((names.index(p), names.index(c), _vec_dict(off)))
+            self.edges.append((names.index(p), names.index(c), tuple(off)))
         has_child = {p for p in parents.values() if p is not None}
         self.tips = []
         for i, n in enumerate(names):
             if n not in has_child and n != hand_model.root:
                 off = offsets.get(f"{n}_tip", FALLBACK_OFFSET_MM)
                 tip = n.rsplit("_", 1)[0] + "_tip" if "_" in n else n + "_tip"
-                self.tips.append(
-                    (i, f"glove/{tip}", _vec_dict(np.asarray(off) / 1000.0))
-                )
+                self.tips.append((i, f"glove/{tip}", tuple(np.asarray(off) / 1000.0)))
+        self.last_frames: list[str] = []
         self._p = np.array([e[0] for e in self.edges], dtype=np.intp)
         self._c = np.array([e[1] for e in self.edges], dtype=np.intp)
         if mounts is None:
@@ -142,7 +156,7 @@ class GloveSkeleton:
         valid: Any,
         *,
         origin_m: Sequence[float],
-    ) -> dict[str, Any] | None:
+    ) -> Any:
         """FrameTransforms for one sample; ``None`` if the root is invalid.
 
         A segment whose sensor or parent is invalid is left out for this
@@ -155,23 +169,77 @@ class GloveSkeleton:
         if self.mounts is not None:
             q = qmul(q, self.mounts)
         rel = qmul(qconj(q[self._p]), q[self._c])
-        stamp = foxglove_time(host_ns)
-        out = [
-            _transform(stamp, "world", "glove", _vec_dict(origin_m), _IDENTITY),
-            _transform(
-                stamp, "glove", self.frames[self.root], _ZERO, _quat_dict(q[self.root])
-            ),
+        ts = stamp(host_ns)
+        zero = (0.0, 0.0, 0.0)
+        rows = [
+            ("world", "glove", origin_m, None),
+            ("glove", self.frames[self.root], zero, q[self.root]),
         ]
         for k, (p, c, off) in enumerate(self.edges):
             if ok[p] and ok[c]:
-                out.append(
-                    _transform(
-                        stamp, self.frames[p], self.frames[c], off, _quat_dict(rel[k])
-                    )
-                )
+                rows.append((self.frames[p], self.frames[c], off, rel[k]))
         for i, frame, off in self.tips:
-            out.append(_transform(stamp, self.frames[i], frame, off, _IDENTITY))
-        return {"transforms": out}
+            rows.append((self.frames[i], frame, off, None))
+        self.last_frames = [r[1] for r in rows]
+        return _msgs().FrameTransforms(
+            transforms=[
+                _transform(ts, p, c, _vec(t), _identity() if r is None else _quat(r))
+                for p, c, t, r in rows
+            ]
+        )
+
+    def bones(self, host_ns: int) -> Any:
+        """A ``foxglove.SceneUpdate`` drawing every segment as a bone.
+
+        One entity per segment, in the segment's own frame (frame-locked),
+        with a line from its joint to each child joint or fingertip, and a
+        sphere at the joint; with the transforms of :meth:`message` the
+        3D panel draws the hand.
+        """
+        m = _msgs()
+        ts = stamp(host_ns)
+        ends: dict[int, list[tuple[float, float, float]]] = {
+            i: [] for i in range(len(self.names))
+        }
+        for p, _c, off in self.edges:
+            ends[p].append(off)
+        for i, _frame, off in self.tips:
+            ends[i].append(off)
+        color = m.Color(r=0.95, g=0.75, b=0.55, a=1.0)
+        entities = []
+        for i, frame in enumerate(self.frames):
+            lines = [
+                m.LinePrimitive(
+                    type=m.LinePrimitiveLineType.LineList,
+                    pose=m.Pose(
+                        position=_vec((0.0, 0.0, 0.0)), orientation=_identity()
+                    ),
+                    thickness=0.008,
+                    scale_invariant=False,
+                    points=[
+                        m.Point3(x=0.0, y=0.0, z=0.0),
+                        m.Point3(x=e[0], y=e[1], z=e[2]),
+                    ],
+                    color=color,
+                )
+                for e in ends[i]
+            ]
+            joint = m.SpherePrimitive(
+                pose=m.Pose(position=_vec((0.0, 0.0, 0.0)), orientation=_identity()),
+                size=_vec((0.014, 0.014, 0.014)),
+                color=m.Color(r=0.3, g=0.6, b=1.0, a=1.0),
+            )
+            entities.append(
+                m.SceneEntity(
+                    timestamp=ts,
+                    frame_id=frame,
+                    id=self.names[i],
+                    frame_locked=True,
+                    lines=lines,
+                    spheres=[joint],
+                )
+            )
+        return m.SceneUpdate(entities=entities)
 
 
 def polaris_tools(fields: Mapping[str, Any]) -> list[str]:
@@ -181,28 +249,35 @@ def polaris_tools(fields: Mapping[str, Any]) -> list[str]:
 
 def polaris_messages(
     host_ns: int, fields: Mapping[str, Any], tools: Sequence[str]
-) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
+) -> tuple[dict[str, Any], Any]:
     """PoseInFrame per visible tool and one FrameTransforms for all of them.
 
     Translations go from millimetres to metres. A tool the camera does not
     see (NaN pose) gets no message for this sample.
     """
-    stamp = foxglove_time(host_ns)
-    poses: dict[str, dict[str, Any]] = {}
-    transforms = [_transform(stamp, "world", "polaris", _ZERO, _IDENTITY)]
+    m = _msgs()
+    ts = stamp(host_ns)
+    poses: dict[str, Any] = {}
+    transforms = [
+        _transform(ts, "world", "polaris", _vec((0.0, 0.0, 0.0)), _identity())
+    ]
     for tool in tools:
         q = np.asarray(fields[f"{tool}/quaternion"], dtype=np.float64)
         t = np.asarray(fields[f"{tool}/translation"], dtype=np.float64) / 1000.0
         if not (np.isfinite(q).all() and np.isfinite(t).all()):
             continue
-        pos, rot = _vec_dict(t), _quat_dict(q)
-        poses[tool] = {
-            "timestamp": stamp,
-            "frame_id": "polaris",
-            "pose": {"position": pos, "orientation": rot},
-        }
-        transforms.append(_transform(stamp, "polaris", f"polaris/{tool}", pos, rot))
-    return poses, {"transforms": transforms}
+        poses[tool] = (
+            m.PoseInFrame(
+                timestamp=ts,
+                frame_id="polaris",
+                pose=m.Pose(position=_vec(t), orientation=_quat(q)),
+            ),
+            t,
+        )
+        transforms.append(
+            _transform(ts, "polaris", f"polaris/{tool}", _vec(t), _quat(q))
+        )
+    return poses, m.FrameTransforms(transforms=transforms)
 
 
 def mounts_from_static_pose(static_pose: Any, hand_model: HandModel | None) -> Any:

@@ -3,100 +3,23 @@
 from __future__ import annotations
 
 import base64
-import io
 import json
-import struct
-import zlib
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.data_stream import ReadDataStream
-from mcap.opcode import Opcode
-from mcap.records import Attachment, Channel, Chunk, Metadata, Schema, Statistics
+from mcap.records import Channel, Schema
 
 from ..devices import CorruptRecord
 from ..exceptions import RecordingError
 from ..hand import HandModel
 from ..timeseries import Stream
+from ._proto import message_class
+from ._scan import RecoveryReport, scan_records
 
 __all__ = ["Recording", "RecoveryReport", "read_session"]
-
-_MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
-_HEAD = struct.Struct("<BQ")
-_MSG = struct.Struct("<HIQQ")
-
-
-@dataclass
-class RecoveryReport:
-    """What :func:`read_session` found in a file, and what it could not read.
-
-    Attributes
-    ----------
-    path : str
-    complete : bool
-        The file ends with a footer and the closing magic: it was closed
-        properly. An unfinished file (the recorder was killed, the disk
-        filled) is ``False`` but still read up to its last whole record.
-    has_summary : bool
-        The summary section (statistics, indexes) was present.
-    messages : int
-        Messages recovered, all channels.
-    messages_by_topic : dict of str to int
-    expected_messages : int or None
-        The count the summary's statistics promise, when there is one.
-    chunks, bad_chunks : int
-        Chunks read, and chunks skipped because their CRC or compression was
-        broken (their messages are lost; the count says so).
-    file_bytes, read_bytes : int
-        Size of the file, and the offset up to which it parsed.
-    first_ns, last_ns : int or None
-        Log time of the first and last message recovered.
-    problems : list of str
-        Everything that was wrong, in words.
-    """
-
-    path: str
-    complete: bool = False
-    has_summary: bool = False
-    messages: int = 0
-    messages_by_topic: dict[str, int] = field(default_factory=dict)
-    expected_messages: int | None = None
-    chunks: int = 0
-    bad_chunks: int = 0
-    file_bytes: int = 0
-    read_bytes: int = 0
-    first_ns: int | None = None
-    last_ns: int | None = None
-    problems: list[str] = field(default_factory=list)
-
-    @property
-    def lost_bytes(self) -> int:
-        """Bytes at the end of the file that did not form a whole record."""
-        return self.file_bytes - self.read_bytes
-
-    @property
-    def duration_s(self) -> float:
-        """Seconds between the first and last message recovered."""
-        if self.first_ns is None or self.last_ns is None:
-            return 0.0
-        return (self.last_ns - self.first_ns) / 1e9
-
-    def __str__(self) -> str:
-        state = "complete" if self.complete else "UNFINISHED (no footer)"
-        text = (
-            f"{self.path}: {state}; recovered {self.messages:,} messages over "
-            f"{self.duration_s:.1f} s in {self.chunks} chunks"
-        )
-        if self.expected_messages is not None:
-            text += f" (summary expects {self.expected_messages:,})"
-        if self.lost_bytes:
-            text += f"; {self.lost_bytes:,} trailing bytes were an incomplete record"
-        if self.bad_chunks:
-            text += f"; {self.bad_chunks} corrupt chunks skipped"
-        return text + "."
 
 
 @dataclass
@@ -208,7 +131,7 @@ def _maybe_json(value: str) -> Any:
 
 
 class _StreamBuilder:
-    def __init__(self, channel: Channel) -> None:
+    def __init__(self, channel: Channel, schema: Schema | None) -> None:
         meta = dict(channel.metadata)
         self.stream = meta.get("stream", "")
         self.device = meta.get("device", "")
@@ -218,6 +141,37 @@ class _StreamBuilder:
         self.host: list[int] = []
         self.counter: list[int] = []
         self.values: dict[str, list[Any]] = {k: [] for k in self.fields}
+        self._proto: Any = None
+        if channel.message_encoding == "protobuf":
+            if schema is None or schema.encoding != "protobuf":
+                raise ValueError(f"channel {channel.topic!r} has no protobuf schema")
+            self._proto = message_class(schema.name, schema.data)
+            # (field, protobuf name, values per sample or None for a scalar, json)
+            self._plan = []
+            for key, info in self.fields.items():
+                shape = info["shape"]
+                size = int(np.prod(shape)) if shape else None
+                self._plan.append(
+                    (key, info.get("proto", key), size, info["dtype"] == "|O")
+                )
+            self.add = self._add_proto  # type: ignore[method-assign]
+
+    def _add_proto(self, data: bytes) -> None:
+        msg = self._proto.FromString(data)
+        row = []
+        for key, name, size, is_json in self._plan:
+            value = getattr(msg, name)
+            if is_json:
+                value = json.loads(value) if value else None
+            elif size is not None:
+                value = list(value)
+                if len(value) != size:
+                    raise ValueError(f"{key!r} has {len(value)} values, not {size}")
+            row.append(value)
+        self.host.append(msg.host_ns)
+        self.counter.append(msg.counter)
+        for (key, *_), value in zip(self._plan, row, strict=True):
+            self.values[key].append(value)
 
     def add(self, data: bytes) -> None:
         msg = json.loads(data)
@@ -236,7 +190,7 @@ class _StreamBuilder:
                 fields[key] = np.empty((0, *shape), dtype=dtype)
                 continue
             try:
-                fields[key] = np.array(values, dtype=dtype)
+                fields[key] = np.array(values, dtype=dtype).reshape(len(values), *shape)
             except (TypeError, ValueError) as err:
                 raise RecordingError(
                     f"field {key!r} of stream {name!r} does not have one shape "
@@ -257,22 +211,6 @@ class _StreamBuilder:
             units=units,
             meta=meta,
         )
-
-
-def _decompress(chunk: Chunk) -> bytes:
-    if chunk.compression == "zstd":
-        import zstandard
-
-        return zstandard.ZstdDecompressor().decompress(
-            chunk.data, max_output_size=chunk.uncompressed_size
-        )
-    if chunk.compression == "lz4":
-        import lz4.frame
-
-        return lz4.frame.decompress(chunk.data)
-    if chunk.compression == "":
-        return bytes(chunk.data)
-    raise ValueError(f"unknown compression {chunk.compression!r}")
 
 
 def read_session(path: str | Path, *, strict: bool = False) -> Recording:
@@ -321,6 +259,7 @@ def read_session(path: str | Path, *, strict: bool = False) -> Recording:
         raise RecordingError(f"no recording at {str(path)!r}; check the path.")
     report = RecoveryReport(path=str(path), file_bytes=path.stat().st_size)
     channels: dict[int, Channel] = {}
+    schemas: dict[int, Schema] = {}
     builders: dict[int, _StreamBuilder] = {}
     corrupt_channels: dict[int, str] = {}
     corrupt: dict[str, list[CorruptRecord]] = defaultdict(list)
@@ -337,7 +276,13 @@ def read_session(path: str | Path, *, strict: bool = False) -> Recording:
         channels[ch.id] = ch
         meta = dict(ch.metadata)
         if meta.get("stream"):
-            builders[ch.id] = _StreamBuilder(ch)
+            try:
+                builders[ch.id] = _StreamBuilder(ch, schemas.get(ch.schema_id))
+            except Exception as err:  # a damaged schema loses its channel only
+                report.problems.append(
+                    f"channel {ch.topic!r} cannot be decoded ({err}); its messages "
+                    "are skipped"
+                )
         elif meta.get("view") == "corrupt":
             corrupt_channels[ch.id] = meta.get(
                 "device", ch.topic.strip("/").split("/")[0]
@@ -380,112 +325,23 @@ def read_session(path: str | Path, *, strict: bool = False) -> Recording:
                 )
             )
 
-    def parse_chunk_records(data: bytes) -> None:
-        view = memoryview(data)
-        pos, end = 0, len(data)
-        while pos + 9 <= end:
-            opcode, length = _HEAD.unpack_from(view, pos)
-            body = pos + 9
-            if body + length > end:
-                raise ValueError("record runs past the end of its chunk")
-            if opcode == Opcode.MESSAGE:
-                cid, _seq, log_time, _pub = _MSG.unpack_from(view, body)
-                on_message(cid, log_time, bytes(view[body + 22 : body + length]))
-            elif opcode == Opcode.CHANNEL:
-                on_channel(
-                    Channel.read(ReadDataStream(io.BytesIO(view[body : body + length])))
-                )
-            pos = body + length
-
-    with open(path, "rb") as f:
-        if f.read(8) != _MAGIC:
-            raise RecordingError(
-                f"{str(path)!r} is not an MCAP file (bad magic); is it a recording?"
-            )
-        pos = 8
-        footer = False
-        size = report.file_bytes
-        while True:
-            head = f.read(9)
-            if len(head) == 0:
-                break
-            if len(head) < 9:
-                report.problems.append(
-                    f"the file ends inside a record header at byte {pos}"
-                )
-                break
-            opcode, length = _HEAD.unpack(head)
-            if pos + 9 + length > size:
-                report.problems.append(
-                    f"the last record (opcode {opcode:#04x}) at byte {pos} is cut off: "
-                    f"{size - pos - 9} of {length} bytes present"
-                )
-                break
-            body = f.read(length)
-            stream = ReadDataStream(io.BytesIO(body))
-            try:
-                if opcode == Opcode.CHUNK:
-                    report.chunks += 1
-                    try:
-                        chunk = Chunk.read(stream)
-                        data = _decompress(chunk)
-                        if (
-                            chunk.uncompressed_crc
-                            and zlib.crc32(data) != chunk.uncompressed_crc
-                        ):
-                            raise ValueError("CRC mismatch")
-                        parse_chunk_records(data)
-                    except Exception as err:  # a broken chunk must not stop the rest
-                        report.bad_chunks += 1
-                        report.problems.append(
-                            f"chunk at byte {pos} is damaged ({err}); skipped"
-                        )
-                elif opcode == Opcode.CHANNEL:
-                    on_channel(Channel.read(stream))
-                elif opcode == Opcode.MESSAGE:
-                    cid, _seq, log_time, _pub = _MSG.unpack_from(body, 0)
-                    on_message(cid, log_time, body[22:])
-                elif opcode == Opcode.SCHEMA:
-                    Schema.read(stream)
-                elif opcode == Opcode.METADATA:
-                    m = Metadata.read(stream)
-                    metadata[m.name] = dict(m.metadata)
-                elif opcode == Opcode.ATTACHMENT:
-                    a = Attachment.read(stream)
-                    attachments[a.name] = bytes(a.data)
-                elif opcode == Opcode.DATA_END:
-                    report.has_summary = True  # the summary follows; checked below
-                elif opcode == Opcode.STATISTICS:
-                    report.expected_messages = Statistics.read(stream).message_count
-                elif opcode == Opcode.FOOTER:
-                    footer = True
-            except Exception as err:  # a damaged record is skipped, not fatal
-                report.problems.append(
-                    f"record (opcode {opcode:#04x}) at byte {pos} is damaged ({err!r}); "
-                    "skipped"
-                )
-            pos += 9 + length
-            report.read_bytes = pos
-            if footer:
-                report.complete = f.read(8) == _MAGIC
-                if report.complete:
-                    report.read_bytes += 8
-                else:
-                    report.problems.append(
-                        "the footer is not followed by the closing magic"
-                    )
-                break
-    if not footer:
-        report.problems.append(
-            "no footer: the recording was not closed (killed, crashed or still running)"
-        )
+    for kind, rec in scan_records(path, report):
+        if kind == "message":
+            on_message(rec.channel_id, rec.log_time, rec.data)
+        elif kind == "channel":
+            on_channel(rec)
+        elif kind == "schema":
+            schemas.setdefault(rec.id, rec)
+        elif kind == "metadata":
+            metadata[rec.name] = dict(rec.metadata)
+        elif kind == "attachment":
+            attachments[rec.name] = bytes(rec.data)
     if state["damaged"]:
         report.problems.append(f"{state['damaged']} messages did not decode; skipped")
     if state["orphans"]:
         report.problems.append(
             f"{state['orphans']} messages name a channel the file never declares"
         )
-    report.has_summary = report.has_summary and report.expected_messages is not None
     report.messages = sum(by_channel.values())
     report.messages_by_topic = {
         channels[c].topic: n for c, n in sorted(by_channel.items())

@@ -30,6 +30,20 @@ _STOP = object()
 _FINAL_DRAIN_S = 0.5
 
 
+def _jaw_of(calibration: Any) -> Any:
+    """A jaw calibration that turns counts into degrees, or None."""
+    if calibration is None or callable(getattr(calibration, "apply", None)):
+        return calibration
+    if isinstance(calibration, Mapping) and "angles_deg" in calibration:
+        from ..calibration import JawCalibration
+
+        try:
+            return JawCalibration.from_dict(dict(calibration))
+        except Exception:  # stored as given; only the /jaw view is missing
+            return None
+    return None
+
+
 class Recorder:
     """Record devices to a crash-safe MCAP session file.
 
@@ -91,6 +105,12 @@ class Recorder:
     max_backlog : int, default=1_000_000
         Samples queued for the writer beyond which new ones are dropped and
         counted (only if the disk stalls for minutes).
+    live : LiveView, optional
+        A started :class:`~handtool.recording.LiveView`: what is written is
+        also published there, for Foxglove to show as it happens.
+    status_interval : float, default=1.0
+        Seconds between ``/stats`` messages (each device's rates, drops and
+        corrupt input).
 
     Examples
     --------
@@ -130,6 +150,8 @@ class Recorder:
         reconnect: bool = True,
         max_transient_errors: int = 5,
         max_backlog: int = 1_000_000,
+        live: Any = None,
+        status_interval: float = 1.0,
     ) -> None:
         self.devices = self._name_devices(devices)
         if not isinstance(max_transient_errors, int) or max_transient_errors < 0:
@@ -162,7 +184,10 @@ class Recorder:
             mounts=mounts,
             glove_origin_mm=glove_origin_mm,
             wrist_tool=wrist_tool,
+            jaw=_jaw_of(self.calibrations.get("jaw")),
+            live=live,
         )
+        self.status_interval = float(status_interval)
         self.hand_model = self._writer.hand_model
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._stop = threading.Event()
@@ -181,6 +206,7 @@ class Recorder:
         self._last: tuple[float, dict[tuple[str, str], int]] | None = None
         self._rates: dict[tuple[str, str], float] = {}
         self._started = False
+        self._next_status_ns = 0
         self._final: RecorderStatus | None = None
 
     @staticmethod
@@ -575,19 +601,28 @@ class Recorder:
             _, dev, host_ns, level, text = item
             w.write_log(dev, host_ns, text, level=level)
 
+    def _maybe_write_status(self) -> None:
+        now = time.monotonic_ns()
+        if now >= self._next_status_ns:
+            self._next_status_ns = now + int(self.status_interval * 1e9)
+            self._writer.write_status(now, self.status().as_message())
+
     def _writer_loop(self) -> None:
         w = self._writer
         get = self._queue.get
+        self._next_status_ns = time.monotonic_ns() + int(self.status_interval * 1e9)
         try:
             while True:
                 try:
                     item = get(timeout=0.05)
                 except queue.Empty:
+                    self._maybe_write_status()
                     w.maybe_flush()
                     continue
                 if item is _STOP:
                     break
                 self._write_item(item)
+                self._maybe_write_status()
                 w.maybe_flush()
             w.flush()
         except Exception as err:

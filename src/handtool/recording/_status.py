@@ -180,6 +180,22 @@ class RecorderStatus:
         """Errors devices reported and recording rode out, all devices."""
         return sum(d.get("transient_errors", 0) for d in self.devices.values())
 
+    def as_message(self) -> dict[str, Any]:
+        """The ``/stats`` message: rates, counts, drops and corrupt input."""
+        return {
+            "elapsed_s": self.elapsed_s,
+            "streams": {
+                k: {"count": v.count, "rate_hz": v.rate_hz}
+                for k, v in self.streams.items()
+            },
+            "devices": self.devices,
+            "dropped": self.device_dropped + self.dropped,
+            "corrupt": self.corrupt,
+            "backlog": self.backlog,
+            "messages": self.messages,
+            "bytes_written": self.bytes_written,
+        }
+
     def __str__(self) -> str:
         h, rem = divmod(int(self.elapsed_s), 3600)
         m, s = divmod(rem, 60)

@@ -1,4 +1,4 @@
-"""Writing session files: MCAP with JSON channels, flushed every second."""
+"""Writing session files: MCAP with protobuf channels, flushed twice a second."""
 
 from __future__ import annotations
 
@@ -18,8 +18,8 @@ from mcap.writer import CompressionType, Writer
 
 from ..exceptions import RecordingError
 from ..hand import HandModel
-from ._codec import encode, encode_sample, foxglove_time
-from ._foxglove import GloveSkeleton, polaris_messages, polaris_tools
+from ._codec import encode, foxglove_time
+from ._proto import StreamCodec
 from ._schemas import (
     FOXGLOVE_SCHEMAS,
     LIBRARY,
@@ -28,9 +28,9 @@ from ._schemas import (
     SCHEMA_ENCODING,
     describe_field,
     schema_bytes,
-    stream_schema,
     unit_of,
 )
+from ._views import FoxgloveViews, foxglove_schema
 
 __all__ = ["SessionWriter", "to_json_text"]
 
@@ -106,6 +106,12 @@ class SessionWriter:
         Where the glove's IMU world frame sits in the Polaris camera frame;
         by default at the first position reported for ``wrist_tool``.
     wrist_tool : str, default="wrist"
+    jaw : JawCalibration, optional
+        With it, every HX711 sample also gives a ``/jaw`` message (the jaw
+        angle in degrees).
+    live : LiveView, optional
+        A started :class:`~handtool.recording.LiveView`: every message
+        written is also published on it.
 
     Examples
     --------
@@ -135,6 +141,8 @@ class SessionWriter:
         mounts: Any = None,
         glove_origin_mm: Sequence[float] | None = None,
         wrist_tool: str = "wrist",
+        jaw: Any = None,
+        live: Any = None,
     ) -> None:
         if compression not in _COMPRESSION:
             raise ValueError(
@@ -159,26 +167,31 @@ class SessionWriter:
 
             hand_model = default_hand_model()
         self.hand_model = hand_model
-        self.skeleton_period_ns = (
-            int(1e9 / skeleton_rate) if skeleton_rate > 0 else None
+        self.jaw = jaw
+        self.live = live
+        self._views = (
+            FoxgloveViews(
+                self,
+                hand_model=hand_model,
+                skeleton_rate=skeleton_rate,
+                segment_offsets_mm=segment_offsets_mm,
+                mounts=mounts,
+                glove_origin_mm=glove_origin_mm,
+                wrist_tool=wrist_tool,
+                jaw=jaw,
+            )
+            if foxglove
+            else None
         )
-        self._skeleton_args = {
-            "segment_offsets_mm": segment_offsets_mm,
-            "mounts": mounts,
-        }
-        self._origin_m = (
-            None if glove_origin_mm is None else [v / 1000.0 for v in glove_origin_mm]
-        )
-        self.wrist_tool = wrist_tool
         self._file: IO[bytes] | None = None
         self._writer: Writer | None = None
-        self._schemas: dict[str, int] = {}
+        self._schemas: dict[tuple[str, str, bytes], int] = {}
         self._channels: dict[tuple[str, str], int] = {}
+        # channel id -> what the live view needs to advertise it
+        self._live_channels: dict[int, tuple[str, dict[str, Any]]] = {}
+        self._codecs: dict[tuple[str | None, str], StreamCodec] = {}
         self._topics: set[str] = set()
         self._stream_channel: dict[tuple[str | None, str], int] = {}
-        self._skeleton: GloveSkeleton | None = None
-        self._next_skeleton_ns: int = 0
-        self._tools: dict[tuple[str | None, str], list[str]] = {}
         self._next_flush = 0.0
         self.message_count = 0
         self.bytes_written = 0
@@ -293,34 +306,95 @@ class SessionWriter:
             )
         return self._writer
 
-    def _schema(self, name: str, schema: dict[str, Any]) -> int:
-        if name not in self._schemas:
-            self._schemas[name] = self._require().register_schema(
-                name=name, encoding=SCHEMA_ENCODING, data=schema_bytes(schema)
+    def _schema(self, name: str, encoding: str, data: bytes) -> int:
+        key = (name, encoding, data)
+        if key not in self._schemas:
+            self._schemas[key] = self._require().register_schema(
+                name=name, encoding=encoding, data=data
             )
-        return self._schemas[name]
+        return self._schemas[key]
 
     def _channel(
-        self, topic: str, schema_name: str, schema: dict[str, Any], meta: dict[str, str]
+        self,
+        topic: str,
+        schema_name: str,
+        meta: dict[str, str],
+        *,
+        schema_encoding: str = SCHEMA_ENCODING,
+        schema_data: bytes = b"",
+        message_encoding: str = MESSAGE_ENCODING,
     ) -> int:
         key = (topic, schema_name)
         if key not in self._channels:
-            sid = self._schema(schema_name, schema)
-            self._channels[key] = self._require().register_channel(
+            sid = self._schema(schema_name, schema_encoding, schema_data)
+            cid = self._channels[key] = self._require().register_channel(
                 topic=topic,
-                message_encoding=MESSAGE_ENCODING,
+                message_encoding=message_encoding,
                 schema_id=sid,
                 metadata=meta,
             )
             self._topics.add(topic)
+            self._live_channels[cid] = (
+                topic,
+                {
+                    "schema_name": schema_name,
+                    "schema_encoding": schema_encoding,
+                    "schema_data": schema_data,
+                    "message_encoding": message_encoding,
+                    "metadata": meta,
+                },
+            )
         return self._channels[key]
 
-    def _write_foxglove(
+    def _json_channel(
+        self, topic: str, schema_name: str, schema: dict[str, Any], meta: dict[str, str]
+    ) -> int:
+        return self._channel(topic, schema_name, meta, schema_data=schema_bytes(schema))
+
+    # The emitter of the Foxglove views (see FoxgloveViews).
+    def emit_foxglove(
+        self, topic: str, meta: dict[str, str], host_ns: int, msg: Any
+    ) -> None:
+        """Write one ``foxglove.messages`` object, in Foxglove's protobuf schema."""
+        schema = foxglove_schema(type(msg))
+        channel = self._channel(
+            topic,
+            schema.name,
+            meta,
+            schema_encoding=schema.encoding,
+            schema_data=schema.data,
+            message_encoding="protobuf",
+        )
+        self._write(channel, int(host_ns), msg.encode())
+
+    def emit_json(
         self, topic: str, schema_name: str, meta: dict[str, str], host_ns: int, msg: Any
     ) -> None:
-        """One message in one of Foxglove's own schemas."""
-        channel = self._channel(topic, schema_name, FOXGLOVE_SCHEMAS[schema_name], meta)
+        """Write one JSON message (logs, status) in a JSON schema."""
+        schema = FOXGLOVE_SCHEMAS.get(schema_name, {"type": "object"})
+        channel = self._json_channel(topic, schema_name, schema, meta)
         self._write(channel, int(host_ns), encode(msg))
+
+    def emit_proto(
+        self,
+        topic: str,
+        codec: StreamCodec,
+        meta: dict[str, str],
+        host_ns: int,
+        fields: Mapping[str, Any],
+        counter: int = 0,
+    ) -> None:
+        """Write one message of a :class:`StreamCodec` type (``/jaw``)."""
+        channel = self._channel(
+            topic,
+            codec.schema_name,
+            meta,
+            schema_encoding="protobuf",
+            schema_data=codec.schema_data,
+            message_encoding="protobuf",
+        )
+        data = codec.encode(host_ns, counter, fields)
+        self._write(channel, int(host_ns), data, int(counter))
 
     def _write(
         self, channel: int, log_time: int, data: bytes, sequence: int = 0
@@ -337,6 +411,9 @@ class SessionWriter:
             self._abort()
             raise RecordingError(self._os_message(err)) from err
         self.message_count += 1
+        if self.live is not None:
+            topic, info = self._live_channels[channel]
+            self.live.publish(topic, data, log_time, **info)
 
     def _stream_topic(self, device: str | None, stream: str) -> str:
         topic = f"/{stream}"
@@ -383,6 +460,7 @@ class SessionWriter:
         key = (device, stream)
         channel = self._stream_channel.get(key)
         if channel is None:
+            codec = self._codecs[key] = StreamCodec(stream, fields)
             topic = self._stream_topic(device, stream)
             units = dict(units or {})
             info = {}
@@ -390,6 +468,7 @@ class SessionWriter:
                 info[f] = {
                     **describe_field(v),
                     "unit": units.get(f) or unit_of(stream, f),
+                    "proto": codec.proto_names[f],
                 }
             chan_meta = {
                 "stream": stream,
@@ -399,71 +478,23 @@ class SessionWriter:
             }
             channel = self._channel(
                 topic,
-                f"handtool.{stream}",
-                stream_schema(stream, dict(fields)),
+                codec.schema_name,
                 chan_meta,
+                schema_encoding="protobuf",
+                schema_data=codec.schema_data,
+                message_encoding="protobuf",
             )
             self._stream_channel[key] = channel
-        self._write(
-            channel, int(host_ns), encode_sample(host_ns, counter, fields), int(counter)
-        )
-        if self.foxglove:
-            if stream == "imu" and "quaternion" in fields:
-                self._write_skeleton(key, int(host_ns), fields)
-            elif stream == "polaris":
-                self._write_polaris(key, int(host_ns), fields)
+        data = self._codecs[key].encode(host_ns, counter, fields)
+        self._write(channel, int(host_ns), data, int(counter))
+        if self._views is not None:
+            self._views.on_sample(key, stream, int(host_ns), fields, int(counter))
 
-    def _write_skeleton(
-        self, key: tuple[str | None, str], host_ns: int, fields: Mapping[str, Any]
-    ) -> None:
-        if self.skeleton_period_ns is None or host_ns < self._next_skeleton_ns:
-            return
-        q = np.asarray(fields["quaternion"], dtype=np.float64)
-        if q.shape != (self.hand_model.n_sensors, 4):
-            return
-        if self._skeleton is None:
-            self._skeleton = GloveSkeleton(self.hand_model, **self._skeleton_args)
-        valid = fields.get("valid", np.ones(len(q), dtype=bool))
-        msg = self._skeleton.message(
-            host_ns, q, valid, origin_m=self._origin_m or (0.0, 0.0, 0.0)
-        )
-        if msg is None:
-            return
-        self._next_skeleton_ns = host_ns + self.skeleton_period_ns
-        self._write_foxglove(
-            "/glove/tf",
-            "foxglove.FrameTransforms",
-            {"stream": "", "view": "skeleton"},
-            host_ns,
-            msg,
-        )
-
-    def _write_polaris(
-        self, key: tuple[str | None, str], host_ns: int, fields: Mapping[str, Any]
-    ) -> None:
-        tools = self._tools.get(key)
-        if tools is None:
-            tools = self._tools[key] = [
-                t for t in polaris_tools(fields) if f"{t}/translation" in fields
-            ]
-        poses, tf = polaris_messages(host_ns, fields, tools)
-        if self._origin_m is None and self.wrist_tool in poses:
-            p = poses[self.wrist_tool]["pose"]["position"]
-            self._origin_m = [p["x"], p["y"], p["z"]]
-        for tool, msg in poses.items():
-            self._write_foxglove(
-                f"/polaris/{tool}/pose",
-                "foxglove.PoseInFrame",
-                {"stream": "", "view": "pose", "tool": tool},
-                host_ns,
-                msg,
-            )
-        self._write_foxglove(
-            "/polaris/tf",
-            "foxglove.FrameTransforms",
-            {"stream": "", "view": "tools"},
-            host_ns,
-            tf,
+    def write_status(self, host_ns: int, status: Mapping[str, Any]) -> None:
+        """Each device's statistics (rates, drops, corrupt input), as JSON."""
+        msg = {"timestamp": foxglove_time(host_ns), **status}
+        self.emit_json(
+            "/stats", "handtool.status", {"view": "status"}, int(host_ns), msg
         )
 
     def write_log(
@@ -479,7 +510,7 @@ class SessionWriter:
             "line": 0,
             "host_ns": int(host_ns),
         }
-        self._write_foxglove(
+        self.emit_json(
             f"/{device}/log",
             "foxglove.Log",
             {"device": device, "view": "log"},
@@ -500,7 +531,7 @@ class SessionWriter:
             "reason": str(reason),
             "raw_b64": base64.b64encode(bytes(raw)).decode(),
         }
-        self._write_foxglove(
+        self.emit_json(
             f"/{device}/corrupt",
             "foxglove.Log",
             {"device": device, "view": "corrupt"},

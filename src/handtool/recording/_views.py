@@ -1,0 +1,315 @@
+"""The Foxglove views of the device streams: hand, tools, jaw, IMU status.
+
+:class:`FoxgloveViews` turns device samples into the messages Foxglove's
+panels show, and hands each to an *emitter*: the session writer (file and
+live view) or :class:`LivePublisher` (live view only, during teleop).
+
+Topics: ``/glove/tf`` (``foxglove.FrameTransforms``, the hand skeleton),
+``/glove/bones`` (``foxglove.SceneUpdate``, a bone per segment),
+``/glove/imus`` (each IMU's validity and calibration, JSON),
+``/polaris/<tool>/pose`` (``foxglove.PoseInFrame``), ``/polaris/tf``
+(the tools' frames) and ``/jaw`` (the jaw angle, ``handtool.jaw``).
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from ..hand import HandModel
+from ._codec import encode, foxglove_time
+from ._foxglove import GloveSkeleton, polaris_messages, polaris_tools
+from ._proto import StreamCodec
+from ._schemas import FOXGLOVE_SCHEMAS, schema_bytes
+
+__all__ = ["FoxgloveViews", "LivePublisher", "foxglove_schema"]
+
+_SCHEMAS_BY_TYPE: dict[type, Any] = {}
+
+
+def foxglove_schema(cls: type) -> Any:
+    """The protobuf schema of a ``foxglove.messages`` type (asked once)."""
+    schema = _SCHEMAS_BY_TYPE.get(cls)
+    if schema is None:
+        schema = _SCHEMAS_BY_TYPE[cls] = cls.get_schema()  # type: ignore[attr-defined]
+    return schema
+
+
+class FoxgloveViews:
+    """Foxglove messages from device samples, handed to an emitter.
+
+    Parameters
+    ----------
+    emitter : object
+        With ``emit_foxglove(topic, meta, host_ns, msg)`` (a
+        ``foxglove.messages`` object), ``emit_json(topic, schema_name, meta,
+        host_ns, msg)`` and ``emit_proto(topic, codec, meta, host_ns,
+        fields)``.
+    hand_model : HandModel
+    skeleton_rate : float
+        Most skeleton messages per second.
+    segment_offsets_mm, mounts, glove_origin_mm, wrist_tool
+        See :class:`~handtool.recording.SessionWriter`.
+    jaw : JawCalibration, optional
+        For ``/jaw`` from the HX711 counts.
+    """
+
+    def __init__(
+        self,
+        emitter: Any,
+        *,
+        hand_model: HandModel,
+        skeleton_rate: float = 30.0,
+        segment_offsets_mm: Mapping[str, Sequence[float]] | None = None,
+        mounts: Any = None,
+        glove_origin_mm: Sequence[float] | None = None,
+        wrist_tool: str = "wrist",
+        jaw: Any = None,
+    ) -> None:
+        self.emitter = emitter
+        self.hand_model = hand_model
+        self.skeleton_period_ns = (
+            int(1e9 / skeleton_rate) if skeleton_rate > 0 else None
+        )
+        self._skeleton_args = {
+            "segment_offsets_mm": segment_offsets_mm,
+            "mounts": mounts,
+        }
+        self._origin_m = (
+            None if glove_origin_mm is None else [v / 1000.0 for v in glove_origin_mm]
+        )
+        self.wrist_tool = wrist_tool
+        self.jaw = jaw
+        self._skeleton: GloveSkeleton | None = None
+        self._next_skeleton_ns = 0
+        self._next_bones_ns = 0
+        self._next_imus_ns = 0
+        self._tools: dict[tuple[str | None, str], list[str]] = {}
+        self._jaw_codec: StreamCodec | None = None
+
+    def on_sample(
+        self,
+        key: tuple[str | None, str],
+        stream: str,
+        host_ns: int,
+        fields: Mapping[str, Any],
+        counter: int = 0,
+    ) -> None:
+        """The views of one sample of ``stream`` (``key``: device, stream)."""
+        if stream == "imu" and "quaternion" in fields:
+            self._write_skeleton(host_ns, fields)
+        elif stream == "polaris":
+            self._write_polaris(key, host_ns, fields)
+        elif stream == "hx711" and self.jaw is not None and "counts" in fields:
+            self._write_jaw(host_ns, fields["counts"], counter)
+
+    def _write_skeleton(self, host_ns: int, fields: Mapping[str, Any]) -> None:
+        if self.skeleton_period_ns is None or host_ns < self._next_skeleton_ns:
+            return
+        q = np.asarray(fields["quaternion"], dtype=np.float64)
+        if q.shape != (self.hand_model.n_sensors, 4):
+            return
+        if self._skeleton is None:
+            self._skeleton = GloveSkeleton(self.hand_model, **self._skeleton_args)
+        valid = fields.get("valid", np.ones(len(q), dtype=bool))
+        if host_ns >= self._next_imus_ns:
+            self._next_imus_ns = host_ns + 200_000_000
+            self._write_imus(host_ns, fields)
+        msg = self._skeleton.message(
+            host_ns, q, valid, origin_m=self._origin_m or (0.0, 0.0, 0.0)
+        )
+        if msg is None:
+            return
+        self._next_skeleton_ns = host_ns + self.skeleton_period_ns
+        self.emitter.emit_foxglove("/glove/tf", {"view": "skeleton"}, host_ns, msg)
+        if host_ns >= self._next_bones_ns:
+            self._next_bones_ns = host_ns + 1_000_000_000
+            self.emitter.emit_foxglove(
+                "/glove/bones",
+                {"view": "bones"},
+                host_ns,
+                self._skeleton.bones(host_ns),
+            )
+
+    def _write_imus(self, host_ns: int, fields: Mapping[str, Any]) -> None:
+        """Each IMU's validity and calibration levels, 5 times a second."""
+        names = self.hand_model.sensor_names
+        valid = np.asarray(fields.get("valid", np.ones(len(names), bool)), bool)
+        cal = fields.get("calibration")
+        cal = None if cal is None else np.asarray(cal).tolist()
+        sensors = [
+            {
+                "name": n,
+                "valid": bool(valid[i]),
+                **({} if cal is None else {"calibration": cal[i]}),
+            }
+            for i, n in enumerate(names)
+        ]
+        msg = {
+            "timestamp": foxglove_time(host_ns),
+            "valid": int(valid.sum()),
+            "of": len(names),
+            "invalid": [n for i, n in enumerate(names) if not valid[i]],
+            "sensors": sensors,
+        }
+        self.emitter.emit_json(
+            "/glove/imus", "handtool.imu_status", {"view": "imus"}, host_ns, msg
+        )
+
+    def _write_jaw(self, host_ns: int, counts: Any, counter: int) -> None:
+        angle = float(np.asarray(self.jaw.apply(np.asarray([counts])))[0])
+        if self._jaw_codec is None:
+            self._jaw_codec = StreamCodec(
+                "jaw", {"angle_deg": 0.0, "counts": np.int64(0)}
+            )
+        self.emitter.emit_proto(
+            "/jaw",
+            self._jaw_codec,
+            {"view": "jaw", "unit": "deg"},
+            host_ns,
+            {"angle_deg": angle, "counts": int(counts)},
+            counter,
+        )
+
+    def _write_polaris(
+        self, key: tuple[str | None, str], host_ns: int, fields: Mapping[str, Any]
+    ) -> None:
+        tools = self._tools.get(key)
+        if tools is None:
+            tools = self._tools[key] = [
+                t for t in polaris_tools(fields) if f"{t}/translation" in fields
+            ]
+        poses, tf = polaris_messages(host_ns, fields, tools)
+        if self._origin_m is None and self.wrist_tool in poses:
+            self._origin_m = [float(v) for v in poses[self.wrist_tool][1]]
+        for tool, (msg, _) in poses.items():
+            self.emitter.emit_foxglove(
+                f"/polaris/{tool}/pose", {"view": "pose", "tool": tool}, host_ns, msg
+            )
+        self.emitter.emit_foxglove("/polaris/tf", {"view": "tools"}, host_ns, tf)
+
+
+class LivePublisher:
+    """An emitter for :class:`FoxgloveViews` that publishes on a live view only.
+
+    Samples are queued and turned into messages on a thread of its own, so
+    the caller's loop (teleoperation) is not slowed by the encoding. At most
+    ``max_backlog`` samples wait; more are dropped (and counted).
+
+    Parameters
+    ----------
+    live : LiveView
+        A started live view.
+    max_backlog : int, default=256
+    **views
+        Passed to :class:`FoxgloveViews` (``hand_model`` is required).
+    """
+
+    def __init__(self, live: Any, *, max_backlog: int = 256, **views: Any) -> None:
+        self.live = live
+        self.views = FoxgloveViews(self, **views)
+        self.max_backlog = int(max_backlog)
+        self.dropped = 0
+        self._queue: queue.Queue[Any] = queue.Queue()
+        self._codecs: dict[str, StreamCodec] = {}
+        self._thread = threading.Thread(
+            target=self._loop, name="handtool-live-views", daemon=True
+        )
+        self._thread.start()
+
+    # ---------------------------------------------------------- the emitter
+    def emit_foxglove(
+        self, topic: str, meta: dict[str, str], host_ns: int, msg: Any
+    ) -> None:
+        schema = foxglove_schema(type(msg))
+        self.live.publish(
+            topic,
+            msg.encode(),
+            host_ns,
+            schema_name=schema.name,
+            schema_encoding=schema.encoding,
+            schema_data=schema.data,
+            message_encoding="protobuf",
+            metadata=meta,
+        )
+
+    def emit_json(
+        self, topic: str, schema_name: str, meta: dict[str, str], host_ns: int, msg: Any
+    ) -> None:
+        schema = FOXGLOVE_SCHEMAS.get(schema_name, {"type": "object"})
+        self.live.publish(
+            topic,
+            encode(msg),
+            host_ns,
+            schema_name=schema_name,
+            schema_encoding="jsonschema",
+            schema_data=schema_bytes(schema),
+            message_encoding="json",
+            metadata=meta,
+        )
+
+    def emit_proto(
+        self,
+        topic: str,
+        codec: StreamCodec,
+        meta: dict[str, str],
+        host_ns: int,
+        fields: Mapping[str, Any],
+        counter: int = 0,
+    ) -> None:
+        self.live.publish(
+            topic,
+            codec.encode(host_ns, counter, fields),
+            host_ns,
+            schema_name=codec.schema_name,
+            schema_encoding="protobuf",
+            schema_data=codec.schema_data,
+            message_encoding="protobuf",
+            metadata=meta,
+        )
+
+    # ------------------------------------------------------------- samples
+    def sample(
+        self, device: str | None, stream: str, host_ns: int, counter: int, fields: Any
+    ) -> None:
+        """Queue one device sample: its stream channel and its views."""
+        if self._queue.qsize() >= self.max_backlog:
+            self.dropped += 1
+            return
+        self._queue.put((device, stream, int(host_ns), int(counter), fields))
+
+    def frame(self, device: str | None, frame: Any) -> None:
+        """Queue every sample of a device frame (``frame.stream_records()``)."""
+        for stream, (counter, fields) in frame.stream_records().items():
+            self.sample(device, stream, frame.host_ns, counter, fields)
+
+    def _loop(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            device, stream, host_ns, counter, fields = item
+            try:
+                codec = self._codecs.get(stream)
+                if codec is None:
+                    codec = self._codecs[stream] = StreamCodec(stream, fields)
+                self.emit_proto(
+                    f"/{stream}",
+                    codec,
+                    {"stream": stream, "device": device or ""},
+                    host_ns,
+                    fields,
+                    counter,
+                )
+                self.views.on_sample((device, stream), stream, host_ns, fields, counter)
+            except Exception:  # a live view must never stop teleoperation
+                self.live.errors += 1
+
+    def close(self) -> None:
+        """Publish what is queued, then stop the thread."""
+        self._queue.put(None)
+        self._thread.join(timeout=5.0)

@@ -1,0 +1,321 @@
+"""The live view, through a real Foxglove WebSocket protocol client.
+
+``handtool record --live 0`` runs in a subprocess on the emulated rig; a
+``websockets`` client speaks the Foxglove protocol to it (the subprotocol
+the SDK's server offers), reads the advertised channels and schemas,
+subscribes, decodes the messages with the schemas it was sent, and checks
+them against the file the same command recorded: the same messages with the
+same log times, and values that match the recorded device frames.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import re
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from mcap.reader import make_reader
+
+from handtool._quaternion import qmul
+from handtool.recording import LiveView, is_loopback, read_session
+from handtool.recording._foxglove import mounts_from_static_pose
+
+websockets_sync = pytest.importorskip("websockets.sync.client")
+
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+WANTED = (
+    "/glove/tf",
+    "/glove/bones",
+    "/glove/imus",
+    "/imu",
+    "/hx711",
+    "/polaris/tf",
+    "/polaris/wrist/pose",
+    "/polaris/tool/pose",
+    "/jaw",
+    "/stats",
+)
+
+
+class FoxgloveClient:
+    """A minimal Foxglove WebSocket protocol client (the parts a viewer uses)."""
+
+    def __init__(self, url: str) -> None:
+        self.ws = websockets_sync.connect(
+            url, subprotocols=SUBPROTOCOLS, open_timeout=30
+        ).__enter__()
+        self.server_info: dict[str, Any] = {}
+        self.channels: dict[int, dict[str, Any]] = {}
+        self.subscriptions: dict[int, int] = {}  # subscription id -> channel id
+        self.messages: list[tuple[str, int, bytes]] = []  # topic, log time, payload
+
+    def _on_text(self, text: str) -> None:
+        msg = json.loads(text)
+        if msg["op"] == "serverInfo":
+            self.server_info = msg
+        elif msg["op"] == "status" and "Unknown channel ID" in msg["message"]:
+            # the server can be told of a subscription before its own map has
+            # the channel it just advertised: ask again
+            cid = int(msg["message"].rsplit(":", 1)[1])
+            subs = [
+                {"id": sid, "channelId": c}
+                for sid, c in self.subscriptions.items()
+                if c == cid
+            ]
+            self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+        elif msg["op"] == "advertise":
+            new = []
+            for ch in msg["channels"]:
+                self.channels[ch["id"]] = ch
+                if ch["topic"] in WANTED:
+                    new.append(ch["id"])
+            if new:
+                subs = []
+                for cid in new:
+                    sid = len(self.subscriptions) + 1
+                    self.subscriptions[sid] = cid
+                    subs.append({"id": sid, "channelId": cid})
+                self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+
+    def _on_binary(self, data: bytes) -> None:
+        assert data[0] == 0x01, data[:1]  # MESSAGE_DATA
+        sid, log_time = struct.unpack_from("<IQ", data, 1)
+        topic = self.channels[self.subscriptions[sid]]["topic"]
+        self.messages.append((topic, log_time, data[13:]))
+
+    def run(self, until: Any, timeout: float) -> None:
+        """Handle what the server sends until ``until(self)`` or the server leaves."""
+        deadline = time.monotonic() + timeout
+        while not until(self) and time.monotonic() < deadline:
+            try:
+                data = self.ws.recv(timeout=max(0.1, deadline - time.monotonic()))
+            except TimeoutError:
+                break
+            except Exception:  # the recording ended and the server closed
+                break
+            if isinstance(data, str):
+                self._on_text(data)
+            else:
+                self._on_binary(data)
+
+    def decoder(self, topic: str) -> Any:
+        ch = next(c for c in self.channels.values() if c["topic"] == topic)
+        if ch["encoding"] == "json":
+            return json.loads
+        assert ch["schemaEncoding"] == "protobuf"
+        fds = descriptor_pb2.FileDescriptorSet.FromString(
+            base64.b64decode(ch["schema"])
+        )
+        pool = descriptor_pool.DescriptorPool()
+        for fd in fds.file:
+            pool.Add(fd)
+        cls = message_factory.GetMessageClass(
+            pool.FindMessageTypeByName(ch["schemaName"])
+        )
+        return cls.FromString
+
+    def close(self) -> None:
+        self.ws.close()
+
+
+def _jaw_file(tmp_path: Path) -> Path:
+    from handtool.calibration import fit_jaw_calibration
+
+    counts = [-20_000, -10_000, 0, 10_000, 20_000, 30_000]
+    angles = [0.0, 6.0, 12.0, 18.0, 24.0, 30.0]
+    return fit_jaw_calibration(counts, angles).save(tmp_path / "jaw.json")
+
+
+@pytest.fixture(scope="module")
+def live_session(tmp_path_factory):
+    """(client, recorded file) of ``record --simulate --live 0``."""
+    tmp = tmp_path_factory.mktemp("live")
+    out = tmp / "live.mcap"
+    cmd = [
+        sys.executable,
+        "-c",
+        "import sys; from handtool.cli import main; sys.exit(main())",
+        "record",
+        "--simulate",
+        "--duration",
+        "6",
+        "--live",
+        "0",
+        "-o",
+        str(out),
+    ]
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    lines: list[str] = []
+    try:
+        url = None
+        for line in proc.stderr:
+            lines.append(line)
+            m = re.search(r"live view: (ws://[\d.]+:\d+)", line)
+            if m:
+                url = m.group(1)
+                break
+        assert url is not None, "".join(lines)
+        rest = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
+        rest.start()
+        client = FoxgloveClient(url)
+        client.run(lambda c: False, timeout=120)  # until the server leaves
+        client.close()
+        assert proc.wait(120) == 0, "".join(lines)
+        rest.join(10)
+    finally:
+        proc.kill()
+    return client, out, url
+
+
+def test_client_reads_advertised_channels_and_schemas(live_session):
+    client, _, url = live_session
+    assert url.startswith("ws://127.0.0.1:")  # loopback by default
+    assert client.ws.subprotocol in SUBPROTOCOLS
+    assert client.server_info["name"] == "handtool"
+    by_topic = {c["topic"]: c for c in client.channels.values()}
+    assert set(WANTED) <= set(by_topic), sorted(by_topic)
+    assert by_topic["/glove/tf"]["schemaName"] == "foxglove.FrameTransforms"
+    assert by_topic["/glove/bones"]["schemaName"] == "foxglove.SceneUpdate"
+    assert by_topic["/polaris/tool/pose"]["schemaName"] == "foxglove.PoseInFrame"
+    assert by_topic["/jaw"]["schemaName"] == "handtool.jaw"
+    got = {t for t, _, _ in client.messages}
+    assert {"/glove/tf", "/polaris/tool/pose", "/jaw", "/imu", "/stats"} <= got
+
+
+def test_live_messages_are_the_recorded_ones(live_session):
+    client, path, _ = live_session
+    with open(path, "rb") as f:
+        recorded = {
+            (c.topic, m.log_time, bytes(m.data))
+            for _, c, m in make_reader(f).iter_messages()
+        }
+    live = client.messages
+    assert len(live) > 500
+    missing = [m[:2] for m in live if m not in recorded]
+    assert not missing, missing[:5]
+
+
+def test_live_hand_tool_and_jaw_match_the_recorded_frames(live_session):
+    client, path, _ = live_session
+    rec = read_session(path)
+    imu, hx, pol = (rec.streams[k] for k in ("imu", "hx711", "polaris"))
+    jaw = rec.calibration("jaw")
+    from handtool.calibration import JawCalibration
+
+    jaw = JawCalibration.from_dict(jaw)
+    by_topic: dict[str, list[tuple[int, bytes]]] = {}
+    for topic, t, data in client.messages:
+        by_topic.setdefault(topic, []).append((t, data))
+
+    # the hand: one transform per glove segment, stamped with an IMU frame's time
+    decode = client.decoder("/glove/tf")
+    names = rec.hand_model.sensor_names
+    root_k = names.index(rec.hand_model.root)
+    # the segments are the sensors turned by the static pose's mounts
+    mounts = mounts_from_static_pose(rec.calibration("static_pose"), rec.hand_model)
+    checked = 0
+    for t, data in by_topic["/glove/tf"]:
+        msg = decode(data)
+        same_time = np.flatnonzero(imu.host_ns == t)  # frames of one read
+        assert same_time.size
+        root = msg.transforms[1]
+        assert root.child_frame_id == f"glove/{rec.hand_model.root}"
+        got = [root.rotation.w, root.rotation.x, root.rotation.y, root.rotation.z]
+        i = min(
+            same_time,
+            key=lambda i: np.abs(
+                qmul(imu["quaternion"][i][root_k], mounts[root_k]) - got
+            ).max(),
+        )
+        want = qmul(imu["quaternion"][i][root_k], mounts[root_k])
+        np.testing.assert_allclose(got, want, atol=1e-12)
+        frames = {tr.child_frame_id for tr in msg.transforms}
+        assert {f"glove/{n}" for n in names} <= frames  # valid: every segment
+        stamp = root.timestamp
+        assert stamp.seconds * 10**9 + stamp.nanos == t
+        checked += 1
+    assert checked > 30
+
+    # the tool: its pose in metres, at the Polaris frame's time
+    decode = client.decoder("/polaris/tool/pose")
+    for t, data in by_topic["/polaris/tool/pose"]:
+        msg = decode(data)
+        p = msg.pose.position
+        same_time = np.flatnonzero(pol.host_ns == t)
+        assert same_time.size
+        err = [
+            np.abs(pol["tool/translation"][i] / 1000.0 - [p.x, p.y, p.z]).max()
+            for i in same_time
+        ]
+        assert min(err) < 1e-12
+    assert len(by_topic["/polaris/tool/pose"]) > 60
+
+    # the jaw: the angle of the recorded counts
+    decode = client.decoder("/jaw")
+    for t, data in by_topic["/jaw"]:
+        msg = decode(data)
+        i = int(np.flatnonzero(hx.counter == msg.counter)[0])
+        assert hx.host_ns[i] == t and msg.counts == hx["counts"][i]
+        assert msg.angle_deg == pytest.approx(float(jaw.apply([hx["counts"][i]])[0]))
+    assert len(by_topic["/jaw"]) > 60
+
+    # each IMU's validity and each device's statistics
+    status = json.loads(by_topic["/glove/imus"][-1][1])
+    assert [s["name"] for s in status["sensors"]] == list(names)
+    stats = json.loads(by_topic["/stats"][-1][1])
+    assert set(stats["devices"]) == {"imu-board", "polaris"}
+    assert stats["streams"]["imu"]["rate_hz"] > 50
+    assert {"dropped", "corrupt"} <= set(stats["devices"]["polaris"])
+
+
+def test_view_plays_a_recording_back_through_the_same_server(live_session):
+    from handtool.recording import play_recording
+
+    _, path, _ = live_session
+    with LiveView(port=0) as live:
+        client = FoxgloveClient(f"ws://127.0.0.1:{live.port}")
+        done = threading.Event()
+        player = threading.Thread(
+            target=lambda: (play_recording(path, live, speed=0.0), done.set()),
+            daemon=True,
+        )
+        # the first advertisement comes with the first message; subscribe,
+        # then replay once more for the subscribed client
+        player.start()
+        client.run(lambda c: done.is_set() and len(c.subscriptions) >= 5, timeout=60)
+        player.join(60)
+        client.messages.clear()
+        n = play_recording(path, live, speed=0.0)
+        client.run(lambda c: len(c.messages) >= 0.5 * n, timeout=60)
+        client.close()
+    topics = {t for t, _, _ in client.messages}
+    assert {"/glove/tf", "/jaw", "/polaris/tool/pose"} <= topics
+
+
+def test_other_addresses_only_when_asked_with_a_warning():
+    assert is_loopback("127.0.0.1") and is_loopback("::1")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.2")
+    with (
+        pytest.warns(UserWarning, match="not loopback"),
+        LiveView(host="0.0.0.0", port=0) as live,
+    ):
+        assert live.port > 0
+    with pytest.raises(ValueError, match="--live port"):
+        LiveView(port=70000)
