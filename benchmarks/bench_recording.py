@@ -7,12 +7,18 @@ side by side for the same number of seconds each:
 
 - reads both devices in one thread each and throws the frames away (the
   cost of the drivers alone, the floor);
-- records them with the Recorder, Foxglove views on (the default);
-- records them with the Recorder, Foxglove views off.
+- records them with the Recorder as ``handtool record`` does (protobuf
+  device streams, float32, zstd chunks flushed twice a second);
+- the same with a live view (``record --live``: the Foxglove views computed
+  at full rate and published; no client connected);
+- the same with the Foxglove views also in the file, 10 per second
+  (``view_rate=10``).
 
 The extra CPU of a Recorder over the drivers alone, divided by the number of
-devices, is what recording adds per device, against the 5 % target. Then
-``read_session`` of the file, against real time.
+devices, is what recording adds per device, against the 5 % target; the
+file size per hour of each is against the 100 MB target for the three
+devices (the glove's IMUs, its HX711 jaw gauge, the Polaris). Then
+``read_session`` of the default file, against real time.
 
 Run with ``python -m benchmarks recording``.
 """
@@ -31,6 +37,7 @@ from benchmarks._util import pin_one_core, print_table
 
 SECONDS = 10.0
 TARGET_PCT = 5.0
+TARGET_MB_PER_HOUR = 100
 
 _EMULATORS = """
 import sys, time
@@ -80,15 +87,21 @@ def _drivers_only(devices) -> tuple[float, float, int]:
     return time.perf_counter() - t0, time.process_time() - c0, sum(counts.values())
 
 
-def _recorder(devices, path: Path, **options) -> tuple[float, float, int]:
-    from handtool.recording import Recorder
+def _recorder(
+    devices, path: Path, live: bool = False, **options
+) -> tuple[float, float, int]:
+    from handtool.recording import LiveView, Recorder
 
-    rec = Recorder(devices, path, overwrite=True, **options)
+    view = LiveView(port=0).start() if live else None
+    rec = Recorder(devices, path, overwrite=True, live=view, **options)
     t0, c0 = time.perf_counter(), time.process_time()
     rec.start()
     time.sleep(SECONDS)
     status = rec.stop()
-    return time.perf_counter() - t0, time.process_time() - c0, status.messages
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    if view is not None:
+        view.close()
+    return wall, cpu, status.messages
 
 
 def main() -> None:
@@ -113,15 +126,14 @@ def main() -> None:
         try:
             time.sleep(1.0)  # let both settle into streaming
             runs = [("drivers alone, frames discarded", _drivers_only(devices))]
-            runs.append(
-                ("Recorder, Foxglove views on", _recorder(devices, tmp / "a.mcap"))
-            )
-            runs.append(
-                (
-                    "Recorder, Foxglove views off",
-                    _recorder(devices, tmp / "b.mcap", foxglove=False),
-                )
-            )
+            files = {}
+            for label, name, options in (
+                ("Recorder (handtool record)", "a.mcap", {}),
+                ("Recorder + live view", "b.mcap", {"live": True}),
+                ("Recorder, views in the file", "c.mcap", {"view_rate": 10.0}),
+            ):
+                runs.append((label, _recorder(devices, tmp / name, **options)))
+                files[label] = tmp / name
         finally:
             for dev in devices.values():
                 dev.close()
@@ -133,6 +145,10 @@ def main() -> None:
     for label, (wall, cpu, n) in runs:
         pct = 100 * cpu / wall
         added = (pct - base_pct) / len(devices)
+        size = ""
+        if label in files:
+            span = read_session(files[label]).report.duration_s
+            size = f"{files[label].stat().st_size / 1e6 / span * 3600:.0f}"
         rows.append(
             {
                 "what": label,
@@ -145,6 +161,7 @@ def main() -> None:
                 if label.startswith("drivers")
                 else f"{added / TARGET_PCT:.2f}x",
                 "frames or messages": f"{n:,}",
+                "MB per hour": size,
             }
         )
     print_table(
@@ -156,6 +173,7 @@ def main() -> None:
             "added per device",
             "vs 5 %",
             "frames or messages",
+            "MB per hour",
         ],
     )
     size = (tmp / "a.mcap").stat().st_size
@@ -164,8 +182,8 @@ def main() -> None:
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     span = rec.report.duration_s
     print(
-        f"file: {size / 1e6:.2f} MB for {span:.1f} s ({size / 1e6 / span * 3600:.0f} MB per hour); "
-        f"read_session: {cpu:.2f} s CPU ({wall:.2f} s wall) for {rec.report.messages:,} messages, "
+        f"file: {size / 1e6:.2f} MB for {span:.1f} s ({size / 1e6 / span * 3600:.0f} MB per hour, "
+        f"target {TARGET_MB_PER_HOUR} MB); read_session: {cpu:.2f} s CPU ({wall:.2f} s wall) for {rec.report.messages:,} messages, "
         f"{span / cpu:.0f}x real time"
     )
 

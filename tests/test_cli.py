@@ -28,10 +28,12 @@ ALL = [
     "emulate",
     "evaluate",
     "record",
+    "recording",
     "reproduce",
     "sweep",
     "teleop",
     "train",
+    "view",
 ]
 
 
@@ -42,7 +44,12 @@ def _quiet(monkeypatch):
 
 def test_every_command_is_there_and_has_help_with_an_example(capsys):
     assert _commands() == ALL
-    for argv in [[c] for c in ALL] + [["calibrate", "jaw"], ["calibrate", "pose"]]:
+    for argv in [[c] for c in ALL] + [
+        ["calibrate", "jaw"],
+        ["calibrate", "pose"],
+        ["recording", "check"],
+        ["recording", "recover"],
+    ]:
         with pytest.raises(SystemExit) as exit_:
             main([*argv, "--help"])
         assert exit_.value.code == 0
@@ -455,6 +462,8 @@ def test_train_evaluate_sweep_and_teleop(tmp_path, capsys):
                 "1,1,1,1",
                 "--log",
                 "",
+                "--live",  # and shown on a live view (any free port)
+                "0",
             ]
         )
         == 0

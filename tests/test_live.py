@@ -34,24 +34,23 @@ from handtool.recording._foxglove import mounts_from_static_pose
 websockets_sync = pytest.importorskip("websockets.sync.client")
 
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+DEVICE_TOPICS = ("/imu", "/hx711", "/polaris", "/stats")
 WANTED = (
+    *DEVICE_TOPICS,
     "/glove/tf",
     "/glove/bones",
     "/glove/imus",
-    "/imu",
-    "/hx711",
-    "/polaris/tf",
     "/polaris/wrist/pose",
     "/polaris/tool/pose",
     "/jaw",
-    "/stats",
 )
 
 
 class FoxgloveClient:
     """A minimal Foxglove WebSocket protocol client (the parts a viewer uses)."""
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, wanted: tuple[str, ...] = WANTED) -> None:
+        self.wanted = wanted
         self.ws = websockets_sync.connect(
             url, subprotocols=SUBPROTOCOLS, open_timeout=30
         ).__enter__()
@@ -78,7 +77,7 @@ class FoxgloveClient:
             new = []
             for ch in msg["channels"]:
                 self.channels[ch["id"]] = ch
-                if ch["topic"] in WANTED:
+                if ch["topic"] in self.wanted:
                     new.append(ch["id"])
             if new:
                 subs = []
@@ -199,17 +198,21 @@ def test_client_reads_advertised_channels_and_schemas(live_session):
     assert {"/glove/tf", "/polaris/tool/pose", "/jaw", "/imu", "/stats"} <= got
 
 
-def test_live_messages_are_the_recorded_ones(live_session):
+def test_live_device_messages_are_the_recorded_ones(live_session):
     client, path, _ = live_session
     with open(path, "rb") as f:
         recorded = {
             (c.topic, m.log_time, bytes(m.data))
             for _, c, m in make_reader(f).iter_messages()
         }
-    live = client.messages
+    views = set(WANTED) - set(DEVICE_TOPICS)
+    live = [m for m in client.messages if m[0] not in views]
+    assert {t for t, _, _ in live} == set(DEVICE_TOPICS)
     assert len(live) > 500
     missing = [m[:2] for m in live if m not in recorded]
     assert not missing, missing[:5]
+    # the views are the streams seen another way: live only, not in the file
+    assert not {t for t, _, _ in recorded} & views
 
 
 def test_live_hand_tool_and_jaw_match_the_recorded_frames(live_session):
@@ -235,8 +238,9 @@ def test_live_hand_tool_and_jaw_match_the_recorded_frames(live_session):
         msg = decode(data)
         same_time = np.flatnonzero(imu.host_ns == t)  # frames of one read
         assert same_time.size
-        root = msg.transforms[1]
-        assert root.child_frame_id == f"glove/{rec.hand_model.root}"
+        by_child = {tr.child_frame_id: tr for tr in msg.transforms}
+        root = by_child[f"glove/{rec.hand_model.root}"]
+        assert root.parent_frame_id == "glove"
         got = [root.rotation.w, root.rotation.x, root.rotation.y, root.rotation.z]
         i = min(
             same_time,
@@ -245,7 +249,8 @@ def test_live_hand_tool_and_jaw_match_the_recorded_frames(live_session):
             ).max(),
         )
         want = qmul(imu["quaternion"][i][root_k], mounts[root_k])
-        np.testing.assert_allclose(got, want, atol=1e-12)
+        # the view is of the frame as read, the file holds it as float32
+        np.testing.assert_allclose(got, want, atol=1e-6)
         frames = {tr.child_frame_id for tr in msg.transforms}
         assert {f"glove/{n}" for n in names} <= frames  # valid: every segment
         stamp = root.timestamp
@@ -319,3 +324,80 @@ def test_other_addresses_only_when_asked_with_a_warning():
         assert live.port > 0
     with pytest.raises(ValueError, match="--live port"):
         LiveView(port=70000)
+
+
+def test_teleop_live_shows_command_safety_and_measured():
+    """The TeleopLive of ``teleop --live`` on the emulated rig, with a real client."""
+    from handtool.cli._rig import EmulatedRig
+    from handtool.cli._teleop_live import TeleopLive
+    from handtool.datasets import simulate_session
+    from handtool.hand import default_hand_model
+    from handtool.teleop import CommandSink, Teleoperator, quaternion_features
+
+    class Fixed:  # a "model" that asks for more than the instrument allows
+        def step(self, row):
+            return np.array([10.0, 120.0, -5.0, 50.0])
+
+    class Collect(CommandSink):
+        def __init__(self):
+            self.got = []
+
+        def send(self, command):
+            self.got.append(command)
+
+    session = simulate_session(duration_s=20.0, random_state=3)
+    sent = Collect()
+    with EmulatedRig(session, tracker=True, loop=True) as rig, LiveView(port=0) as live:
+        client = FoxgloveClient(
+            f"ws://127.0.0.1:{live.port}",
+            (*WANTED, "/teleop/command", "/teleop/measured"),
+        )
+        view = TeleopLive(live, hand_model=default_hand_model(), tracker=rig.polaris)
+        op = Teleoperator(
+            rig.board,
+            Fixed(),
+            view.sink(sent),
+            features=view.features(quaternion_features),
+        )
+        done = threading.Event()
+        runner = threading.Thread(
+            target=lambda: (op.run(max_frames=250), done.set()), daemon=True
+        )
+        runner.start()
+
+        def enough(c):
+            topics = {t for t, _, _ in c.messages}
+            return (
+                done.is_set()
+                and {
+                    "/teleop/command",
+                    "/teleop/measured",
+                    "/glove/tf",
+                    "/polaris/tool/pose",
+                }
+                <= topics
+            )
+
+        client.run(enough, timeout=60)
+        runner.join(60)
+        view.close()
+        client.close()
+    by_seq = {c.seq: c for c in sent.got}
+    commands = [json.loads(d) for t, _, d in client.messages if t == "/teleop/command"]
+    assert len(commands) > 50
+    for msg in commands:
+        cmd = by_seq[msg["seq"]]
+        assert (msg["roll"], msg["pitch"], msg["yaw"], msg["jaw"]) == (
+            cmd.roll,
+            cmd.pitch,
+            cmd.yaw,
+            cmd.jaw,
+        )
+        assert msg["engaged"] and msg["held"] == cmd.held
+        assert msg["clamped"] == ("clamped" in cmd.flags)
+    assert any(m["clamped"] for m in commands)  # pitch 120 and jaw 50 are clamped
+    assert max(m["pitch"] for m in commands) <= 90.0
+    measured = [json.loads(d) for t, _, d in client.messages if t == "/teleop/measured"]
+    seen = [m for m in measured if m["roll"] is not None]
+    assert len(seen) > 10
+    assert all(-180 <= m[k] <= 180 for m in seen for k in ("roll", "pitch", "yaw"))

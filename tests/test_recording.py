@@ -83,7 +83,11 @@ def test_recorder_records_every_frame_with_metadata_and_logs(tmp_path, streams):
         got = back.streams[name]
         np.testing.assert_array_equal(got.counter, s.counter)  # every frame, in order
         for k in s.fields:
-            np.testing.assert_array_equal(got[k], s[k])
+            assert got[k].dtype == s[k].dtype
+            want = s[k]
+            if want.dtype == np.float64:  # stored as float32 by default
+                want = want.astype(np.float32).astype(np.float64)
+            np.testing.assert_array_equal(got[k], want)
     # host_ns is the receipt time the driver stamped, not the original time
     dev_times = {(n, i): h for h, n, i in board.delivered + cam.delivered}
     np.testing.assert_array_equal(
@@ -400,7 +404,10 @@ def test_static_pose_calibration_straightens_the_skeleton(tmp_path, order):
     )
     path = tmp_path / "pose.mcap"
     with Recorder(
-        StreamPlayer({"imu": imu}), path, calibrations={"static_pose": pose}
+        StreamPlayer({"imu": imu}),
+        path,
+        calibrations={"static_pose": pose},
+        view_rate=30.0,
     ) as rec:
         wait_for(rec, "imu", 30)
     with open(path, "rb") as f:

@@ -43,7 +43,7 @@ def streams() -> dict[str, Stream]:
 @pytest.fixture(scope="module")
 def written(tmp_path_factory, streams) -> Path:
     path = tmp_path_factory.mktemp("rec") / "session.mcap"
-    write_session(path, streams, metadata={"extra": {"surgeon": "A"}})
+    write_session(path, streams, metadata={"extra": {"surgeon": "A"}}, view_rate=30.0)
     return path
 
 
@@ -84,7 +84,7 @@ def test_file_is_plain_mcap_with_typed_schemas_foxglove_understands(written):
         summary = reader.get_summary()
         topics = {c.topic: c for c in summary.channels.values()}
         schemas = {s.id: s for s in summary.schemas.values()}
-        assert {"/imu", "/hx711", "/polaris", "/glove/tf", "/polaris/tf"} <= set(topics)
+        assert {"/imu", "/hx711", "/polaris", "/glove/tf"} <= set(topics)
         assert {"/polaris/wrist/pose", "/polaris/tool/pose", "/glove/bones"} <= set(
             topics
         )
@@ -111,7 +111,7 @@ def test_file_is_plain_mcap_with_typed_schemas_foxglove_understands(written):
                 validate_json(msg, json.loads(schema.data))
             assert message.log_time == message.publish_time
             if channel.topic == "/imu":
-                assert msg.host_ns == message.log_time
+                assert msg.counter == message.sequence
                 assert len(msg.quaternion) == 48 and len(msg.valid) == 12
             if channel.topic == "/polaris/wrist/pose":
                 t = msg.timestamp
@@ -120,8 +120,8 @@ def test_file_is_plain_mcap_with_typed_schemas_foxglove_understands(written):
     # the tool is missing during the occlusion: fewer tool poses than frames
     rec = read_session(written)
     counts = rec.report.messages_by_topic
-    assert counts["/polaris/tool/pose"] == 120 - 12
-    assert counts["/polaris/wrist/pose"] == 120
+    assert counts["/polaris/tool/pose"] == 60 - 6  # 30 Hz of the 60 Hz camera
+    assert counts["/polaris/wrist/pose"] == 60
     assert 50 <= counts["/glove/tf"] <= 61  # 30 Hz skeleton from a 100 Hz IMU
 
 
@@ -243,7 +243,7 @@ def test_damaged_chunk_is_skipped_and_counted(tmp_path, streams):
     raw = bytearray(path.read_bytes())
     i = int(np.flatnonzero(s.counter == 45)[0])
     needle = StreamCodec("hx711", {"counts": s["counts"][i]}).encode(
-        int(s.host_ns[i]), 45, {"counts": s["counts"][i]}
+        45, {"counts": s["counts"][i]}
     )
     pos = raw.index(needle)
     raw[pos + len(needle) - 1] ^= 0x01  # a flipped bit breaks that chunk's CRC

@@ -29,11 +29,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         example=EXAMPLE,
     )
     sub = p.add_subparsers(dest="action", metavar="<action>", required=True)
-    check = sub.add_parser("check", help="is the file complete; what was lost")
+    check = add_command(
+        sub,
+        "check",
+        help="is the file complete; what was lost",
+        description="Read a session file and say whether it is complete, what it "
+        "holds per topic, and what was lost; a file that other MCAP readers cannot "
+        "open is named so, with the command that repairs it.",
+        example="handtool recording check s01.mcap",
+    )
     check.add_argument("file", help="the .mcap session file")
     check.set_defaults(func=run_check)
-    rec = sub.add_parser(
-        "recover", help="write a complete, indexed copy of a crashed or damaged file"
+    rec = add_command(
+        sub,
+        "recover",
+        help="write a complete, indexed copy of a crashed or damaged file",
+        description="Copy every readable message, schema, channel, metadata record "
+        "and attachment into a complete MCAP file (summary, chunk index, footer) "
+        "that every MCAP reader opens, and report what was lost. The output is "
+        "written under a temporary name and renamed when done.",
+        example="handtool recording recover s01.mcap -o s01-fixed.mcap",
     )
     rec.add_argument("file", help="the crashed or damaged .mcap file")
     rec.add_argument("-o", "--output", required=True, help="the repaired copy")

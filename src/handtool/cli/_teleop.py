@@ -13,12 +13,16 @@ from pathlib import Path
 from typing import Any
 
 from ._common import add_command, at_least, load_model, make_device, status
+from ._view import add_live_arguments, start_live
 
 EXAMPLE = """\
 handtool teleop dfnn.joblib --board imu-board:///dev/ttyACM0 --pose pose.json \\
     --sink udp --port 9870 --engage key
 handtool teleop dfnn.joblib --simulate --sink stdout --duration 5   # no hardware
 handtool teleop dfnn.joblib --board imu-board:///dev/ttyACM0 --sink mcap --out commands.mcap
+handtool teleop dfnn.joblib --simulate --sink stdout --live   # watch it in Foxglove
+handtool teleop dfnn.joblib --board imu-board:///dev/ttyACM0 --tracker polaris:///dev/ttyUSB0 \
+    --tools wrist=wrist.rom,tool=tool.rom --jaw jaw.json --live 8765   # command vs measured
 """
 
 
@@ -130,6 +134,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="teleop.json",
         help="session log with the statistics (default teleop.json; '' for none)",
     )
+    add_live_arguments(p)
+    p.add_argument(
+        "--tracker",
+        metavar="URL",
+        help="with --live: the Polaris, to show the instrument's measured pose "
+        "against the command (with --simulate: the emulated one)",
+    )
+    p.add_argument(
+        "--tools", help="with --tracker: wrist=wrist.rom,tool=tool.rom (or 'emulated')"
+    )
+    p.add_argument(
+        "--jaw",
+        metavar="FILE",
+        help="with --live: a jaw calibration ('handtool calibrate jaw'), to show the "
+        "jaw angle the gauge measures",
+    )
     p.set_defaults(func=run)
 
 
@@ -208,7 +228,8 @@ def _sink(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..teleop import SafetyLimits, Teleoperator
+    from ..hand import default_hand_model
+    from ..teleop import SafetyLimits, Teleoperator, quaternion_features
 
     for flag, value in (
         ("--duration", args.duration),
@@ -231,6 +252,15 @@ def run(args: argparse.Namespace) -> int:
         from ..calibration import StaticPose
 
         pose = StaticPose.load(args.pose)
+    if (args.tracker or args.jaw) and args.live is None:
+        raise ValueError(
+            "--tracker and --jaw are for the live view: add --live [PORT]."
+        )
+    jaw = None
+    if args.jaw:
+        from ..calibration import JawCalibration
+
+        jaw = JawCalibration.load(args.jaw)
     op: Any = None
     engage = None
     if args.engage == "key":  # checked before any device is opened
@@ -241,8 +271,12 @@ def run(args: argparse.Namespace) -> int:
             from ._rig import EmulatedRig
 
             session = simulate_session(duration_s=60.0, random_state=args.seed)
-            rig = stack.enter_context(EmulatedRig(session, tracker=False, loop=True))
+            with_tracker = args.live is not None
+            rig = stack.enter_context(
+                EmulatedRig(session, tracker=with_tracker, loop=True)
+            )
             board = rig.board
+            tracker = rig.polaris if with_tracker else None
             status(
                 f"emulated board at {rig.urls['board']}, playing a simulated surgeon"
             )
@@ -253,6 +287,11 @@ def run(args: argparse.Namespace) -> int:
                 pose = capture_static_pose(board, 150)
         else:
             board = stack.enter_context(make_device(args.board))
+            tracker = None
+            if args.tracker:
+                tracker = stack.enter_context(
+                    make_device(args.tracker, tools=args.tools)
+                )
         if pose is None and meta.get("input", "joint_angles") == "joint_angles":
             status(
                 "no --pose: taking every IMU as aligned with its segment; capture the "
@@ -265,6 +304,22 @@ def run(args: argparse.Namespace) -> int:
             model, static_pose=None if quaternion_model else pose
         )
         sink = stack.enter_context(_sink(args))
+        features = quaternion_features
+        live = start_live(args.live, args.live_host)
+        if live is not None:
+            from ._teleop_live import TeleopLive
+
+            stack.callback(live.close)
+            view = TeleopLive(
+                live,
+                hand_model=getattr(board, "hand_model", None) or default_hand_model(),
+                static_pose=pose,
+                jaw=jaw,
+                tracker=tracker,
+            )
+            stack.callback(view.close)
+            sink = view.sink(sink)
+            features = view.features(quaternion_features)
         if engage is not None:
             stack.enter_context(engage.listening())
             status(
@@ -277,6 +332,7 @@ def run(args: argparse.Namespace) -> int:
             limits=limits,
             start=start,
             engage=engage,
+            features=features,
             log_path=args.log or None,
         )
         previous = None

@@ -18,10 +18,12 @@ reports what it recovered::
     session = read_session("s01.mcap")
     session.streams["imu"]["quaternion"].shape  # (n, 12, 4)
 
-Channels: ``/imu``, ``/hx711``, ``/polaris`` (JSON, one message per sample,
-field names of :mod:`handtool.timeseries`), the Foxglove views
-``/glove/tf`` (the hand skeleton), ``/polaris/<tool>/pose`` and
-``/polaris/tf``, and per device ``/<device>/corrupt`` (every rejected line,
+Channels: ``/imu``, ``/hx711``, ``/polaris`` (protobuf, one message per
+sample, field names of :mod:`handtool.timeseries`), the Foxglove views
+``/glove/tf`` (the hand skeleton), ``/glove/bones``, ``/glove/imus``,
+``/polaris/<tool>/pose``, ``/jaw`` (with a jaw calibration), ``/stats``
+(each device's rates, drops, corrupt input), and per device
+``/<device>/corrupt`` (every rejected line,
 with its bytes) and ``/<device>/log`` (errors, reconnections). Metadata:
 ``handtool.session`` (start time, notes, versions), ``handtool.device.<name>``
 (plugin, URL, firmware, configuration), ``handtool.calibration.<name>``,
@@ -37,10 +39,13 @@ from ._recorder import Recorder
 from ._recover import recover_recording
 from ._scan import RecoveryReport
 from ._status import RecorderStatus, StreamStatus
+from ._views import FoxgloveViews, LivePublisher
 from ._writer import SessionWriter
 
 __all__ = [
     "DEFAULT_LIVE_PORT",
+    "FoxgloveViews",
+    "LivePublisher",
     "LiveView",
     "Recorder",
     "RecorderStatus",

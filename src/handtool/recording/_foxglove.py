@@ -8,8 +8,8 @@ segment's frame (x distal, y towards the thumb on a right hand, z dorsal; see
 fingers bend as the glove's do. The offsets below are an adult hand's
 (millimetres); pass your own to :class:`~handtool.recording.Recorder`.
 
-Frames: ``world`` holds ``polaris`` (the camera frame, identity) and
-``glove`` (the IMU world frame, placed at ``glove_origin``; by default at the
+Frames: ``world`` holds ``polaris`` (the camera frame, identity), which
+holds ``glove`` (the IMU world frame, placed at ``glove_origin``; by default at the
 first position the Polaris reports for the wrist marker, so the hand appears
 beside the tool). ``glove/<sensor>`` are the segments, ``glove/<finger>_tip``
 the fingertips, ``polaris/<tool>`` the tracked tools.
@@ -107,8 +107,8 @@ class GloveSkeleton:
     >>> sk = GloveSkeleton(default_hand_model())
     >>> q = np.tile([1.0, 0.0, 0.0, 0.0], (12, 1))
     >>> msg = sk.message(1_500_000_000, q, np.ones(12, bool), origin_m=(0, 0, 0))
-    >>> len(sk.last_frames), sk.last_frames[2]
-    (16, 'glove/hand')
+    >>> len(sk.last_frames), sk.last_frames[2:4]
+    (17, ['glove/forearm', 'glove/hand'])
     """
 
     def __init__(
@@ -172,7 +172,8 @@ class GloveSkeleton:
         ts = stamp(host_ns)
         zero = (0.0, 0.0, 0.0)
         rows = [
-            ("world", "glove", origin_m, None),
+            ("world", "polaris", zero, None),
+            ("polaris", "glove", origin_m, None),
             ("glove", self.frames[self.root], zero, q[self.root]),
         ]
         for k, (p, c, off) in enumerate(self.edges):
@@ -249,18 +250,16 @@ def polaris_tools(fields: Mapping[str, Any]) -> list[str]:
 
 def polaris_messages(
     host_ns: int, fields: Mapping[str, Any], tools: Sequence[str]
-) -> tuple[dict[str, Any], Any]:
-    """PoseInFrame per visible tool and one FrameTransforms for all of them.
+) -> dict[str, tuple[Any, np.ndarray]]:
+    """A ``foxglove.PoseInFrame`` (in frame ``polaris``) per visible tool.
 
-    Translations go from millimetres to metres. A tool the camera does not
-    see (NaN pose) gets no message for this sample.
+    Returns ``{tool: (message, translation in metres)}``. Translations go
+    from millimetres to metres. A tool the camera does not see (NaN pose)
+    gets no message for this sample.
     """
     m = _msgs()
     ts = stamp(host_ns)
-    poses: dict[str, Any] = {}
-    transforms = [
-        _transform(ts, "world", "polaris", _vec((0.0, 0.0, 0.0)), _identity())
-    ]
+    poses: dict[str, tuple[Any, np.ndarray]] = {}
     for tool in tools:
         q = np.asarray(fields[f"{tool}/quaternion"], dtype=np.float64)
         t = np.asarray(fields[f"{tool}/translation"], dtype=np.float64) / 1000.0
@@ -274,10 +273,7 @@ def polaris_messages(
             ),
             t,
         )
-        transforms.append(
-            _transform(ts, "polaris", f"polaris/{tool}", _vec(t), _quat(q))
-        )
-    return poses, m.FrameTransforms(transforms=transforms)
+    return poses
 
 
 def mounts_from_static_pose(static_pose: Any, hand_model: HandModel | None) -> Any:

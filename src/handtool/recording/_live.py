@@ -206,6 +206,39 @@ class LiveView:
         self.close()
 
 
+#: Channels of the Foxglove views (``view`` metadata): playback recomputes them.
+_VIEWS = {"skeleton", "bones", "imus", "pose", "jaw", "tools"}
+
+
+def _views_for(path: Any, live: LiveView) -> Any:
+    """A synchronous LivePublisher with the recording's hand model and calibrations."""
+    from ._foxglove import mounts_from_static_pose
+    from ._reader import read_session
+    from ._views import LivePublisher, jaw_calibration_of
+
+    rec = read_session(path)
+    model = rec.hand_model
+    if model is None:
+        from ..hand import default_hand_model
+
+        model = default_hand_model()
+    cal = {
+        name: rec.calibration(name)
+        for name in ("jaw", "static_pose")
+        if f"calibration/{name}.json" in rec.attachments
+    }
+    mounts = None
+    if "static_pose" in cal:
+        mounts = mounts_from_static_pose(cal["static_pose"], model)
+    return LivePublisher(
+        live,
+        threaded=False,
+        hand_model=model,
+        mounts=mounts,
+        jaw=jaw_calibration_of(cal.get("jaw")),
+    )
+
+
 def play_recording(
     path: Any,
     live: LiveView,
@@ -215,11 +248,14 @@ def play_recording(
     stop: threading.Event | None = None,
     on_message: Any = None,
 ) -> int:
-    """Publish a recording's messages on a live view, at their recorded pace.
+    """Publish a recording on a live view, at its recorded pace.
 
     Every readable message of the file (an unfinished one too) is sent on
     its own topic with its own schema and its log time, ``speed`` times as
-    fast as it was recorded (``0``: as fast as possible).
+    fast as it was recorded (``0``: as fast as possible). The Foxglove
+    views (skeleton, bones, IMU status, tool poses, jaw) are computed anew
+    from the device streams, at the live rates, as ``record --live`` shows
+    them; the views a file holds (at its lower file rate) are not sent.
 
     Parameters
     ----------
@@ -238,22 +274,26 @@ def play_recording(
     Returns
     -------
     n : int
-        Messages published.
+        Messages published from the file (views not counted).
     """
     import time
     from pathlib import Path
 
+    from ._reader import sample_decoder
     from ._scan import RecoveryReport, scan_records
 
     if speed < 0:
         raise ValueError(f"--speed {speed!r} must be >= 0 (0: as fast as possible).")
     path = Path(path)
     stop = stop or threading.Event()
+    views = _views_for(path, live)
     n = 0
     while not stop.is_set():
         report = RecoveryReport(path=str(path), file_bytes=path.stat().st_size)
         schemas: dict[int, Any] = {}
         channels: dict[int, tuple[str, dict[str, Any]]] = {}
+        decoders: dict[int, Any] = {}
+        skip: set[int] = set()
         t0_wall = t0_log = None
         for kind, rec in scan_records(path, report):
             if stop.is_set():
@@ -262,6 +302,10 @@ def play_recording(
                 schemas.setdefault(rec.id, rec)
             elif kind == "channel" and rec.id not in channels:
                 schema = schemas.get(rec.schema_id)
+                meta = dict(rec.metadata)
+                if meta.get("view") in _VIEWS:
+                    skip.add(rec.id)
+                decoders[rec.id] = sample_decoder(rec, schema)
                 channels[rec.id] = (
                     rec.topic,
                     {
@@ -269,10 +313,12 @@ def play_recording(
                         "schema_encoding": schema.encoding if schema else "",
                         "schema_data": schema.data if schema else b"",
                         "message_encoding": rec.message_encoding,
-                        "metadata": dict(rec.metadata),
+                        "metadata": meta,
                     },
                 )
             elif kind == "message" and rec.channel_id in channels:
+                if rec.channel_id in skip:
+                    continue
                 if speed > 0:
                     if t0_wall is None:
                         t0_wall, t0_log = time.monotonic_ns(), rec.log_time
@@ -283,6 +329,17 @@ def play_recording(
                 topic, info = channels[rec.channel_id]
                 live.publish(topic, rec.data, rec.log_time, **info)
                 n += 1
+                decode = decoders.get(rec.channel_id)
+                if decode is not None:
+                    try:
+                        counter, fields = decode(rec.data)
+                        stream = info["metadata"].get("stream", "")
+                        device = info["metadata"].get("device") or None
+                        views.views.on_sample(
+                            (device, stream), stream, rec.log_time, fields, counter
+                        )
+                    except Exception:  # a damaged message shows no view
+                        live.errors += 1
                 if on_message is not None:
                     on_message(topic)
         if not loop:

@@ -4,7 +4,8 @@ Each stream channel gets a protobuf message type built from its first
 sample, stored in the file as the channel's schema (a serialized
 ``FileDescriptorSet``, the ``protobuf`` schema encoding of MCAP), so
 Foxglove and every MCAP tool decode it without handtool. Fields:
-``counter`` and ``host_ns`` (``int64``), then one field per sample field,
+``counter`` (``int64``, the device's counter; the host receipt time is the
+message's MCAP log time), then one field per sample field,
 in order: a scalar as a singular field, an array as a packed repeated field
 of its values in C order (the shape is in the channel's ``fields``
 metadata). Types follow the dtype exactly (``double``, ``float``,
@@ -83,6 +84,11 @@ class StreamCodec:
         ``handtool.<stream>``.
     example : mapping of str to array-like
         One sample's fields: their names, dtypes and shapes.
+    float32 : bool, default=False
+        Store ``float64`` fields as protobuf ``float`` (32 bits): half the
+        bytes, and far below what the devices resolve (the BNO055's unit is
+        2**-14, the Polaris reports float32 or 0.01 mm); they read back as
+        ``float64`` holding the ``float32`` value.
 
     Attributes
     ----------
@@ -97,20 +103,21 @@ class StreamCodec:
     >>> c = StreamCodec("polaris", {"tool/quaternion": np.array([1.0, 0, 0, np.nan])})
     >>> c.schema_name, c.proto_names
     ('handtool.polaris', {'tool/quaternion': 'tool_quaternion'})
-    >>> msg = c.message_class.FromString(c.encode(5, 2, {"tool/quaternion": [1.0, 0, 0, np.nan]}))
-    >>> msg.host_ns, msg.counter, list(msg.tool_quaternion)
-    (5, 2, [1.0, 0.0, 0.0, nan])
+    >>> msg = c.message_class.FromString(c.encode(2, {"tool/quaternion": [1.0, 0, 0, np.nan]}))
+    >>> msg.counter, list(msg.tool_quaternion)
+    (2, [1.0, 0.0, 0.0, nan])
     """
 
-    def __init__(self, stream: str, example: Mapping[str, Any]) -> None:
-        taken = {"counter", "host_ns"}
+    def __init__(
+        self, stream: str, example: Mapping[str, Any], *, float32: bool = False
+    ) -> None:
+        taken = {"counter"}
         type_name = _proto_name(stream, set())
         self.schema_name = f"handtool.{type_name}"
         msg = descriptor_pb2.DescriptorProto(name=type_name)
-        for number, name in ((1, "counter"), (2, "host_ns")):
-            msg.field.add(
-                name=name, number=number, type=_F.TYPE_INT64, label=_F.LABEL_OPTIONAL
-            )
+        msg.field.add(
+            name="counter", number=1, type=_F.TYPE_INT64, label=_F.LABEL_OPTIONAL
+        )
         # (field, proto name, kind: "scalar"/"array"/"json", python type)
         self._plan: list[tuple[str, str, str, Any, Any]] = []
         self.proto_names: dict[str, str] = {}
@@ -120,13 +127,15 @@ class StreamCodec:
             self.proto_names[field] = pname
             code = f"{arr.dtype.kind}{arr.dtype.itemsize}"
             ptype = _TYPES.get(code)
+            if float32 and code == "f8":
+                ptype = _F.TYPE_FLOAT
             if ptype is None:
                 kind, ptype, dtype = "json", _F.TYPE_STRING, None
             else:
                 kind = "scalar" if arr.ndim == 0 else "array"
                 dtype = arr.dtype
             label = _F.LABEL_REPEATED if kind == "array" else _F.LABEL_OPTIONAL
-            f = msg.field.add(name=pname, number=k + 3, type=ptype, label=label)
+            f = msg.field.add(name=pname, number=k + 2, type=ptype, label=label)
             if kind == "array":
                 f.options.packed = True
             self._plan.append((field, pname, kind, dtype, _PY.get(arr.dtype.kind)))
@@ -139,9 +148,9 @@ class StreamCodec:
         ).SerializeToString()
         self.message_class = message_class(self.schema_name, self.schema_data)
 
-    def encode(self, host_ns: int, counter: int, fields: Mapping[str, Any]) -> bytes:
+    def encode(self, counter: int, fields: Mapping[str, Any]) -> bytes:
         """One sample as the bytes of its protobuf message."""
-        msg = self.message_class(counter=int(counter), host_ns=int(host_ns))
+        msg = self.message_class(counter=int(counter))
         for field, pname, kind, dtype, py in self._plan:
             value = fields[field]
             if kind == "array":
@@ -197,8 +206,8 @@ def decode_message(
     --------
     >>> c = StreamCodec("hx711", {"counts": np.int32(0)})
     >>> decode_message(c.schema_name, "protobuf", c.schema_data, "protobuf",
-    ...                c.encode(7, 1, {"counts": -5}))
-    {'counter': 1, 'host_ns': 7, 'counts': -5}
+    ...                c.encode(1, {"counts": -5}))
+    {'counter': 1, 'counts': -5}
     >>> decode_message("x", "jsonschema", b"{}", "json", b'{"a": 1}')
     {'a': 1}
     """

@@ -19,7 +19,7 @@ from ..timeseries import Stream
 from ._proto import message_class
 from ._scan import RecoveryReport, scan_records
 
-__all__ = ["Recording", "RecoveryReport", "read_session"]
+__all__ = ["Recording", "RecoveryReport", "read_session", "sample_decoder"]
 
 
 @dataclass
@@ -156,7 +156,7 @@ class _StreamBuilder:
                 )
             self.add = self._add_proto  # type: ignore[method-assign]
 
-    def _add_proto(self, data: bytes) -> None:
+    def _add_proto(self, data: bytes, log_time: int) -> None:
         msg = self._proto.FromString(data)
         row = []
         for key, name, size, is_json in self._plan:
@@ -168,12 +168,31 @@ class _StreamBuilder:
                 if len(value) != size:
                     raise ValueError(f"{key!r} has {len(value)} values, not {size}")
             row.append(value)
-        self.host.append(msg.host_ns)
+        self.host.append(log_time)
         self.counter.append(msg.counter)
         for (key, *_), value in zip(self._plan, row, strict=True):
             self.values[key].append(value)
 
-    def add(self, data: bytes) -> None:
+    def decode(self, data: bytes) -> tuple[int, dict[str, np.ndarray]]:
+        """One message as ``(counter, fields)``, each field in its dtype and shape."""
+        if self._proto is not None:
+            msg = self._proto.FromString(data)
+            counter = msg.counter
+            values = {}
+            for key, name, _size, is_json in self._plan:
+                value = getattr(msg, name)
+                values[key] = json.loads(value) if is_json else value
+        else:
+            raw = json.loads(data)
+            counter, values = raw["counter"], {k: raw.get(k) for k in self.fields}
+        out = {}
+        for key, value in values.items():
+            info = self.fields[key]
+            dtype = np.dtype(info["dtype"]) if info["dtype"] != "|O" else object
+            out[key] = np.array(value, dtype=dtype).reshape(info["shape"])
+        return int(counter), out
+
+    def add(self, data: bytes, log_time: int) -> None:
         msg = json.loads(data)
         self.host.append(msg["host_ns"])
         self.counter.append(msg["counter"])
@@ -211,6 +230,16 @@ class _StreamBuilder:
             units=units,
             meta=meta,
         )
+
+
+def sample_decoder(channel: Channel, schema: Schema | None) -> Any:
+    """For a stream channel: ``decode(data) -> (counter, fields)``, else None."""
+    if not dict(channel.metadata).get("stream"):
+        return None
+    try:
+        return _StreamBuilder(channel, schema).decode
+    except Exception:  # a channel that cannot be decoded is only not shown
+        return None
 
 
 def read_session(path: str | Path, *, strict: bool = False) -> Recording:
@@ -302,7 +331,7 @@ def read_session(path: str | Path, *, strict: bool = False) -> Recording:
         b = builders.get(channel_id)
         if b is not None:
             try:
-                b.add(data)
+                b.add(data, log_time)
             except (ValueError, KeyError, TypeError):
                 state["damaged"] += 1
                 by_channel[channel_id] -= 1
@@ -347,6 +376,10 @@ def read_session(path: str | Path, *, strict: bool = False) -> Recording:
         channels[c].topic: n for c, n in sorted(by_channel.items())
     }
     report.first_ns, report.last_ns = state["first"], state["last"]
+    if report.expected_messages is not None:  # a finished file knows its count
+        report.lost_messages = max(
+            report.lost_messages, report.expected_messages - report.messages
+        )
     if (
         report.expected_messages is not None
         and report.expected_messages != report.messages

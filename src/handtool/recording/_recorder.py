@@ -21,6 +21,7 @@ from ._status import (
     session_end_metadata,
     write_start_metadata,
 )
+from ._views import jaw_calibration_of
 from ._writer import DEFAULT_MIN_FREE_BYTES, SessionWriter
 
 __all__ = ["Recorder"]
@@ -28,20 +29,6 @@ __all__ = ["Recorder"]
 _STOP = object()
 #: Longest time spent at stop() taking the frames a device still holds.
 _FINAL_DRAIN_S = 0.5
-
-
-def _jaw_of(calibration: Any) -> Any:
-    """A jaw calibration that turns counts into degrees, or None."""
-    if calibration is None or callable(getattr(calibration, "apply", None)):
-        return calibration
-    if isinstance(calibration, Mapping) and "angles_deg" in calibration:
-        from ..calibration import JawCalibration
-
-        try:
-            return JawCalibration.from_dict(dict(calibration))
-        except Exception:  # stored as given; only the /jaw view is missing
-            return None
-    return None
 
 
 class Recorder:
@@ -79,13 +66,21 @@ class Recorder:
         Seconds between flushes (see :class:`SessionWriter`).
     fsync : bool, default=True
     compression : {"zstd", "lz4", "none"}, default="zstd"
+    float_precision : {"float32", "float64"}, default="float32"
+        How float fields are stored (see :class:`SessionWriter`): 32-bit
+        floats resolve a thousand times finer than the BNO055's quaternion
+        unit and than the Polaris; ``"float64"`` keeps every bit.
     min_free_bytes : int, default=200 MiB
         Refuse to start with less free disk space than this.
     foxglove : bool, default=True
-        Also write the Foxglove views: the glove skeleton (``/glove/tf``),
-        each tool's pose (``/polaris/<tool>/pose``) and frames
-        (``/polaris/tf``).
+        Also write the Foxglove views: the glove skeleton (``/glove/tf``,
+        ``/glove/bones``), each IMU's status (``/glove/imus``), each tool's
+        pose (``/polaris/<tool>/pose``) and, with a jaw calibration, the jaw
+        angle (``/jaw``).
     skeleton_rate : float, default=30.0
+    view_rate : float, default=0.0
+        Most messages per second of each Foxglove view in the file (0:
+        none); a live view gets them all (see :class:`SessionWriter`).
     segment_offsets_mm, mounts, glove_origin_mm, wrist_tool
         Skeleton geometry, see :mod:`handtool.recording._foxglove`. Without
         ``mounts``, a ``"static_pose"`` calibration (a
@@ -140,9 +135,11 @@ class Recorder:
         flush_interval: float = 0.5,
         fsync: bool = True,
         compression: str = "zstd",
+        float_precision: str = "float32",
         min_free_bytes: int = DEFAULT_MIN_FREE_BYTES,
         foxglove: bool = True,
         skeleton_rate: float = 30.0,
+        view_rate: float = 0.0,
         segment_offsets_mm: Mapping[str, Sequence[float]] | None = None,
         mounts: Any = None,
         glove_origin_mm: Sequence[float] | None = None,
@@ -176,15 +173,17 @@ class Recorder:
             flush_interval=flush_interval,
             fsync=fsync,
             compression=compression,
+            float_precision=float_precision,
             min_free_bytes=min_free_bytes,
             foxglove=foxglove,
             hand_model=hand_model,
             skeleton_rate=skeleton_rate,
+            view_rate=view_rate,
             segment_offsets_mm=segment_offsets_mm,
             mounts=mounts,
             glove_origin_mm=glove_origin_mm,
             wrist_tool=wrist_tool,
-            jaw=_jaw_of(self.calibrations.get("jaw")),
+            jaw=jaw_calibration_of(self.calibrations.get("jaw")),
             live=live,
         )
         self.status_interval = float(status_interval)

@@ -10,6 +10,7 @@ from mcap.writer import CompressionType, Writer
 
 from ..exceptions import RecordingError
 from ._scan import RecoveryReport, scan_records
+from ._writer import INDEX_TYPES
 
 __all__ = ["recover_recording"]
 
@@ -106,7 +107,7 @@ def recover_recording(
 
 
 def _copy(path: Path, f: object, report: RecoveryReport, compression: object) -> None:
-    writer = Writer(f, compression=compression)  # type: ignore[arg-type]
+    writer = Writer(f, compression=compression, index_types=INDEX_TYPES)  # type: ignore[arg-type]
     writer.start(profile="", library="handtool-recording (recovered)")
     schemas: dict[int, int] = {}
     channels: dict[int, int] = {}
@@ -162,6 +163,10 @@ def _copy(path: Path, f: object, report: RecoveryReport, compression: object) ->
         )
     report.messages = sum(counts.values())
     report.messages_by_topic = {topics[c]: n for c, n in sorted(counts.items())}
+    if report.expected_messages is not None:  # a finished file knows its count
+        report.lost_messages = max(
+            report.lost_messages, report.expected_messages - report.messages
+        )
     writer.add_metadata(
         "handtool.recovery",
         {

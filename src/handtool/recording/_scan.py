@@ -70,9 +70,10 @@ class RecoveryReport:
         Chunks read, and chunks skipped because their CRC or compression was
         broken (their messages are lost; the count says so).
     lost_messages : int
-        Messages known to be lost: those the message indexes of the damaged
-        chunks list (what was never flushed before a crash is not counted:
-        nothing in the file tells of it).
+        Messages known to be lost: the summary's count less those read, or
+        (files with message indexes) those the indexes of the damaged chunks
+        list. What was never flushed before a crash is not counted: nothing
+        in the file tells of it.
     lost_spans_ns : list of (int, int)
         Log-time ranges of the damaged chunks (first, last message).
     file_bytes, read_bytes : int

@@ -7,8 +7,8 @@ live view) or :class:`LivePublisher` (live view only, during teleop).
 Topics: ``/glove/tf`` (``foxglove.FrameTransforms``, the hand skeleton),
 ``/glove/bones`` (``foxglove.SceneUpdate``, a bone per segment),
 ``/glove/imus`` (each IMU's validity and calibration, JSON),
-``/polaris/<tool>/pose`` (``foxglove.PoseInFrame``), ``/polaris/tf``
-(the tools' frames) and ``/jaw`` (the jaw angle, ``handtool.jaw``).
+``/polaris/<tool>/pose`` (``foxglove.PoseInFrame``, in the camera frame
+``polaris``) and ``/jaw`` (the jaw angle, ``handtool.jaw``).
 """
 
 from __future__ import annotations
@@ -22,11 +22,16 @@ import numpy as np
 
 from ..hand import HandModel
 from ._codec import encode, foxglove_time
-from ._foxglove import GloveSkeleton, polaris_messages, polaris_tools
+from ._foxglove import (
+    GloveSkeleton,
+    mounts_from_static_pose,
+    polaris_messages,
+    polaris_tools,
+)
 from ._proto import StreamCodec
 from ._schemas import FOXGLOVE_SCHEMAS, schema_bytes
 
-__all__ = ["FoxgloveViews", "LivePublisher", "foxglove_schema"]
+__all__ = ["FoxgloveViews", "LivePublisher", "foxglove_schema", "jaw_calibration_of"]
 
 _SCHEMAS_BY_TYPE: dict[type, Any] = {}
 
@@ -39,8 +44,50 @@ def foxglove_schema(cls: type) -> Any:
     return schema
 
 
+def jaw_calibration_of(calibration: Any) -> Any:
+    """A jaw calibration that turns counts into degrees, or None."""
+    if calibration is None or callable(getattr(calibration, "apply", None)):
+        return calibration
+    if isinstance(calibration, Mapping) and "angles_deg" in calibration:
+        from ..calibration import JawCalibration
+
+        try:
+            return JawCalibration.from_dict(dict(calibration))
+        except Exception:  # stored as given; only the /jaw view is missing
+            return None
+    return None
+
+
+class _Pace:
+    """When a view is next due in the file, and live."""
+
+    __slots__ = ("file_ns", "live_ns", "next_file", "next_live")
+
+    def __init__(self, file_hz: float, live_hz: float | None) -> None:
+        self.file_ns = int(1e9 / file_hz) if file_hz > 0 else None
+        self.live_ns = int(1e9 / live_hz) if live_hz else 0
+        self.next_file = 0
+        self.next_live = 0
+
+    def due(self, t: int, live: bool) -> tuple[bool, bool]:
+        """(write it at all, write it to the file) at host time ``t``."""
+        to_file = self.file_ns is not None and t >= self.next_file
+        to_live = live and t >= self.next_live
+        return to_file or to_live, to_file
+
+    def done(self, t: int, to_file: bool) -> None:
+        if to_file:
+            self.next_file = t + self.file_ns  # type: ignore[operator]
+        self.next_live = t + self.live_ns
+
+
 class FoxgloveViews:
     """Foxglove messages from device samples, handed to an emitter.
+
+    Each view has two paces: the file gets at most ``file_rate`` messages a
+    second of a view (enough to review a session, a fraction of the bytes),
+    a live view every one (the skeleton at ``skeleton_rate``, a tool pose
+    per camera frame, the jaw per HX711 sample).
 
     Parameters
     ----------
@@ -51,7 +98,9 @@ class FoxgloveViews:
         fields)``.
     hand_model : HandModel
     skeleton_rate : float
-        Most skeleton messages per second.
+        Most skeleton messages per second, live.
+    file_rate : float, default=10.0
+        Most messages per second of each view in the file (0: none).
     segment_offsets_mm, mounts, glove_origin_mm, wrist_tool
         See :class:`~handtool.recording.SessionWriter`.
     jaw : JawCalibration, optional
@@ -64,6 +113,7 @@ class FoxgloveViews:
         *,
         hand_model: HandModel,
         skeleton_rate: float = 30.0,
+        file_rate: float = 10.0,
         segment_offsets_mm: Mapping[str, Sequence[float]] | None = None,
         mounts: Any = None,
         glove_origin_mm: Sequence[float] | None = None,
@@ -72,9 +122,15 @@ class FoxgloveViews:
     ) -> None:
         self.emitter = emitter
         self.hand_model = hand_model
-        self.skeleton_period_ns = (
-            int(1e9 / skeleton_rate) if skeleton_rate > 0 else None
-        )
+        self.skeleton_rate = skeleton_rate
+        self.file_rate = file_rate
+        skeleton_file = min(file_rate, skeleton_rate) if skeleton_rate > 0 else 0
+        self._pace = {
+            "skeleton": _Pace(skeleton_file, skeleton_rate or None),
+            "bones": _Pace(min(file_rate, 0.2), 1.0),
+            "imus": _Pace(min(file_rate, 1.0), 5.0),
+            "jaw": _Pace(file_rate, None),
+        }
         self._skeleton_args = {
             "segment_offsets_mm": segment_offsets_mm,
             "mounts": mounts,
@@ -85,9 +141,6 @@ class FoxgloveViews:
         self.wrist_tool = wrist_tool
         self.jaw = jaw
         self._skeleton: GloveSkeleton | None = None
-        self._next_skeleton_ns = 0
-        self._next_bones_ns = 0
-        self._next_imus_ns = 0
         self._tools: dict[tuple[str | None, str], list[str]] = {}
         self._jaw_codec: StreamCodec | None = None
 
@@ -108,35 +161,44 @@ class FoxgloveViews:
             self._write_jaw(host_ns, fields["counts"], counter)
 
     def _write_skeleton(self, host_ns: int, fields: Mapping[str, Any]) -> None:
-        if self.skeleton_period_ns is None or host_ns < self._next_skeleton_ns:
-            return
+        live = self.emitter.wants_live
         q = np.asarray(fields["quaternion"], dtype=np.float64)
         if q.shape != (self.hand_model.n_sensors, 4):
+            return
+        due, to_file = self._pace["imus"].due(host_ns, live)
+        if due:
+            self._pace["imus"].done(host_ns, to_file)
+            self._write_imus(host_ns, fields, to_file)
+        due, to_file = self._pace["skeleton"].due(host_ns, live)
+        if not due:
             return
         if self._skeleton is None:
             self._skeleton = GloveSkeleton(self.hand_model, **self._skeleton_args)
         valid = fields.get("valid", np.ones(len(q), dtype=bool))
-        if host_ns >= self._next_imus_ns:
-            self._next_imus_ns = host_ns + 200_000_000
-            self._write_imus(host_ns, fields)
         msg = self._skeleton.message(
             host_ns, q, valid, origin_m=self._origin_m or (0.0, 0.0, 0.0)
         )
         if msg is None:
             return
-        self._next_skeleton_ns = host_ns + self.skeleton_period_ns
-        self.emitter.emit_foxglove("/glove/tf", {"view": "skeleton"}, host_ns, msg)
-        if host_ns >= self._next_bones_ns:
-            self._next_bones_ns = host_ns + 1_000_000_000
+        self._pace["skeleton"].done(host_ns, to_file)
+        self.emitter.emit_foxglove(
+            "/glove/tf", {"view": "skeleton"}, host_ns, msg, record=to_file
+        )
+        due, to_file = self._pace["bones"].due(host_ns, live)
+        if due:
+            self._pace["bones"].done(host_ns, to_file)
             self.emitter.emit_foxglove(
                 "/glove/bones",
                 {"view": "bones"},
                 host_ns,
                 self._skeleton.bones(host_ns),
+                record=to_file,
             )
 
-    def _write_imus(self, host_ns: int, fields: Mapping[str, Any]) -> None:
-        """Each IMU's validity and calibration levels, 5 times a second."""
+    def _write_imus(
+        self, host_ns: int, fields: Mapping[str, Any], to_file: bool
+    ) -> None:
+        """Each IMU's validity and calibration levels (5 Hz live, 1 Hz file)."""
         names = self.hand_model.sensor_names
         valid = np.asarray(fields.get("valid", np.ones(len(names), bool)), bool)
         cal = fields.get("calibration")
@@ -157,10 +219,19 @@ class FoxgloveViews:
             "sensors": sensors,
         }
         self.emitter.emit_json(
-            "/glove/imus", "handtool.imu_status", {"view": "imus"}, host_ns, msg
+            "/glove/imus",
+            "handtool.imu_status",
+            {"view": "imus"},
+            host_ns,
+            msg,
+            record=to_file,
         )
 
     def _write_jaw(self, host_ns: int, counts: Any, counter: int) -> None:
+        due, to_file = self._pace["jaw"].due(host_ns, self.emitter.wants_live)
+        if not due:
+            return
+        self._pace["jaw"].done(host_ns, to_file)
         angle = float(np.asarray(self.jaw.apply(np.asarray([counts])))[0])
         if self._jaw_codec is None:
             self._jaw_codec = StreamCodec(
@@ -173,6 +244,7 @@ class FoxgloveViews:
             host_ns,
             {"angle_deg": angle, "counts": int(counts)},
             counter,
+            record=to_file,
         )
 
     def _write_polaris(
@@ -183,14 +255,24 @@ class FoxgloveViews:
             tools = self._tools[key] = [
                 t for t in polaris_tools(fields) if f"{t}/translation" in fields
             ]
-        poses, tf = polaris_messages(host_ns, fields, tools)
+        pace = self._pace.get(key)
+        if pace is None:
+            pace = self._pace[key] = _Pace(self.file_rate, None)  # type: ignore[index]
+        due, to_file = pace.due(host_ns, self.emitter.wants_live)
+        if not due and self._origin_m is not None:
+            return
+        pace.done(host_ns, to_file)
+        poses = polaris_messages(host_ns, fields, tools)
         if self._origin_m is None and self.wrist_tool in poses:
             self._origin_m = [float(v) for v in poses[self.wrist_tool][1]]
         for tool, (msg, _) in poses.items():
             self.emitter.emit_foxglove(
-                f"/polaris/{tool}/pose", {"view": "pose", "tool": tool}, host_ns, msg
+                f"/polaris/{tool}/pose",
+                {"view": "pose", "tool": tool},
+                host_ns,
+                msg,
+                record=to_file,
             )
-        self.emitter.emit_foxglove("/polaris/tf", {"view": "tools"}, host_ns, tf)
 
 
 class LivePublisher:
@@ -205,25 +287,52 @@ class LivePublisher:
     live : LiveView
         A started live view.
     max_backlog : int, default=256
+    threaded : bool, default=True
+        False: :meth:`sample` publishes at once, in the caller's thread
+        (playback).
+    static_pose : StaticPose, optional
+        Sets ``mounts`` so that the skeleton is straight in the static pose.
     **views
         Passed to :class:`FoxgloveViews` (``hand_model`` is required).
     """
 
-    def __init__(self, live: Any, *, max_backlog: int = 256, **views: Any) -> None:
+    def __init__(
+        self,
+        live: Any,
+        *,
+        max_backlog: int = 256,
+        threaded: bool = True,
+        static_pose: Any = None,
+        **views: Any,
+    ) -> None:
+        if static_pose is not None and views.get("mounts") is None:
+            views["mounts"] = mounts_from_static_pose(
+                static_pose, views.get("hand_model")
+            )
         self.live = live
         self.views = FoxgloveViews(self, **views)
         self.max_backlog = int(max_backlog)
         self.dropped = 0
         self._queue: queue.Queue[Any] = queue.Queue()
         self._codecs: dict[str, StreamCodec] = {}
-        self._thread = threading.Thread(
-            target=self._loop, name="handtool-live-views", daemon=True
-        )
-        self._thread.start()
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._thread = threading.Thread(
+                target=self._loop, name="handtool-live-views", daemon=True
+            )
+            self._thread.start()
 
     # ---------------------------------------------------------- the emitter
+    wants_live = True
+
     def emit_foxglove(
-        self, topic: str, meta: dict[str, str], host_ns: int, msg: Any
+        self,
+        topic: str,
+        meta: dict[str, str],
+        host_ns: int,
+        msg: Any,
+        *,
+        record: bool = True,
     ) -> None:
         schema = foxglove_schema(type(msg))
         self.live.publish(
@@ -238,7 +347,14 @@ class LivePublisher:
         )
 
     def emit_json(
-        self, topic: str, schema_name: str, meta: dict[str, str], host_ns: int, msg: Any
+        self,
+        topic: str,
+        schema_name: str,
+        meta: dict[str, str],
+        host_ns: int,
+        msg: Any,
+        *,
+        record: bool = True,
     ) -> None:
         schema = FOXGLOVE_SCHEMAS.get(schema_name, {"type": "object"})
         self.live.publish(
@@ -260,10 +376,12 @@ class LivePublisher:
         host_ns: int,
         fields: Mapping[str, Any],
         counter: int = 0,
+        *,
+        record: bool = True,
     ) -> None:
         self.live.publish(
             topic,
-            codec.encode(host_ns, counter, fields),
+            codec.encode(counter, fields),
             host_ns,
             schema_name=codec.schema_name,
             schema_encoding="protobuf",
@@ -272,11 +390,28 @@ class LivePublisher:
             metadata=meta,
         )
 
+    def publish_json(
+        self, topic: str, schema: dict[str, Any], host_ns: int, msg: Any
+    ) -> None:
+        """Publish one JSON message in a JSON schema of your own (``title``: its name)."""
+        self.live.publish(
+            topic,
+            encode(msg),
+            host_ns,
+            schema_name=str(schema.get("title", topic)),
+            schema_encoding="jsonschema",
+            schema_data=schema_bytes(schema),
+            message_encoding="json",
+        )
+
     # ------------------------------------------------------------- samples
     def sample(
         self, device: str | None, stream: str, host_ns: int, counter: int, fields: Any
     ) -> None:
         """Queue one device sample: its stream channel and its views."""
+        if self._thread is None:
+            self._publish(device, stream, int(host_ns), int(counter), fields)
+            return
         if self._queue.qsize() >= self.max_backlog:
             self.dropped += 1
             return
@@ -292,24 +427,29 @@ class LivePublisher:
             item = self._queue.get()
             if item is None:
                 return
-            device, stream, host_ns, counter, fields = item
-            try:
-                codec = self._codecs.get(stream)
-                if codec is None:
-                    codec = self._codecs[stream] = StreamCodec(stream, fields)
-                self.emit_proto(
-                    f"/{stream}",
-                    codec,
-                    {"stream": stream, "device": device or ""},
-                    host_ns,
-                    fields,
-                    counter,
-                )
-                self.views.on_sample((device, stream), stream, host_ns, fields, counter)
-            except Exception:  # a live view must never stop teleoperation
-                self.live.errors += 1
+            self._publish(*item)
+
+    def _publish(
+        self, device: str | None, stream: str, host_ns: int, counter: int, fields: Any
+    ) -> None:
+        try:
+            codec = self._codecs.get(stream)
+            if codec is None:
+                codec = self._codecs[stream] = StreamCodec(stream, fields)
+            self.emit_proto(
+                f"/{stream}",
+                codec,
+                {"stream": stream, "device": device or ""},
+                host_ns,
+                fields,
+                counter,
+            )
+            self.views.on_sample((device, stream), stream, host_ns, fields, counter)
+        except Exception:  # a live view must never stop teleoperation
+            self.live.errors += 1
 
     def close(self) -> None:
         """Publish what is queued, then stop the thread."""
-        self._queue.put(None)
-        self._thread.join(timeout=5.0)
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join(timeout=5.0)

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from ..exceptions import RecordingError
 from ..hand import HandModel
@@ -39,6 +39,8 @@ _COMPRESSION = {
     "lz4": CompressionType.LZ4,
     "none": CompressionType.NONE,
 }
+#: The MCAP indexes a session file has: all but the per-message ones.
+INDEX_TYPES = IndexType.ALL & ~IndexType.MESSAGE
 #: Free space below which :meth:`SessionWriter.open` refuses to start.
 DEFAULT_MIN_FREE_BYTES = 200 * 1024 * 1024
 
@@ -99,13 +101,25 @@ class SessionWriter:
     hand_model : HandModel, optional
         For the glove skeleton; the default model when omitted.
     skeleton_rate : float, default=30.0
-        Most skeleton messages per second (the IMU stream is faster).
+        Most skeleton messages per second on a live view (the IMU stream is
+        faster).
+    view_rate : float, default=0.0
+        Most messages per second of each Foxglove view in the file (the
+        skeleton, each tool's pose, the jaw); 0: none. The views are the
+        device streams seen another way, so by default only a live view
+        gets them (at full rate), and ``handtool view FILE`` computes them
+        anew from the streams; 10 lets Foxglove show the hand when it opens
+        the file itself, for about 30 MB more per hour.
     segment_offsets_mm, mounts : optional
         See :class:`~handtool.recording._foxglove.GloveSkeleton`.
     glove_origin_mm : sequence of 3 floats, optional
         Where the glove's IMU world frame sits in the Polaris camera frame;
         by default at the first position reported for ``wrist_tool``.
     wrist_tool : str, default="wrist"
+    float_precision : {"float64", "float32"}, default="float64"
+        How ``float64`` sample fields are stored: exactly, or as 32-bit
+        floats (half the size; the :class:`~handtool.recording.Recorder`'s
+        default, since no device here resolves finer than float32).
     jaw : JawCalibration, optional
         With it, every HX711 sample also gives a ``/jaw`` message (the jaw
         angle in degrees).
@@ -137,13 +151,21 @@ class SessionWriter:
         foxglove: bool = True,
         hand_model: HandModel | None = None,
         skeleton_rate: float = 30.0,
+        view_rate: float = 0.0,
         segment_offsets_mm: Mapping[str, Sequence[float]] | None = None,
         mounts: Any = None,
         glove_origin_mm: Sequence[float] | None = None,
         wrist_tool: str = "wrist",
+        float_precision: str = "float64",
         jaw: Any = None,
         live: Any = None,
     ) -> None:
+        if float_precision not in ("float64", "float32"):
+            raise ValueError(
+                f"float_precision={float_precision!r}: use 'float64' (exact) or "
+                "'float32' (half the size)."
+            )
+        self.float_precision = float_precision
         if compression not in _COMPRESSION:
             raise ValueError(
                 f"compression={compression!r} is not supported; use one of "
@@ -174,6 +196,7 @@ class SessionWriter:
                 self,
                 hand_model=hand_model,
                 skeleton_rate=skeleton_rate,
+                file_rate=view_rate,
                 segment_offsets_mm=segment_offsets_mm,
                 mounts=mounts,
                 glove_origin_mm=glove_origin_mm,
@@ -246,6 +269,10 @@ class SessionWriter:
                 self._file,
                 chunk_size=self.chunk_size,
                 compression=_COMPRESSION[self.compression],
+                # The chunk index finds every chunk; per-message indexes (16
+                # bytes a message, outside the compression) only speed up
+                # topic filtering of chunks this small.
+                index_types=INDEX_TYPES,
             )
             self._writer.start(profile=PROFILE, library=LIBRARY)
             self._file.flush()
@@ -351,9 +378,21 @@ class SessionWriter:
     ) -> int:
         return self._channel(topic, schema_name, meta, schema_data=schema_bytes(schema))
 
-    # The emitter of the Foxglove views (see FoxgloveViews).
+    # The emitter of the Foxglove views (see FoxgloveViews); ``record=False``:
+    # to the live view only.
+    @property
+    def wants_live(self) -> bool:
+        """Whether a live view takes messages (views then run at full rate)."""
+        return self.live is not None
+
     def emit_foxglove(
-        self, topic: str, meta: dict[str, str], host_ns: int, msg: Any
+        self,
+        topic: str,
+        meta: dict[str, str],
+        host_ns: int,
+        msg: Any,
+        *,
+        record: bool = True,
     ) -> None:
         """Write one ``foxglove.messages`` object, in Foxglove's protobuf schema."""
         schema = foxglove_schema(type(msg))
@@ -365,15 +404,22 @@ class SessionWriter:
             schema_data=schema.data,
             message_encoding="protobuf",
         )
-        self._write(channel, int(host_ns), msg.encode())
+        self._write(channel, int(host_ns), msg.encode(), record=record)
 
     def emit_json(
-        self, topic: str, schema_name: str, meta: dict[str, str], host_ns: int, msg: Any
+        self,
+        topic: str,
+        schema_name: str,
+        meta: dict[str, str],
+        host_ns: int,
+        msg: Any,
+        *,
+        record: bool = True,
     ) -> None:
         """Write one JSON message (logs, status) in a JSON schema."""
         schema = FOXGLOVE_SCHEMAS.get(schema_name, {"type": "object"})
         channel = self._json_channel(topic, schema_name, schema, meta)
-        self._write(channel, int(host_ns), encode(msg))
+        self._write(channel, int(host_ns), encode(msg), record=record)
 
     def emit_proto(
         self,
@@ -383,6 +429,8 @@ class SessionWriter:
         host_ns: int,
         fields: Mapping[str, Any],
         counter: int = 0,
+        *,
+        record: bool = True,
     ) -> None:
         """Write one message of a :class:`StreamCodec` type (``/jaw``)."""
         channel = self._channel(
@@ -393,12 +441,23 @@ class SessionWriter:
             schema_data=codec.schema_data,
             message_encoding="protobuf",
         )
-        data = codec.encode(host_ns, counter, fields)
-        self._write(channel, int(host_ns), data, int(counter))
+        data = codec.encode(counter, fields)
+        self._write(channel, int(host_ns), data, int(counter), record=record)
 
     def _write(
-        self, channel: int, log_time: int, data: bytes, sequence: int = 0
+        self,
+        channel: int,
+        log_time: int,
+        data: bytes,
+        sequence: int = 0,
+        *,
+        record: bool = True,
     ) -> None:
+        if not record:
+            if self.live is not None:
+                topic, info = self._live_channels[channel]
+                self.live.publish(topic, data, log_time, **info)
+            return
         try:
             self._require().add_message(
                 channel_id=channel,
@@ -460,7 +519,9 @@ class SessionWriter:
         key = (device, stream)
         channel = self._stream_channel.get(key)
         if channel is None:
-            codec = self._codecs[key] = StreamCodec(stream, fields)
+            codec = self._codecs[key] = StreamCodec(
+                stream, fields, float32=self.float_precision == "float32"
+            )
             topic = self._stream_topic(device, stream)
             units = dict(units or {})
             info = {}
@@ -485,7 +546,7 @@ class SessionWriter:
                 message_encoding="protobuf",
             )
             self._stream_channel[key] = channel
-        data = self._codecs[key].encode(host_ns, counter, fields)
+        data = self._codecs[key].encode(counter, fields)
         self._write(channel, int(host_ns), data, int(counter))
         if self._views is not None:
             self._views.on_sample(key, stream, int(host_ns), fields, int(counter))
