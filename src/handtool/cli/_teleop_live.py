@@ -136,6 +136,9 @@ class TeleopLive:
             def close(self) -> None:
                 inner.close()
 
+            def __getattr__(self, name: str) -> Any:  # refused, path...
+                return getattr(inner, name)
+
         return _LiveSink()
 
     def command(self, cmd: Any) -> None:
