@@ -401,3 +401,17 @@ def test_teleop_live_shows_command_safety_and_measured():
     seen = [m for m in measured if m["roll"] is not None]
     assert len(seen) > 10
     assert all(-180 <= m[k] <= 180 for m in seen for k in ("roll", "pitch", "yaw"))
+
+
+def test_the_layout_in_docs_is_the_generated_one_and_reads_published_topics():
+    from handtool.recording._layout import LAYOUT_TOPICS, foxglove_layout
+
+    path = Path(__file__).parents[1] / "docs" / "foxglove" / "handtool-layout.json"
+    assert path.read_text() == foxglove_layout(), (
+        "regenerate docs/foxglove/handtool-layout.json from foxglove_layout()"
+    )
+    text = path.read_text()
+    for topic in LAYOUT_TOPICS:
+        assert f'"{topic}' in text, topic
+    published = {*WANTED, "/teleop/command", "/teleop/measured"}
+    assert set(LAYOUT_TOPICS) <= published

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 __all__ = ["LAYOUT_TOPICS", "foxglove_layout"]
 
-#: Every topic the layout's panels read.
+#: Every topic the layout's panels name (the 3D panel takes the transforms of
+#: ``/glove/tf`` by itself).
 LAYOUT_TOPICS = (
-    "/glove/tf",
     "/glove/bones",
     "/glove/imus",
     "/polaris/wrist/pose",
