@@ -1,9 +1,8 @@
-"""JSON encoding of stream samples and Foxglove messages."""
+"""JSON encoding of the JSON channels (logs, status) and of JSON-valued fields."""
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -38,20 +37,6 @@ def jsonable(value: Any) -> Any:
     if isinstance(value, list | tuple):
         return jsonable(np.asarray(value))
     return value
-
-
-def encode_sample(host_ns: int, counter: int, fields: Mapping[str, Any]) -> bytes:
-    """One stream sample as the JSON bytes of its message.
-
-    Examples
-    --------
-    >>> encode_sample(10, 3, {"counts": np.int32(-5)})
-    b'{"counter":3,"host_ns":10,"counts":-5}'
-    """
-    msg = {"counter": int(counter), "host_ns": int(host_ns)}
-    for key, value in fields.items():
-        msg[key] = jsonable(value)
-    return _dumps(msg).encode()
 
 
 def encode(obj: Any) -> bytes:
