@@ -58,21 +58,31 @@ class FoxgloveClient:
         self.channels: dict[int, dict[str, Any]] = {}
         self.subscriptions: dict[int, int] = {}  # subscription id -> channel id
         self.messages: list[tuple[str, int, bytes]] = []  # topic, log time, payload
+        self._retries: dict[int, tuple[int, float]] = {}  # channel -> (tries, when)
+
+    def _retry_due(self) -> None:
+        now = time.monotonic()
+        for cid, (tries, when) in list(self._retries.items()):
+            if when <= now:
+                self._retries[cid] = (tries, float("inf"))
+                subs = [
+                    {"id": sid, "channelId": c}
+                    for sid, c in self.subscriptions.items()
+                    if c == cid
+                ]
+                self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
 
     def _on_text(self, text: str) -> None:
         msg = json.loads(text)
         if msg["op"] == "serverInfo":
             self.server_info = msg
         elif msg["op"] == "status" and "Unknown channel ID" in msg["message"]:
-            # the server can be told of a subscription before its own map has
-            # the channel it just advertised: ask again
+            # under load the server can be asked for a channel it has just
+            # advertised before it can serve it: ask again a little later
             cid = int(msg["message"].rsplit(":", 1)[1])
-            subs = [
-                {"id": sid, "channelId": c}
-                for sid, c in self.subscriptions.items()
-                if c == cid
-            ]
-            self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            tries = self._retries.get(cid, (0, 0.0))[0]
+            if tries < 50:
+                self._retries[cid] = (tries + 1, time.monotonic() + 0.05)
         elif msg["op"] == "advertise":
             new = []
             for ch in msg["channels"]:
@@ -107,6 +117,7 @@ class FoxgloveClient:
                 self._on_text(data)
             else:
                 self._on_binary(data)
+            self._retry_due()
 
     def decoder(self, topic: str) -> Any:
         ch = next(c for c in self.channels.values() if c["topic"] == topic)
@@ -148,7 +159,7 @@ def live_session(tmp_path_factory):
         "record",
         "--simulate",
         "--duration",
-        "6",
+        "4",
         "--live",
         "0",
         "-o",
@@ -298,17 +309,12 @@ def test_view_plays_a_recording_back_through_the_same_server(live_session):
         client = FoxgloveClient(f"ws://127.0.0.1:{live.port}")
         done = threading.Event()
         player = threading.Thread(
-            target=lambda: (play_recording(path, live, speed=0.0), done.set()),
+            target=lambda: (play_recording(path, live, speed=2.0), done.set()),
             daemon=True,
         )
-        # the first advertisement comes with the first message; subscribe,
-        # then replay once more for the subscribed client
         player.start()
-        client.run(lambda c: done.is_set() and len(c.subscriptions) >= 5, timeout=60)
+        client.run(lambda c: done.is_set(), timeout=60)
         player.join(60)
-        client.messages.clear()
-        n = play_recording(path, live, speed=0.0)
-        client.run(lambda c: len(c.messages) >= 0.5 * n, timeout=60)
         client.close()
     topics = {t for t, _, _ in client.messages}
     assert {"/glove/tf", "/jaw", "/polaris/tool/pose"} <= topics
@@ -359,26 +365,24 @@ def test_teleop_live_shows_command_safety_and_measured():
             view.sink(sent),
             features=view.features(quaternion_features),
         )
-        done = threading.Event()
-        runner = threading.Thread(
-            target=lambda: (op.run(max_frames=250), done.set()), daemon=True
-        )
+        runner = threading.Thread(target=lambda: op.run(duration_s=60), daemon=True)
         runner.start()
 
         def enough(c):
-            topics = {t for t, _, _ in c.messages}
+            topics = [t for t, _, _ in c.messages]
+            measured = [  # a pose with both markers in view
+                d
+                for t, _, d in c.messages
+                if t == "/teleop/measured" and b'"roll":null' not in d
+            ]
             return (
-                done.is_set()
-                and {
-                    "/teleop/command",
-                    "/teleop/measured",
-                    "/glove/tf",
-                    "/polaris/tool/pose",
-                }
-                <= topics
+                topics.count("/teleop/command") > 50
+                and len(measured) > 10
+                and {"/glove/tf", "/polaris/tool/pose"} <= set(topics)
             )
 
         client.run(enough, timeout=60)
+        op.stop()
         runner.join(60)
         view.close()
         client.close()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -48,3 +49,28 @@ def foxglove_time(host_ns: int) -> dict[str, int]:
     """Foxglove's ``{"sec", "nsec"}`` time from nanoseconds."""
     sec, nsec = divmod(int(host_ns), 1_000_000_000)
     return {"sec": sec, "nsec": nsec}
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, bytes):
+        return obj.decode("latin-1")
+    if isinstance(obj, Path):
+        return str(obj)
+    to_dict = getattr(obj, "to_dict", None)
+    if callable(to_dict):
+        return to_dict()
+    return repr(obj)
+
+
+def to_json_text(obj: Any) -> str:
+    """JSON text of plain data, numpy arrays, and objects with ``to_dict()``."""
+    to_json = getattr(obj, "to_json", None)
+    if callable(to_json):
+        text = to_json()
+        if isinstance(text, str):
+            return text
+    return json.dumps(obj, default=_json_default, sort_keys=True)

@@ -13,8 +13,9 @@ from typing import Any
 
 from .. import __version__
 from ..hand import HandModel
+from ._codec import to_json_text
 from ._schemas import FORMAT_VERSION
-from ._writer import SessionWriter, to_json_text
+from ._writer import SessionWriter
 
 __all__ = [
     "RecorderStatus",
@@ -37,7 +38,7 @@ def session_metadata(
     --------
     >>> meta = session_metadata(notes="suturing, surgeon A")
     >>> meta["handtool.session"]["notes"], meta["handtool.session"]["format_version"]
-    ('suturing, surgeon A', '1')
+    ('suturing, surgeon A', '2')
     """
     now = time.time_ns()
     session: dict[str, Any] = {

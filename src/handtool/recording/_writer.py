@@ -5,7 +5,6 @@ from __future__ import annotations
 import base64
 import contextlib
 import errno
-import json
 import os
 import shutil
 import time
@@ -13,12 +12,11 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
-import numpy as np
 from mcap.writer import CompressionType, IndexType, Writer
 
 from ..exceptions import RecordingError
 from ..hand import HandModel
-from ._codec import encode, foxglove_time
+from ._codec import encode, foxglove_time, to_json_text
 from ._proto import StreamCodec
 from ._schemas import (
     FOXGLOVE_SCHEMAS,
@@ -32,7 +30,7 @@ from ._schemas import (
 )
 from ._views import FoxgloveViews, foxglove_schema
 
-__all__ = ["SessionWriter", "to_json_text"]
+__all__ = ["SessionWriter"]
 
 _COMPRESSION = {
     "zstd": CompressionType.ZSTD,
@@ -43,31 +41,6 @@ _COMPRESSION = {
 INDEX_TYPES = IndexType.ALL & ~IndexType.MESSAGE
 #: Free space below which :meth:`SessionWriter.open` refuses to start.
 DEFAULT_MIN_FREE_BYTES = 200 * 1024 * 1024
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, bytes):
-        return obj.decode("latin-1")
-    if isinstance(obj, Path):
-        return str(obj)
-    to_dict = getattr(obj, "to_dict", None)
-    if callable(to_dict):
-        return to_dict()
-    return repr(obj)
-
-
-def to_json_text(obj: Any) -> str:
-    """JSON text of plain data, numpy arrays, and objects with ``to_dict()``."""
-    to_json = getattr(obj, "to_json", None)
-    if callable(to_json):
-        text = to_json()
-        if isinstance(text, str):
-            return text
-    return json.dumps(obj, default=_json_default, sort_keys=True)
 
 
 class SessionWriter:
