@@ -1,6 +1,6 @@
 """The live view, through a real Foxglove WebSocket protocol client.
 
-``handtool record --live 0`` runs in a subprocess on the emulated rig; a
+``handtool record --live 0`` runs in a subprocess on ``handtool emulate rig``; a
 ``websockets`` client speaks the Foxglove protocol to it (the subprotocol
 the SDK's server offers), reads the advertised channels and schemas,
 subscribes, decodes the messages with the schemas it was sent, and checks
@@ -14,6 +14,7 @@ import base64
 import json
 import os
 import re
+import signal
 import struct
 import subprocess
 import sys
@@ -29,7 +30,6 @@ from mcap.reader import make_reader
 
 from handtool._quaternion import qmul
 from handtool.recording import LiveView, is_loopback, read_session
-from handtool.recording._foxglove import mounts_from_static_pose
 
 websockets_sync = pytest.importorskip("websockets.sync.client")
 
@@ -147,50 +147,77 @@ def _jaw_file(tmp_path: Path) -> Path:
     return fit_jaw_calibration(counts, angles).save(tmp_path / "jaw.json")
 
 
+def _first_lines(proc: subprocess.Popen, n: int, timeout: float = 60.0) -> list[str]:
+    out: list[str] = []
+    reader = threading.Thread(
+        target=lambda: out.extend(proc.stdout.readline().strip() for _ in range(n)),
+        daemon=True,
+    )
+    reader.start()
+    reader.join(timeout)
+    assert len(out) == n, f"emulate rig printed {out!r} only"
+    return out
+
+
 @pytest.fixture(scope="module")
 def live_session(tmp_path_factory):
-    """(client, recorded file) of ``record --simulate --live 0``."""
+    """(client, recorded file, url) of ``record --live 0`` on ``emulate rig``."""
     tmp = tmp_path_factory.mktemp("live")
     out = tmp / "live.mcap"
-    cmd = [
-        sys.executable,
-        "-c",
-        "import sys; from handtool.cli import main; sys.exit(main())",
-        "record",
-        "--simulate",
-        "--duration",
-        "4",
-        "--live",
-        "0",
-        "-o",
-        str(out),
-    ]
-    proc = subprocess.Popen(
-        cmd,
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "HANDTOOL_PROGRESS": "0"}
+    cli = [sys.executable, "-m", "handtool.cli"]
+    rig = subprocess.Popen(
+        [*cli, "emulate", "rig", "--seconds", "30"],
         stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
         text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        env=env,
     )
-    lines: list[str] = []
     try:
-        url = None
-        for line in proc.stderr:
-            lines.append(line)
-            m = re.search(r"live view: (ws://[\d.]+:\d+)", line)
-            if m:
-                url = m.group(1)
-                break
-        assert url is not None, "".join(lines)
-        rest = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
-        rest.start()
-        client = FoxgloveClient(url)
-        client.run(lambda c: False, timeout=120)  # until the server leaves
-        client.close()
-        assert proc.wait(120) == 0, "".join(lines)
-        rest.join(10)
+        board, tracker = _first_lines(rig, 2)
+        cmd = [
+            *cli,
+            "record",
+            "--board",
+            board,
+            "--tracker",
+            tracker,
+            "--calibration",
+            str(_jaw_file(tmp)),
+            "--duration",
+            "4",
+            "--live",
+            "0",
+            "-o",
+            str(out),
+        ]
+        proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+        )
+        lines: list[str] = []
+        try:
+            url = None
+            for line in proc.stderr:
+                lines.append(line)
+                m = re.search(r"live view: (ws://[\d.]+:\d+)", line)
+                if m:
+                    url = m.group(1)
+                    break
+            assert url is not None, "".join(lines)
+            rest = threading.Thread(
+                target=lambda: lines.extend(proc.stderr), daemon=True
+            )
+            rest.start()
+            client = FoxgloveClient(url)
+            client.run(lambda c: False, timeout=120)  # until the server leaves
+            client.close()
+            assert proc.wait(120) == 0, "".join(lines)
+            rest.join(10)
+        finally:
+            proc.kill()
     finally:
-        proc.kill()
+        rig.send_signal(signal.SIGTERM)
+        rig.wait(20)
     return client, out, url
 
 
@@ -242,8 +269,9 @@ def test_live_hand_tool_and_jaw_match_the_recorded_frames(live_session):
     decode = client.decoder("/glove/tf")
     names = rec.hand_model.sensor_names
     root_k = names.index(rec.hand_model.root)
-    # the segments are the sensors turned by the static pose's mounts
-    mounts = mounts_from_static_pose(rec.calibration("static_pose"), rec.hand_model)
+    # no static pose given: each segment is its sensor (identity mounts)
+    assert "calibration/static_pose.json" not in rec.attachments
+    mounts = np.tile([1.0, 0.0, 0.0, 0.0], (len(names), 1))
     checked = 0
     for t, data in by_topic["/glove/tf"]:
         msg = decode(data)
@@ -263,7 +291,11 @@ def test_live_hand_tool_and_jaw_match_the_recorded_frames(live_session):
         # the view is of the frame as read, the file holds it as float32
         np.testing.assert_allclose(got, want, atol=1e-6)
         frames = {tr.child_frame_id for tr in msg.transforms}
-        assert {f"glove/{n}" for n in names} <= frames  # valid: every segment
+        valid = dict(zip(names, imu["valid"][i], strict=True))
+        for sensor in rec.hand_model.sensors:  # a segment shows while it and
+            if sensor.parent is not None:  # its parent have an orientation
+                shown = bool(valid[sensor.name] and valid[sensor.parent])
+                assert (f"glove/{sensor.name}" in frames) == shown, sensor.name
         stamp = root.timestamp
         assert stamp.seconds * 10**9 + stamp.nanos == t
         checked += 1
