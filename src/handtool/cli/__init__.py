@@ -28,6 +28,7 @@ _COMMAND_MODULES = (
     "_calibrate",
     "_record",
     "_recording",
+    "_import",
     "_align",
     "_train",
     "_reproduce",

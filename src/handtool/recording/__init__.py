@@ -29,9 +29,21 @@ with its bytes) and ``/<device>/log`` (errors, reconnections). Metadata:
 (plugin, URL, firmware, configuration), ``handtool.calibration.<name>``,
 ``handtool.user``, ``handtool.session_end`` (duration, counts, device stats);
 attachments ``hand_model.json`` and ``calibration/<name>.json``.
+
+Recordings made by other loggers (the study's CSV logs, ROS 1 bags, XDF
+files) come in through :func:`import_recording`, which reads them into the
+same streams, counts what it drops (:class:`ImportReport`), and writes them
+as session files (:meth:`ImportedSession.write`).
 """
 
 from ._convert import write_session
+from ._import import FORMATS, ImportedSession, import_recording
+from ._import_mapping import (
+    ImportOptions,
+    euler_sequence,
+    logged_euler_to_quaternion,
+)
+from ._import_quality import ChannelQuality, ImportReport
 from ._live import DEFAULT_LIVE_PORT, LiveView, is_loopback, play_recording
 from ._proto import decode_message
 from ._reader import Recording, read_session
@@ -44,7 +56,12 @@ from ._writer import SessionWriter
 
 __all__ = [
     "DEFAULT_LIVE_PORT",
+    "FORMATS",
+    "ChannelQuality",
     "FoxgloveViews",
+    "ImportOptions",
+    "ImportReport",
+    "ImportedSession",
     "LivePublisher",
     "LiveView",
     "Recorder",
@@ -54,7 +71,10 @@ __all__ = [
     "SessionWriter",
     "StreamStatus",
     "decode_message",
+    "euler_sequence",
+    "import_recording",
     "is_loopback",
+    "logged_euler_to_quaternion",
     "play_recording",
     "read_session",
     "recover_recording",
