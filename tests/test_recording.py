@@ -127,7 +127,7 @@ def test_recorder_logs_device_errors_and_reconnects(tmp_path, streams):
     assert len(back.streams["hx711"]) == 20
     messages = [m for _, _, m in back.logs["player"]]
     assert any("player unplugged" in m for m in messages)
-    assert "reconnected" in messages
+    assert any(m.startswith("reconnected after") for m in messages)
 
 
 def wait_for(rec, stream, n, timeout=10.0):
@@ -201,7 +201,7 @@ def test_errors_in_a_row_count_as_a_failure_and_reconnect(tmp_path):
     messages = [m for _, _, m in read_session(path).logs["polaris"]]
     assert sum("polling goes on" in m for m in messages) == 2
     assert any(m.startswith("device error: NDI error F1") for m in messages)
-    assert "reconnected" in messages
+    assert any(m.startswith("reconnected after") for m in messages)
     with pytest.raises(ValueError, match="max_transient_errors=-1"):
         Recorder(dev, tmp_path / "x.mcap", max_transient_errors=-1)
 
@@ -263,7 +263,9 @@ def test_frames_a_device_holds_at_stop_are_recorded(tmp_path, streams):
     )
 
 
-def test_device_that_cannot_open_closes_the_file_and_the_others(tmp_path, streams):
+def test_device_that_cannot_open_deletes_the_file_and_closes_the_others(
+    tmp_path, streams
+):
     class Broken(StreamPlayer):
         def _connect(self) -> None:
             raise DeviceError("no such port '/dev/ttyX'")
@@ -274,6 +276,9 @@ def test_device_that_cannot_open_closes_the_file_and_the_others(tmp_path, stream
     with pytest.raises(DeviceError, match="ttyX"):
         rec.start()
     assert not good.is_open
+    assert not path.exists()  # nothing was recorded; the retry is not blocked
+    with Recorder({"good": StreamPlayer({"hx711": streams["hx711"]})}, path):
+        pass
     assert read_session(path).report.complete
 
 

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ._common import add_command, make_device, progress, status
+from ._common import add_command, make_device, progress, refuse_overwrite, status
 from ._view import add_live_arguments, start_live
 
 EXAMPLE = """\
@@ -159,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(
             f"--duration {args.duration!r} must be a positive number of seconds."
         )
+    refuse_overwrite("-o", args.output, args.overwrite)
     calibrations = load_calibrations(args.calibration)
     metadata = _meta(args.meta)
     if args.simulate:

@@ -88,7 +88,10 @@ class Recorder:
         skeleton is a straight hand in the static pose.
     reconnect : bool, default=True
         When a device fails mid-session, log it and keep trying to
-        reconnect (with back-off) until stopped.
+        reconnect (with back-off) until stopped. The time without it is a
+        gap in its streams (no sample is invented for it), logged, and in
+        the device's ``outages`` and ``outage_s`` in the status and the
+        session's end record.
     max_transient_errors : int, default=5
         An error the device itself reports (a
         :class:`~handtool.exceptions.ProtocolError` with a ``code``, such as
@@ -254,7 +257,7 @@ class Recorder:
             The file cannot be created or written, or the disk is (nearly)
             full: at start, not after an hour.
         DeviceError
-            A device cannot be opened (the file is closed, the other devices
+            A device cannot be opened (the file is deleted, the other devices
             the recorder opened are closed again).
         """
         if self._started:
@@ -282,7 +285,8 @@ class Recorder:
             for dev in self._opened:
                 with contextlib.suppress(Exception):  # the first error matters
                     dev.close()
-            self._writer.close()
+            # nothing was recorded: leave no file behind to block the retry
+            self._writer.discard()
             raise
         self._t0_ns = time.monotonic_ns()
         self._started = True
@@ -556,8 +560,20 @@ class Recorder:
                     break
                 backoff = min(backoff * 2, 5.0)
                 try:
+                    before = dev.stats.outage_s
                     dev.reconnect()
-                    self._put(("l", name, time.monotonic_ns(), 2, "reconnected"))
+                    gap = dev.stats.outage_s - before
+                    self._put(
+                        (
+                            "l",
+                            name,
+                            time.monotonic_ns(),
+                            2,
+                            f"reconnected after {gap:.3f} s without the device "
+                            "(its streams have a gap there: nothing is recorded "
+                            "for it)",
+                        )
+                    )
                 except (DeviceError, OSError) as err2:
                     self._put(
                         ("l", name, time.monotonic_ns(), 4, f"reconnect failed: {err2}")
