@@ -18,10 +18,12 @@ reports what it recovered::
     session = read_session("s01.mcap")
     session.streams["imu"]["quaternion"].shape  # (n, 12, 4)
 
-Channels: ``/imu``, ``/hx711``, ``/polaris`` (JSON, one message per sample,
-field names of :mod:`handtool.timeseries`), the Foxglove views
-``/glove/tf`` (the hand skeleton), ``/polaris/<tool>/pose`` and
-``/polaris/tf``, and per device ``/<device>/corrupt`` (every rejected line,
+Channels: ``/imu``, ``/hx711``, ``/polaris`` (protobuf, one message per
+sample, field names of :mod:`handtool.timeseries`), the Foxglove views
+``/glove/tf`` (the hand skeleton), ``/glove/bones``, ``/glove/imus``,
+``/polaris/<tool>/pose``, ``/jaw`` (with a jaw calibration), ``/stats``
+(each device's rates, drops, corrupt input), and per device
+``/<device>/corrupt`` (every rejected line,
 with its bytes) and ``/<device>/log`` (errors, reconnections). Metadata:
 ``handtool.session`` (start time, notes, versions), ``handtool.device.<name>``
 (plugin, URL, firmware, configuration), ``handtool.calibration.<name>``,
@@ -42,26 +44,39 @@ from ._import_mapping import (
     logged_euler_to_quaternion,
 )
 from ._import_quality import ChannelQuality, ImportReport
-from ._reader import Recording, RecoveryReport, read_session
+from ._live import DEFAULT_LIVE_PORT, LiveView, is_loopback, play_recording
+from ._proto import decode_message
+from ._reader import Recording, read_session
 from ._recorder import Recorder
+from ._recover import recover_recording
+from ._scan import RecoveryReport
 from ._status import RecorderStatus, StreamStatus
+from ._views import FoxgloveViews, LivePublisher
 from ._writer import SessionWriter
 
 __all__ = [
+    "DEFAULT_LIVE_PORT",
     "FORMATS",
     "ChannelQuality",
+    "FoxgloveViews",
     "ImportOptions",
     "ImportReport",
     "ImportedSession",
+    "LivePublisher",
+    "LiveView",
     "Recorder",
     "RecorderStatus",
     "Recording",
     "RecoveryReport",
     "SessionWriter",
     "StreamStatus",
+    "decode_message",
     "euler_sequence",
     "import_recording",
+    "is_loopback",
     "logged_euler_to_quaternion",
+    "play_recording",
     "read_session",
+    "recover_recording",
     "write_session",
 ]

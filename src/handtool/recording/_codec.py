@@ -1,31 +1,43 @@
-"""JSON encoding of stream samples and Foxglove messages."""
+"""JSON encoding of the JSON channels (logs, status) and of JSON-valued fields."""
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
-from .._json import jsonable
+import numpy as np
 
 _dumps = json.JSONEncoder(
     ensure_ascii=True, allow_nan=False, separators=(",", ":"), check_circular=False
 ).encode
 
 
-def encode_sample(host_ns: int, counter: int, fields: Mapping[str, Any]) -> bytes:
-    """One stream sample as the JSON bytes of its message.
+def jsonable(value: Any) -> Any:
+    """A JSON-ready copy of a field value: arrays to lists, NaN/inf to None.
 
     Examples
     --------
-    >>> import numpy as np
-    >>> encode_sample(10, 3, {"counts": np.int32(-5)})
-    b'{"counter":3,"host_ns":10,"counts":-5}'
+    >>> jsonable(np.array([1.0, np.nan]))
+    [1.0, None]
+    >>> jsonable(np.int64(3)), jsonable(np.array([[True, False]]))
+    (3, [[True, False]])
     """
-    msg = {"counter": int(counter), "host_ns": int(host_ns)}
-    for key, value in fields.items():
-        msg[key] = jsonable(value)
-    return _dumps(msg).encode()
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind == "f":
+            finite = np.isfinite(value)
+            if not finite.all():
+                obj = value.astype(object)
+                obj[~finite] = None
+                return obj.tolist()
+        return value.tolist()
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    if isinstance(value, list | tuple):
+        return jsonable(np.asarray(value))
+    return value
 
 
 def encode(obj: Any) -> bytes:
@@ -37,3 +49,28 @@ def foxglove_time(host_ns: int) -> dict[str, int]:
     """Foxglove's ``{"sec", "nsec"}`` time from nanoseconds."""
     sec, nsec = divmod(int(host_ns), 1_000_000_000)
     return {"sec": sec, "nsec": nsec}
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, bytes):
+        return obj.decode("latin-1")
+    if isinstance(obj, Path):
+        return str(obj)
+    to_dict = getattr(obj, "to_dict", None)
+    if callable(to_dict):
+        return to_dict()
+    return repr(obj)
+
+
+def to_json_text(obj: Any) -> str:
+    """JSON text of plain data, numpy arrays, and objects with ``to_dict()``."""
+    to_json = getattr(obj, "to_json", None)
+    if callable(to_json):
+        text = to_json()
+        if isinstance(text, str):
+            return text
+    return json.dumps(obj, default=_json_default, sort_keys=True)
