@@ -30,10 +30,12 @@ ALL = [
     "import",
     "model",
     "record",
+    "recording",
     "reproduce",
     "sweep",
     "teleop",
     "train",
+    "view",
 ]
 
 
@@ -47,6 +49,8 @@ def test_every_command_is_there_and_has_help_with_an_example(capsys):
     for argv in [[c] for c in ALL] + [
         ["calibrate", "jaw"],
         ["calibrate", "pose"],
+        ["recording", "check"],
+        ["recording", "recover"],
         ["model", "show"],
         ["model", "convert"],
     ]:
@@ -464,6 +468,8 @@ def test_train_evaluate_sweep_and_teleop(tmp_path, capsys):
                 "--max-rate",
                 "1,1,1,1",
                 "--overwrite",
+                "--live",  # and shown on a live view (any free port)
+                "0",
             ]
         )
         == 0

@@ -27,11 +27,13 @@ _COMMAND_MODULES = (
     "_emulate",
     "_calibrate",
     "_record",
+    "_recording",
     "_import",
     "_align",
     "_train",
     "_reproduce",
     "_teleop",
+    "_view",
     "_model",
 )
 

@@ -21,12 +21,16 @@ from ._common import (
     refuse_overwrite,
     status,
 )
+from ._view import add_live_arguments, start_live
 
 EXAMPLE = """\
 handtool teleop dfnn.handtool --board imu-board:///dev/ttyACM0 --pose pose.json \\
     --sink udp --port 9870 --engage key
 handtool teleop dfnn.handtool --simulate --sink stdout --duration 5   # no hardware
 handtool teleop dfnn.handtool --board imu-board:///dev/ttyACM0 --sink mcap --out commands.mcap
+handtool teleop dfnn.handtool --simulate --sink stdout --live   # watch it in Foxglove
+handtool teleop dfnn.handtool --board imu-board:///dev/ttyACM0 --tracker polaris:///dev/ttyUSB0 \
+    --tools wrist=wrist.rom,tool=tool.rom --jaw jaw.json --live 8765   # command vs measured
 """
 
 
@@ -141,6 +145,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="replace an existing --log or --out file",
     )
+    add_live_arguments(p)
+    p.add_argument(
+        "--tracker",
+        metavar="URL",
+        help="with --live: the Polaris, to show the instrument's measured pose "
+        "against the command (with --simulate: the emulated one)",
+    )
+    p.add_argument(
+        "--tools", help="with --tracker: wrist=wrist.rom,tool=tool.rom (or 'emulated')"
+    )
+    p.add_argument(
+        "--jaw",
+        metavar="FILE",
+        help="with --live: a jaw calibration ('handtool calibrate jaw'), to show the "
+        "jaw angle the gauge measures",
+    )
     p.set_defaults(func=run)
 
 
@@ -243,7 +263,8 @@ def _takes_quaternions(model: Any, card: dict[str, Any], name: str) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..teleop import SafetyLimits, Teleoperator
+    from ..hand import default_hand_model
+    from ..teleop import SafetyLimits, Teleoperator, quaternion_features
 
     for flag, value in (
         ("--duration", args.duration),
@@ -281,6 +302,15 @@ def run(args: argparse.Namespace) -> int:
         from ..calibration import StaticPose
 
         pose = StaticPose.load(args.pose)
+    if (args.tracker or args.jaw) and args.live is None:
+        raise ValueError(
+            "--tracker and --jaw are for the live view: add --live [PORT]."
+        )
+    jaw = None
+    if args.jaw:
+        from ..calibration import JawCalibration
+
+        jaw = JawCalibration.load(args.jaw)
     op: Any = None
     engage = None
     if args.engage == "key":  # checked before any device is opened
@@ -291,8 +321,12 @@ def run(args: argparse.Namespace) -> int:
             from ._rig import EmulatedRig
 
             session = simulate_session(duration_s=60.0, random_state=args.seed)
-            rig = stack.enter_context(EmulatedRig(session, tracker=False, loop=True))
+            with_tracker = args.live is not None
+            rig = stack.enter_context(
+                EmulatedRig(session, tracker=with_tracker, loop=True)
+            )
             board = rig.board
+            tracker = rig.polaris if with_tracker else None
             status(
                 f"emulated board at {rig.urls['board']}, playing a simulated surgeon"
             )
@@ -303,6 +337,11 @@ def run(args: argparse.Namespace) -> int:
                 pose = capture_static_pose(board, 150)
         else:
             board = stack.enter_context(make_device(args.board))
+            tracker = None
+            if args.tracker:
+                tracker = stack.enter_context(
+                    make_device(args.tracker, tools=args.tools)
+                )
         if pose is None and not quaternion_model:
             status(
                 "no --pose: taking every IMU as aligned with its segment; capture the "
@@ -314,6 +353,22 @@ def run(args: argparse.Namespace) -> int:
             model, static_pose=None if quaternion_model else pose
         )
         sink = stack.enter_context(_sink(args))
+        features = quaternion_features
+        live = start_live(args.live, args.live_host)
+        if live is not None:
+            from ._teleop_live import TeleopLive
+
+            stack.callback(live.close)
+            view = TeleopLive(
+                live,
+                hand_model=getattr(board, "hand_model", None) or default_hand_model(),
+                static_pose=pose,
+                jaw=jaw,
+                tracker=tracker,
+            )
+            stack.callback(view.close)
+            sink = view.sink(sink)
+            features = view.features(quaternion_features)
         if engage is not None:
             stack.enter_context(engage.listening())
             status(
@@ -326,6 +381,7 @@ def run(args: argparse.Namespace) -> int:
             limits=limits,
             start=start,
             engage=engage,
+            features=features,
             log_path=args.log,
         )
         previous = None

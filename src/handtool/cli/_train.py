@@ -287,7 +287,7 @@ def _param(item: str) -> tuple[str, Any]:
 
 
 def _is_sequence(model: Any) -> bool:
-    from ..estimators._meta import is_sequence_model
+    from ..estimators import is_sequence_model
 
     return is_sequence_model(model)
 
@@ -303,7 +303,7 @@ _NETWORK_FLAGS = (
 
 def _check_train_arguments(args: argparse.Namespace, name: str) -> None:
     """Counts and network-only flags, before any data are loaded or simulated."""
-    from ..estimators._pipeline import ESTIMATORS
+    from ..estimators import ESTIMATORS
 
     if name not in ESTIMATORS:
         raise ValueError(
@@ -333,10 +333,8 @@ def _check_train_arguments(args: argparse.Namespace, name: str) -> None:
 
 # ---------------------------------------------------------------- train
 def run_train(args: argparse.Namespace) -> int:
-    from ..estimators import fit_progress, make_study_pipeline
-    from ..estimators._torch import one_torch_thread
-    from ..report import study_arrays
-    from ..report._models import fit_model
+    from ..estimators import fit_progress, make_study_pipeline, one_torch_thread
+    from ..report import fit_model, study_arrays
 
     conf = _config_file(args.config)
     name = args.model or conf.get("model", "dfnn")
@@ -475,7 +473,7 @@ def _table(
 ) -> tuple[str, dict[str, Any]]:
     """Table 1 of one model on (X, y), optionally with the train r2, and its scores."""
     from ..metrics import regression_report
-    from ..report._models import predict_model, score, timed_predict
+    from ..report import predict_model, score, timed_predict
 
     pred, per_row = timed_predict(model, X, groups)
     kwargs: dict[str, Any] = {}
@@ -492,8 +490,7 @@ def _table(
 
 # ------------------------------------------------------------- evaluate
 def run_evaluate(args: argparse.Namespace) -> int:
-    from ..report import study_arrays
-    from ..report._models import score, step_time_us, timed_predict
+    from ..report import score, step_time_us, study_arrays, timed_predict
 
     check_data_arguments(args)
     refuse_overwrite("--json", args.json_out, args.overwrite)
@@ -599,7 +596,7 @@ def dask_backend(address: str | None) -> Iterator[Any]:
 
 
 def run_sweep(args: argparse.Namespace) -> int:
-    from ..estimators._torch import one_torch_thread
+    from ..estimators import one_torch_thread
     from ..report import StudyConfig, study_arrays, sweep_architectures
 
     check_data_arguments(args)
@@ -654,7 +651,7 @@ def run_sweep(args: argparse.Namespace) -> int:
 
     write_json(args.output, results)
     if args.figure:
-        from ..report._figures import sweep_figure
+        from ..report import sweep_figure
 
         both = {k: results[k] for k in args.models}
         if len(both) == 2:

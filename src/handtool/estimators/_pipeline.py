@@ -45,7 +45,7 @@ _CLASSES = {
 def _check_params(name: str, params: dict) -> None:
     """Unknown constructor parameters as a ValueError that lists the valid ones."""
     cls = _CLASSES[name]
-    valid = set(cls._get_param_names())
+    valid = set(cls().get_params(deep=False))
     if name in ("dfnn", "lstm", "tree", "mlp"):
         valid.discard("random_state")  # make_baseline's own argument
     unknown = sorted(set(params) - valid)
@@ -77,7 +77,7 @@ class SessionTargetRegressor(TransformedTargetRegressor):
     --------
     >>> import numpy as np
     >>> from sklearn.linear_model import LinearRegression
-    >>> from handtool.estimators._pipeline import SessionTargetRegressor
+    >>> from handtool.estimators import SessionTargetRegressor
     >>> X = np.arange(20.0).reshape(10, 2); y = X @ [1.0, 2.0]
     >>> model = SessionTargetRegressor(regressor=LinearRegression()).fit(X, y)
     >>> round(model.score(X, y), 6)
@@ -90,6 +90,23 @@ class SessionTargetRegressor(TransformedTargetRegressor):
     >>> model.set_output(transform="pandas").predict(Xd.iloc[:2]).columns.tolist()
     ['roll', 'jaw']
     """
+
+    def __init__(
+        self,
+        *,
+        regressor=None,
+        transformer=None,
+        func=None,
+        inverse_func=None,
+        check_inverse=True,
+    ):
+        super().__init__(
+            regressor=regressor,
+            transformer=transformer,
+            func=func,
+            inverse_func=inverse_func,
+            check_inverse=check_inverse,
+        )
 
     def fit(self, X, y, **fit_params):
         """Fit as TransformedTargetRegressor does; keep a pandas y's column names.
@@ -201,7 +218,9 @@ class SessionTargetRegressor(TransformedTargetRegressor):
         routing : MetadataRouter
         """
         return MetadataRouter(owner=self).add(
-            regressor=self._get_regressor(),
+            regressor=(
+                LinearRegression() if self.regressor is None else self.regressor
+            ),
             method_mapping=MethodMapping()
             .add(caller="fit", callee="fit")
             .add(caller="predict", callee="predict")

@@ -2,20 +2,19 @@
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from .._quaternion import is_euler_seq
 from ..exceptions import HandModelError
 from ._io import model_from_dict, model_to_dict, read_model, write_model
-
-_SEQ_RE = re.compile(r"^(?:[XYZ]{3}|[xyz]{3})$")
+from ._plan import Edge, KinematicPlan
 
 
 @dataclass(frozen=True)
@@ -116,13 +115,7 @@ class HandModel:
     joints: tuple[Joint, ...]
     reference_sensor: str | None = None
     name: str = "custom"
-    _order: tuple[int, ...] = field(init=False, repr=False, compare=False)
-    _edges: tuple[tuple[int, int, str, tuple[int, ...]], ...] = field(
-        init=False, repr=False, compare=False
-    )
-    _edge_groups: list[tuple[str, Any, Any, list[tuple[int, ...]]]] = field(
-        init=False, repr=False, compare=False
-    )
+    _plan: KinematicPlan = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sensors", tuple(self.sensors))
@@ -151,7 +144,6 @@ class HandModel:
                 f"found {len(roots)}: {roots!r}."
             )
         order = _topological_order(self.sensors, index)
-        object.__setattr__(self, "_order", order)
 
         _reject_duplicates([j.name for j in self.joints], "joint")
         if not self.joints:
@@ -175,11 +167,7 @@ class HandModel:
                     f"joint {j.name!r} has component={j.component!r}; it must "
                     "be 0, 1 or 2 (the slot in the Euler sequence)."
                 )
-            if (
-                not _SEQ_RE.match(j.seq)
-                or j.seq[0] == j.seq[1]
-                or (j.seq[1] == j.seq[2])
-            ):
+            if not is_euler_seq(j.seq):
                 raise HandModelError(
                     f"joint {j.name!r} has seq={j.seq!r}; it must be three "
                     "axes from 'XYZ' (intrinsic) or 'xyz' (extrinsic) with no "
@@ -209,9 +197,19 @@ class HandModel:
             cols = [-1, -1, -1]
             for out_col, j in members:
                 cols[j.component] = out_col
-            compiled.append((index[p], index[c], members[0][1].seq, tuple(cols)))
-        object.__setattr__(self, "_edges", tuple(compiled))
-        object.__setattr__(self, "_edge_groups", self._group_edges())
+            compiled.append(
+                Edge(
+                    parent=index[p],
+                    child=index[c],
+                    seq=members[0][1].seq,
+                    columns=(cols[0], cols[1], cols[2]),
+                )
+            )
+        parents = tuple(
+            -1 if s.parent is None else index[s.parent] for s in self.sensors
+        )
+        plan = KinematicPlan.from_edges(order, parents, tuple(compiled))
+        object.__setattr__(self, "_plan", plan)
         ref = self.reference_sensor
         if ref is not None and ref not in index:
             raise HandModelError(
@@ -219,6 +217,23 @@ class HandModel:
             )
 
     # -------------------------------------------------------------- properties
+    @property
+    def kinematic_plan(self) -> KinematicPlan:
+        """The compiled tree: sensor order, joint edges, edges by Euler sequence.
+
+        What forward and inverse kinematics loop over (here, in the
+        simulator and in :class:`~handtool.preprocessing.JointAngles`);
+        read-only.
+
+        Examples
+        --------
+        >>> from handtool.hand import default_hand_model
+        >>> edge = default_hand_model().kinematic_plan.edges[-1]
+        >>> edge.parent, edge.child, edge.seq
+        (0, 1, 'YZX')
+        """
+        return self._plan
+
     @property
     def sensor_names(self) -> tuple[str, ...]:
         """Sensor names in column order."""
@@ -242,7 +257,7 @@ class HandModel:
     @property
     def root(self) -> str:
         """The sensor at the root of the kinematic tree."""
-        return self.sensors[self._order[0]].name
+        return self.sensors[self._plan.order[0]].name
 
     @property
     def axes_sensor(self) -> str:
@@ -290,7 +305,7 @@ class HandModel:
         """
         return [
             (self.sensors[i].parent, self.sensors[i].name)  # type: ignore[misc]
-            for i in self._order[1:]
+            for i in self._plan.order[1:]
         ]
 
     # -------------------------------------------------------------- kinematics
@@ -320,56 +335,31 @@ class HandModel:
         >>> float(np.round(model.joint_angles(quats)[0, 13], 9))
         30.0
         """
-        if len(orientations) and isinstance(orientations[0], Rotation):
-            n = len(orientations[0])
-            rots = Rotation.concatenate(list(orientations))  # sensor-major
+        first = (
+            orientations[0]
+            if isinstance(orientations, Sequence) and len(orientations)
+            else None
+        )
+        if isinstance(first, Rotation):
+            rotations = cast(Sequence[Rotation], orientations)
+            q = np.stack([r.as_quat(scalar_first=True) for r in rotations], axis=1)
         else:
             q = np.asarray(orientations, dtype=np.float64)
-            if q.ndim != 3 or q.shape[1:] != (self.n_sensors, 4):
-                raise ValueError(
-                    f"orientations must have shape (n_samples, {self.n_sensors}, 4), "
-                    f"got {q.shape!r}."
-                )
-            n = q.shape[0]
-            rots = Rotation.from_quat(
-                q.transpose(1, 0, 2).reshape(-1, 4), scalar_first=True
+        if q.ndim != 3 or q.shape[1:] != (self.n_sensors, 4):
+            raise ValueError(
+                f"orientations must have shape (n_samples, {self.n_sensors}, 4), "
+                f"got {q.shape!r}."
             )
-        out = np.empty((n, self.n_joints), dtype=np.float64)
-        if n == 0:
-            return out
-        rows = np.arange(n)
-        for seq, parents, children, cols in self._edge_groups:
-            p_idx = (parents[:, None] * n + rows).ravel()
-            c_idx = (children[:, None] * n + rows).ravel()
-            rel = rots[p_idx].inv() * rots[c_idx]
-            euler = rel.as_euler(seq, degrees=True, suppress_warnings=True)
-            euler = euler.reshape(len(parents), n, 3)
-            for e, edge_cols in enumerate(cols):
-                for k, col in enumerate(edge_cols):
-                    if col >= 0:
-                        out[:, col] = euler[e, :, k]
-        return out
-
-    def _group_edges(self) -> list[tuple[str, NDArray, NDArray, list[tuple[int, ...]]]]:
-        groups: dict[str, list[tuple[int, int, tuple[int, ...]]]] = {}
-        for p, c, seq, cols in self._edges:
-            groups.setdefault(seq, []).append((p, c, cols))
-        return [
-            (
-                seq,
-                np.array([m[0] for m in members]),
-                np.array([m[1] for m in members]),
-                [m[2] for m in members],
-            )
-            for seq, members in groups.items()
-        ]
+        return self._plan.joint_angles(q)
 
     def segment_quaternions(
         self, angles: ArrayLike, root: Rotation | None = None
     ) -> NDArray[np.float64]:
         """Forward kinematics as (w, x, y, z) quaternions.
 
-        Same as :meth:`segment_rotations`, stacked into an array.
+        Same as :meth:`segment_rotations`, stacked into an array (computed
+        by :meth:`KinematicPlan.segment_quaternions
+        <handtool.hand.KinematicPlan.segment_quaternions>`).
 
         Returns
         -------
@@ -382,10 +372,13 @@ class HandModel:
         >>> default_hand_model().segment_quaternions(np.zeros((1, 15)))[0, 0]
         array([1., 0., 0., 0.])
         """
-        rots = self.segment_rotations(angles, root)
-        return np.stack(
-            [r.as_quat(canonical=True, scalar_first=True) for r in rots], axis=1
-        )
+        a = np.asarray(angles, dtype=np.float64)
+        if a.ndim != 2 or a.shape[1] != self.n_joints:
+            raise ValueError(
+                f"angles must have shape (n_samples, {self.n_joints}), got {a.shape!r}."
+            )
+        q_root = None if root is None else root.as_quat(scalar_first=True)
+        return self._plan.segment_quaternions(a, q_root)
 
     def segment_rotations(
         self, angles: ArrayLike, root: Rotation | None = None
@@ -416,30 +409,10 @@ class HandModel:
         >>> len(rots), len(rots[0])
         (12, 2)
         """
-        a = np.asarray(angles, dtype=np.float64)
-        if a.ndim != 2 or a.shape[1] != self.n_joints:
-            raise ValueError(
-                f"angles must have shape (n_samples, {self.n_joints}), got {a.shape!r}."
-            )
-        n = a.shape[0]
-        rel: dict[int, Rotation] = {}
-        for _p, c, seq, cols in self._edges:
-            euler = np.zeros((n, 3))
-            for k, col in enumerate(cols):
-                if col >= 0:
-                    euler[:, k] = a[:, col]
-            rel[c] = Rotation.from_euler(seq, euler, degrees=True)
-        if root is None:
-            root = Rotation.identity(n)
-        elif root.single:
-            root = Rotation.from_quat(np.tile(root.as_quat(), (n, 1)))
-        rots: list[Rotation | None] = [None] * self.n_sensors
-        rots[self._order[0]] = root
-        index = {s.name: i for i, s in enumerate(self.sensors)}
-        for i in self._order[1:]:
-            parent = rots[index[self.sensors[i].parent]]  # type: ignore[index]
-            rots[i] = parent * rel[i] if i in rel else parent
-        return rots  # type: ignore[return-value]
+        q = self.segment_quaternions(angles, root)
+        return [
+            Rotation.from_quat(q[:, i], scalar_first=True) for i in range(q.shape[1])
+        ]
 
     # ------------------------------------------------------------ persistence
     def to_dict(self) -> dict[str, Any]:

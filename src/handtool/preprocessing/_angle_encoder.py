@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin, _fit_context
 from sklearn.utils.validation import (
-    _check_feature_names_in,
     check_is_fitted,
     validate_data,
 )
 
+from .._stepper import Stateless
 from ..rotations import wrap_degrees
-from ._base import StepperTransformerMixin
+from ._base import StepperTransformerMixin, input_feature_names
 
 __all__ = ["AngleEncoder"]
 
@@ -174,7 +174,7 @@ class AngleEncoder(StepperTransformerMixin, TransformerMixin, BaseEstimator):
         feature_names_out : ndarray of str objects
         """
         check_is_fitted(self)
-        names = _check_feature_names_in(self, input_features)
+        names = input_feature_names(self, input_features)
         out = []
         for name, angle in zip(names, self._is_angle, strict=True):
             out += [f"{name}_sin", f"{name}_cos"] if angle else [str(name)]
@@ -186,7 +186,7 @@ class AngleEncoder(StepperTransformerMixin, TransformerMixin, BaseEstimator):
         return _InverseStepper(self)
 
 
-class _ForwardStepper:
+class _ForwardStepper(Stateless):
     """One-row ``transform``: angles to (sin, cos), the rest copied."""
 
     def __init__(self, fitted: AngleEncoder):
@@ -198,9 +198,6 @@ class _ForwardStepper:
         self._scale = np.pi / 180.0 if fitted.degrees else 1.0
         self._out = np.empty(self.n_out)
 
-    def reset(self) -> None:
-        """Stateless; nothing to reset."""
-
     def step(self, row: np.ndarray) -> np.ndarray:
         rad = row[self._angle] * self._scale
         self._out[self._sin] = np.sin(rad)
@@ -209,7 +206,7 @@ class _ForwardStepper:
         return self._out
 
 
-class _InverseStepper:
+class _InverseStepper(Stateless):
     def __init__(self, fitted: AngleEncoder):
         self.n_in = fitted._n_out
         self.n_out = fitted.n_features_in_
@@ -218,9 +215,6 @@ class _InverseStepper:
         self._plain_src = fitted._out_start[~fitted._is_angle]
         self._degrees = fitted.degrees
         self._out = np.empty(self.n_out)
-
-    def reset(self) -> None:
-        """Stateless; nothing to reset."""
 
     def step(self, row: np.ndarray) -> np.ndarray:
         angle = np.arctan2(row[self._sin], row[self._sin + 1])

@@ -6,20 +6,19 @@ from numbers import Real
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 from sklearn.base import BaseEstimator, TransformerMixin, _fit_context
 from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import (
-    _check_feature_names_in,
     check_array,
     check_is_fitted,
     validate_data,
 )
 
-from .._quaternion import euler_plan, is_tait_bryan, qconj, qmul
+from .._quaternion import euler_plan, is_tait_bryan, qcanonical, qconj, qmean, qmul
+from .._stepper import Stateless
 from ..hand import HandModel, default_hand_model
 from ..rotations import check_quaternions
-from ._base import StepperTransformerMixin
+from ._base import StepperTransformerMixin, input_feature_names
 from ._validation import check_quaternion_blocks
 
 __all__ = ["JointAngles"]
@@ -163,13 +162,11 @@ class JointAngles(StepperTransformerMixin, TransformerMixin, BaseEstimator):
             norm_tolerance=self.norm_tolerance,
             name="static_pose",
         )
-        ref = [Rotation.from_quat(q[:, i], scalar_first=True).mean() for i in range(n)]
+        ref = np.array([qmean(q[:, i]) for i in range(n)])
         axes = ref[model.sensor_index(model.axes_sensor)]
         if self.offset == "mounting":
-            corr = [r.inv() * axes for r in ref]  # R_i * S_i == axes at rest
-        else:
-            corr = [axes * r.inv() for r in ref]  # C_i * R_i == axes at rest
-        return np.array([c.as_quat(canonical=True, scalar_first=True) for c in corr])
+            return qcanonical(qmul(qconj(ref), axes))  # R_i * S_i == axes at rest
+        return qcanonical(qmul(axes, qconj(ref)))  # C_i * R_i == axes at rest
 
     def _calibrated(self, q: np.ndarray) -> np.ndarray:
         corr = self.corrections_[None, :, :]
@@ -212,11 +209,11 @@ class JointAngles(StepperTransformerMixin, TransformerMixin, BaseEstimator):
         feature_names_out : ndarray of str objects
         """
         check_is_fitted(self)
-        _check_feature_names_in(self, input_features)
+        input_feature_names(self, input_features)
         return np.asarray(self.hand_model_.joint_names, dtype=object)
 
 
-class _JointAnglesStepper:
+class _JointAnglesStepper(Stateless):
     """Single-row JointAngles with a handful of numpy calls; same numbers as ``transform``."""
 
     def __init__(self, fitted: JointAngles):
@@ -234,7 +231,13 @@ class _JointAnglesStepper:
         mounting = fitted.offset == "mounting"
         corr = fitted.corrections_
         eye = np.eye(4)
-        for seq, parents, children, cols in model._edge_groups:
+        for group in model.kinematic_plan.groups:
+            seq, parents, children, cols = (
+                group.seq,
+                group.parents,
+                group.children,
+                group.columns,
+            )
             if not is_tait_bryan(seq):
                 self._groups = None
                 break
@@ -278,9 +281,6 @@ class _JointAnglesStepper:
         self._mounting = mounting
         # |q|^2 within (1 +- tol)^2 of 1 <=> |q| within tol of 1
         self._norm2_tolerance = (1.0 + fitted.norm_tolerance) ** 2 - 1.0
-
-    def reset(self) -> None:
-        """Stateless; nothing to reset."""
 
     def step(self, row: np.ndarray) -> np.ndarray:
         q = row.reshape(-1, 4)

@@ -1,9 +1,9 @@
-"""JSON encoding of stream samples and Foxglove messages."""
+"""JSON encoding of the JSON channels (logs, status) and of JSON-valued fields."""
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -40,20 +40,6 @@ def jsonable(value: Any) -> Any:
     return value
 
 
-def encode_sample(host_ns: int, counter: int, fields: Mapping[str, Any]) -> bytes:
-    """One stream sample as the JSON bytes of its message.
-
-    Examples
-    --------
-    >>> encode_sample(10, 3, {"counts": np.int32(-5)})
-    b'{"counter":3,"host_ns":10,"counts":-5}'
-    """
-    msg = {"counter": int(counter), "host_ns": int(host_ns)}
-    for key, value in fields.items():
-        msg[key] = jsonable(value)
-    return _dumps(msg).encode()
-
-
 def encode(obj: Any) -> bytes:
     """Compact JSON bytes of plain data (raises on NaN)."""
     return _dumps(obj).encode()
@@ -63,3 +49,28 @@ def foxglove_time(host_ns: int) -> dict[str, int]:
     """Foxglove's ``{"sec", "nsec"}`` time from nanoseconds."""
     sec, nsec = divmod(int(host_ns), 1_000_000_000)
     return {"sec": sec, "nsec": nsec}
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, bytes):
+        return obj.decode("latin-1")
+    if isinstance(obj, Path):
+        return str(obj)
+    to_dict = getattr(obj, "to_dict", None)
+    if callable(to_dict):
+        return to_dict()
+    return repr(obj)
+
+
+def to_json_text(obj: Any) -> str:
+    """JSON text of plain data, numpy arrays, and objects with ``to_dict()``."""
+    to_json = getattr(obj, "to_json", None)
+    if callable(to_json):
+        text = to_json()
+        if isinstance(text, str):
+            return text
+    return json.dumps(obj, default=_json_default, sort_keys=True)

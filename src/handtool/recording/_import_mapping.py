@@ -44,7 +44,7 @@ _AXES = set("xyz")
 
 
 def euler_sequence(convention: str) -> str:
-    """scipy's Euler sequence for a tf axes name or a scipy sequence.
+    """The scipy Euler sequence for a tf axes name or a scipy sequence.
 
     tf (``tf.transformations``, after Gohlke's ``transformations.py``)
     names a convention by its frame and axes: ``"s"`` (static, extrinsic)
@@ -97,7 +97,7 @@ def euler_sequence(convention: str) -> str:
 def logged_euler_to_quaternion(
     angles: NDArray[np.float64], convention: str = "sxyz", *, unit: str = "deg"
 ) -> NDArray[np.float64]:
-    """w-first unit quaternions from logged Euler angles, shape ``(..., 3) -> (..., 4)``.
+    """Unit quaternions, w first, from logged Euler angles: ``(..., 3) -> (..., 4)``.
 
     Examples
     --------

@@ -21,6 +21,7 @@ from ._status import (
     session_end_metadata,
     write_start_metadata,
 )
+from ._views import jaw_calibration_of
 from ._writer import DEFAULT_MIN_FREE_BYTES, SessionWriter
 
 __all__ = ["Recorder"]
@@ -65,13 +66,21 @@ class Recorder:
         Seconds between flushes (see :class:`SessionWriter`).
     fsync : bool, default=True
     compression : {"zstd", "lz4", "none"}, default="zstd"
+    float_precision : {"float32", "float64"}, default="float32"
+        How float fields are stored (see :class:`SessionWriter`): 32-bit
+        floats resolve a thousand times finer than the BNO055's quaternion
+        unit and than the Polaris; ``"float64"`` keeps every bit.
     min_free_bytes : int, default=200 MiB
         Refuse to start with less free disk space than this.
     foxglove : bool, default=True
-        Also write the Foxglove views: the glove skeleton (``/glove/tf``),
-        each tool's pose (``/polaris/<tool>/pose``) and frames
-        (``/polaris/tf``).
+        Also write the Foxglove views: the glove skeleton (``/glove/tf``,
+        ``/glove/bones``), each IMU's status (``/glove/imus``), each tool's
+        pose (``/polaris/<tool>/pose``) and, with a jaw calibration, the jaw
+        angle (``/jaw``).
     skeleton_rate : float, default=30.0
+    view_rate : float, default=0.0
+        Most messages per second of each Foxglove view in the file (0:
+        none); a live view gets them all (see :class:`SessionWriter`).
     segment_offsets_mm, mounts, glove_origin_mm, wrist_tool
         Skeleton geometry, see :mod:`handtool.recording._foxglove`. Without
         ``mounts``, a ``"static_pose"`` calibration (a
@@ -94,6 +103,12 @@ class Recorder:
     max_backlog : int, default=1_000_000
         Samples queued for the writer beyond which new ones are dropped and
         counted (only if the disk stalls for minutes).
+    live : LiveView, optional
+        A started :class:`~handtool.recording.LiveView`: what is written is
+        also published there, for Foxglove to show as it happens.
+    status_interval : float, default=1.0
+        Seconds between ``/stats`` messages (each device's rates, drops and
+        corrupt input).
 
     Examples
     --------
@@ -123,9 +138,11 @@ class Recorder:
         flush_interval: float = 0.5,
         fsync: bool = True,
         compression: str = "zstd",
+        float_precision: str = "float32",
         min_free_bytes: int = DEFAULT_MIN_FREE_BYTES,
         foxglove: bool = True,
         skeleton_rate: float = 30.0,
+        view_rate: float = 0.0,
         segment_offsets_mm: Mapping[str, Sequence[float]] | None = None,
         mounts: Any = None,
         glove_origin_mm: Sequence[float] | None = None,
@@ -133,6 +150,8 @@ class Recorder:
         reconnect: bool = True,
         max_transient_errors: int = 5,
         max_backlog: int = 1_000_000,
+        live: Any = None,
+        status_interval: float = 1.0,
     ) -> None:
         self.devices = self._name_devices(devices)
         if not isinstance(max_transient_errors, int) or max_transient_errors < 0:
@@ -157,15 +176,20 @@ class Recorder:
             flush_interval=flush_interval,
             fsync=fsync,
             compression=compression,
+            float_precision=float_precision,
             min_free_bytes=min_free_bytes,
             foxglove=foxglove,
             hand_model=hand_model,
             skeleton_rate=skeleton_rate,
+            view_rate=view_rate,
             segment_offsets_mm=segment_offsets_mm,
             mounts=mounts,
             glove_origin_mm=glove_origin_mm,
             wrist_tool=wrist_tool,
+            jaw=jaw_calibration_of(self.calibrations.get("jaw")),
+            live=live,
         )
+        self.status_interval = float(status_interval)
         self.hand_model = self._writer.hand_model
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._stop = threading.Event()
@@ -184,6 +208,7 @@ class Recorder:
         self._last: tuple[float, dict[tuple[str, str], int]] | None = None
         self._rates: dict[tuple[str, str], float] = {}
         self._started = False
+        self._next_status_ns = 0
         self._final: RecorderStatus | None = None
 
     @staticmethod
@@ -591,19 +616,28 @@ class Recorder:
             _, dev, host_ns, level, text = item
             w.write_log(dev, host_ns, text, level=level)
 
+    def _maybe_write_status(self) -> None:
+        now = time.monotonic_ns()
+        if now >= self._next_status_ns:
+            self._next_status_ns = now + int(self.status_interval * 1e9)
+            self._writer.write_status(now, self.status().as_message())
+
     def _writer_loop(self) -> None:
         w = self._writer
         get = self._queue.get
+        self._next_status_ns = time.monotonic_ns() + int(self.status_interval * 1e9)
         try:
             while True:
                 try:
                     item = get(timeout=0.05)
                 except queue.Empty:
+                    self._maybe_write_status()
                     w.maybe_flush()
                     continue
                 if item is _STOP:
                     break
                 self._write_item(item)
+                self._maybe_write_status()
                 w.maybe_flush()
             w.flush()
         except Exception as err:

@@ -13,8 +13,9 @@ from typing import Any
 
 from .. import __version__
 from ..hand import HandModel
+from ._codec import to_json_text
 from ._schemas import FORMAT_VERSION
-from ._writer import SessionWriter, to_json_text
+from ._writer import SessionWriter
 
 __all__ = [
     "RecorderStatus",
@@ -37,7 +38,7 @@ def session_metadata(
     --------
     >>> meta = session_metadata(notes="suturing, surgeon A")
     >>> meta["handtool.session"]["notes"], meta["handtool.session"]["format_version"]
-    ('suturing, surgeon A', '1')
+    ('suturing, surgeon A', '2')
     """
     now = time.time_ns()
     session: dict[str, Any] = {
@@ -179,6 +180,22 @@ class RecorderStatus:
     def transient_errors(self) -> int:
         """Errors devices reported and recording rode out, all devices."""
         return sum(d.get("transient_errors", 0) for d in self.devices.values())
+
+    def as_message(self) -> dict[str, Any]:
+        """The ``/stats`` message: rates, counts, drops and corrupt input."""
+        return {
+            "elapsed_s": self.elapsed_s,
+            "streams": {
+                k: {"count": v.count, "rate_hz": v.rate_hz}
+                for k, v in self.streams.items()
+            },
+            "devices": self.devices,
+            "dropped": self.device_dropped + self.dropped,
+            "corrupt": self.corrupt,
+            "backlog": self.backlog,
+            "messages": self.messages,
+            "bytes_written": self.bytes_written,
+        }
 
     def __str__(self) -> str:
         h, rem = divmod(int(self.elapsed_s), 3600)

@@ -6,7 +6,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ..datasets import Dataset, make_hand_tool_dataset
+from ..dataset import Dataset
+from ..datasets import make_hand_tool_dataset
 from ._config import StudyConfig
 from ._study import StudyResults, run_study
 from ._write import write_report
@@ -50,7 +51,7 @@ def reproduce(
     Parameters
     ----------
     dataset : Dataset, path or None, default=None
-        The data: a :class:`~handtool.datasets.Dataset`, a file written by
+        The data: a :class:`~handtool.dataset.Dataset`, a file written by
         :meth:`Dataset.save` (e.g. by ``handtool align``), or ``None`` for the
         simulator (:func:`study_dataset`).
     out_dir : str or Path, default="report"
