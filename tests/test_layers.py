@@ -31,19 +31,10 @@ LAYERS: tuple[frozenset[str], ...] = (
     frozenset({"cli"}),
 )
 
-# Known violations that other open work removes; delete an entry when its
+# Known violations, each to be removed by open work (none now); delete an entry when its
 # import is gone (an entry that no longer matches anything is reported by
 # test_allowed_violations_are_still_needed as a skip, never a failure).
-ALLOWED: frozenset[tuple[str, str]] = frozenset(
-    {
-        # The jaw calibration reads the HX711's count range from the board's
-        # codec (issue 11, devices part).
-        ("handtool.calibration._jaw", "handtool.devices.imu_board._codec"),
-        # The `handtool emulate` command builds on the emulation's private
-        # transport helpers (issue 11: one emulator command line).
-        ("handtool.cli._emulate", "handtool.devices._emulation"),
-    }
-)
+ALLOWED: frozenset[tuple[str, str]] = frozenset()
 
 
 @dataclass(frozen=True)

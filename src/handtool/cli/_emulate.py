@@ -8,7 +8,7 @@ import threading
 from pathlib import Path
 from typing import IO, Any
 
-from ..devices._emulation import add_transport_arguments, transport_options
+from ..devices import add_transport_arguments, transport_options
 from ._common import add_command, refuse_overwrite, status
 
 EXAMPLE = """\
@@ -173,7 +173,7 @@ def _write_roms(folder: Path, overwrite: bool = False) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..devices._emulation import serve_forever
+    from ..devices import serve_forever
 
     if args.device == "rig":
         return _run_rig(args)

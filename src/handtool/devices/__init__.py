@@ -19,7 +19,15 @@ from ._registry import available, open, register, registry, resolve, unregister
 from ._transport import PORT_CHECKLIST, open_transport
 from ._url import DeviceURL, parse_device_url
 
-_LAZY = {"Emulator", "EmulatorServer", "Faults", "emulator_class", "serve_forever"}
+_LAZY = {
+    "Emulator",
+    "EmulatorServer",
+    "Faults",
+    "add_transport_arguments",
+    "emulator_class",
+    "serve_forever",
+    "transport_options",
+}
 
 
 def __getattr__(name: str):
@@ -43,6 +51,7 @@ __all__ = [
     "EmulatorServer",
     "Faults",
     "Frame",
+    "add_transport_arguments",
     "available",
     "emulator_class",
     "open",
@@ -52,5 +61,6 @@ __all__ = [
     "registry",
     "resolve",
     "serve_forever",
+    "transport_options",
     "unregister",
 ]
