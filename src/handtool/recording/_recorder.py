@@ -73,10 +73,11 @@ class Recorder:
     min_free_bytes : int, default=200 MiB
         Refuse to start with less free disk space than this.
     foxglove : bool, default=True
-        Also write the Foxglove views: the glove skeleton (``/glove/tf``,
+        Compute the Foxglove views: the glove skeleton (``/glove/tf``,
         ``/glove/bones``), each IMU's status (``/glove/imus``), each tool's
         pose (``/polaris/<tool>/pose``) and, with a jaw calibration, the jaw
-        angle (``/jaw``).
+        angle (``/jaw``). They go to a live view, and into the file only at
+        ``view_rate``; ``handtool view`` recomputes them from the streams.
     skeleton_rate : float, default=30.0
     view_rate : float, default=0.0
         Most messages per second of each Foxglove view in the file (0:

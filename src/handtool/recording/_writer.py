@@ -70,7 +70,8 @@ class SessionWriter:
         :meth:`open` fails with :class:`RecordingError` when the file system
         has less free space than this.
     foxglove : bool, default=True
-        Also write the Foxglove views (skeleton, tool poses).
+        Compute the Foxglove views (skeleton, tool poses, jaw): for a live
+        view, and for the file at ``view_rate``.
     hand_model : HandModel, optional
         For the glove skeleton; the default model when omitted.
     skeleton_rate : float, default=30.0
