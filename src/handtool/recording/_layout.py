@@ -52,7 +52,7 @@ def foxglove_layout() -> str:
         ),
     )
 
-    def plot(title: str, *series: tuple[str, str], y: str = "") -> object:
+    def plot(title: str, *series: tuple[str, str], y: str = "") -> fl.PlotPanel:
         return fl.PlotPanel(
             title=title,
             config=fl.PlotConfig(
