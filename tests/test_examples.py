@@ -104,6 +104,7 @@ def test_workflow_recipe_runs_on_the_emulated_rig(tmp_path):
     (short sessions, few epochs); everything else is the shipped script.
     """
     import os
+    import re
     import shutil
     import subprocess
 
@@ -131,7 +132,21 @@ def test_workflow_recipe_runs_on_the_emulated_rig(tmp_path):
     assert "leave-one-out error" in err  # the jaw fit, hands-free
     assert "static pose of 12 sensors captured" in err
     lags = [line for line in err.splitlines() if "lag: tracker lags glove" in line]
-    assert len(lags) == 3 and all("NOT confident" not in x for x in lags), lags
+    assert len(lags) == 3, lags
+    # one surgeon on both devices: the three sessions agree on a small lag with
+    # a tight correlation (two emulators playing their own sessions gave
+    # -417 ms, unsure); the 2 ms standard-error bar of 'confident' is crossed
+    # now and then when a loaded machine jitters the host timestamps (2.03 and
+    # 2.79 ms seen), so most sessions, not all, must clear it
+    found = [
+        re.search(r"by (-?[\d.]+) ms \+- ([\d.]+) ms \(correlation ([\d.]+)", x)
+        for x in lags
+    ]
+    assert all(found), lags
+    lag_ms = [float(m.group(1)) for m in found]
+    assert max(lag_ms) - min(lag_ms) < 5.0 and max(map(abs, lag_ms)) < 30.0, lags
+    assert all(float(m.group(3)) >= 0.99 for m in found), lags
+    assert sum("NOT confident" not in x for x in lags) >= 2, lags
     assert "constant" not in err, err[-4000:]  # the jaw varies: no DataWarning
     assert out.count("jaw ") >= 2, out  # Table 1 of train and of evaluate
     assert '"jaw":' in out.splitlines()[-1], out[-2000:]  # teleop's commands
