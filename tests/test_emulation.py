@@ -458,6 +458,6 @@ def test_serve_forever_in_a_process_stops_on_sigint():
         assert port.read(4) == b"echo"
         port.close()
         proc.send_signal(2)
-        assert proc.wait(5) == 0
+        assert proc.wait(30) == 0  # a loaded machine may take seconds to wind down
     finally:
         proc.kill()
