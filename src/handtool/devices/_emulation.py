@@ -509,9 +509,12 @@ def serve_forever(
     """
     stop = stop or threading.Event()
     file = sys.stdout if file is None else file
-    previous = None
+    previous = {}
     if threading.current_thread() is threading.main_thread():
-        previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        # SIGINT too: a shell starts a background job with SIGINT ignored, so
+        # Python would raise no KeyboardInterrupt for `kill -INT` of one
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda *_: stop.set())
     try:
         with (
             contextlib.suppress(KeyboardInterrupt),
@@ -521,6 +524,6 @@ def serve_forever(
             while not stop.wait(0.2):
                 pass
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0
