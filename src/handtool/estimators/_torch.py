@@ -274,9 +274,10 @@ def fit_progress(callback: Callable[..., Any]) -> Iterator[None]:
     ----------
     callback : callable
 
-    Returns
-    -------
-    context : context manager
+    Yields
+    ------
+    None
+        The block runs with ``callback`` installed; it is removed on exit.
 
     Examples
     --------
