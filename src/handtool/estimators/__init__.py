@@ -15,6 +15,8 @@ either, and both implement the stepper protocol of :mod:`handtool.streaming`.
   running code from the file; also ``handtool.save_model``).
 - :func:`save_weights` / :func:`load_weights`: weights-only persistence
   (``torch.load(weights_only=True)``), GPU-trained models load on a CPU.
+- :func:`collect_fits` / :func:`fit_pending`: record many fits (a search's
+  candidates x folds x seeds, through Pipelines), then train them at once.
 - :func:`export_onnx`: the DFNN, or one LSTM step, as an ONNX graph.
 - What the streaming, the search, the report and the command line ask of a
   model: :func:`final_estimator`, :func:`is_sequence_model`,
@@ -23,6 +25,7 @@ either, and both implement the stepper protocol of :mod:`handtool.streaming`.
 """
 
 from ._dfnn import DFNNRegressor
+from ._engine import FitJob, collect_fits, fit_pending
 from ._lstm import LSTMRegressor
 from ._meta import contains_sequence_model, final_estimator, is_sequence_model
 from ._model_file import (
@@ -50,14 +53,17 @@ __all__ = [
     "ESTIMATORS",
     "MODEL_FORMAT_VERSION",
     "DFNNRegressor",
+    "FitJob",
     "LSTMRegressor",
     "ModelFileError",
     "PickleLoadWarning",
     "SessionTargetRegressor",
     "UntrustedModelError",
+    "collect_fits",
     "contains_sequence_model",
     "export_onnx",
     "final_estimator",
+    "fit_pending",
     "fit_progress",
     "is_sequence_model",
     "load_model",

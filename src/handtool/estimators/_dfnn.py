@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 from sklearn.utils._param_validation import StrOptions
-from sklearn.utils.validation import check_is_fitted, validate_data
+from sklearn.utils.validation import validate_data
 
+from ._engine import FitJob
 from ._modules import ACTIVATIONS, MLP
 from ._steppers import MLPStepper
 from ._torch import TorchRegressorBase, one_torch_thread
@@ -59,6 +60,10 @@ class DFNNRegressor(TorchRegressorBase):
         where the model was loaded; a GPU-trained model loads on a CPU.
     verbose : int, default=0
         Print skorch's per-epoch table when > 0.
+    warm_start : bool, default=False
+        When True, :meth:`fit` on a fitted model continues from its weights
+        (``max_epochs`` more epochs, a fresh Adam) instead of a new
+        initialisation: fine-tuning, e.g. on a new surgeon's data.
 
     Attributes
     ----------
@@ -118,6 +123,7 @@ class DFNNRegressor(TorchRegressorBase):
         random_state=None,
         device="cpu",
         verbose=0,
+        warm_start=False,
     ):
         self.n_layers = n_layers
         self.n_units = n_units
@@ -132,6 +138,7 @@ class DFNNRegressor(TorchRegressorBase):
         self.random_state = random_state
         self.device = device
         self.verbose = verbose
+        self.warm_start = warm_start
 
     def fit(self, X, y):
         """Train the network.
@@ -148,44 +155,70 @@ class DFNNRegressor(TorchRegressorBase):
         self : DFNNRegressor
             The fitted estimator.
         """
-        self._clear_fitted()
-        try:
-            return self._fit(X, y)
-        except BaseException:
-            self._clear_fitted()
-            raise
+        return self._fit_or_defer(
+            lambda warm, incremental: self._prepare(X, y, warm, incremental),
+            incremental=False,
+        )
 
-    def _fit(self, X, y):
+    def partial_fit(self, X, y):
+        """Train one more epoch on ``X, y``, from the current weights.
+
+        Unfitted, this starts from a fresh initialisation. Adam starts afresh
+        on every call (its moments are not part of the model); the curves
+        and ``n_epochs_`` run on from the previous calls.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+        y : array-like of shape (n_samples,) or (n_samples, n_outputs)
+
+        Returns
+        -------
+        self : DFNNRegressor
+        """
+        return self._fit_or_defer(
+            lambda warm, incremental: self._prepare(X, y, warm, incremental),
+            incremental=True,
+        )
+
+    def _prepare(self, X, y, warm, incremental):
         self._check_params()
         X, y = validate_data(
-            self, X, y, multi_output=True, y_numeric=True, dtype=np.float64
+            self,
+            X,
+            y,
+            multi_output=True,
+            y_numeric=True,
+            dtype=np.float64,
+            reset=not (incremental and warm is not None),
         )
         y_1d = y.ndim == 1
         X32 = np.array(X, dtype=np.float32, order="C")
         y32 = np.array(y.reshape(len(y), -1), dtype=np.float32, order="C")
-        device = self._torch_device()
+        if incremental and warm is not None and y32.shape[1] != self.n_outputs_:
+            raise ValueError(
+                f"y has {y32.shape[1]} outputs, but {type(self).__name__} was "
+                f"fitted on {self.n_outputs_}."
+            )
+        self._check_warm(warm, X32.shape[1], y32.shape[1])
         seed = self._seed()
         train, valid = self._split(len(X32), seed)
         if valid is None:
             fit_data, valid_data = (X32, y32), None
         else:
             fit_data, valid_data = (X32[train], y32[train]), (X32[valid], y32[valid])
-        module, module_kwargs, criterion = self._module_spec(X32.shape[1], y32.shape[1])
-        with self._seeded(seed, device):
-            net = self._make_net(
-                module,
-                module_kwargs,
-                criterion,
-                seed=seed,
-                device=device,
-                valid=valid_data,
-            )
-            net.fit(*fit_data)
-        self._finish_net(net)
+        self._torch_device()
         self.n_outputs_ = y32.shape[1]
         self._y_1d_ = y_1d
-        self.net_ = net
-        return self
+        return FitJob(
+            estimator=self,
+            fit_data=fit_data,
+            valid_data=valid_data,
+            seed=seed,
+            order_seed=self._order_seed(seed, warm),
+            max_epochs=1 if incremental else self.max_epochs,
+            warm=warm,
+        )
 
     def _module_spec(self, n_in, n_out):
         kwargs = {
@@ -210,7 +243,7 @@ class DFNNRegressor(TorchRegressorBase):
         y_pred : ndarray of float64, shape (n_samples,) or (n_samples, n_outputs)
             1-D when the model was fitted on a 1-D ``y``.
         """
-        check_is_fitted(self)
+        self._check_fitted()
         X = validate_data(self, X, reset=False, dtype=np.float64)
         with one_torch_thread(), torch.no_grad():
             out = self._predict_module_(torch.tensor(X)).numpy()
@@ -218,7 +251,7 @@ class DFNNRegressor(TorchRegressorBase):
 
     def _make_stepper(self):
         """A one-row numpy forward pass of the fitted net (see handtool.streaming)."""
-        check_is_fitted(self)
+        self._check_fitted()
         linears = self._predict_module_.linears()
         return MLPStepper(
             [lin.weight.numpy() for lin in linears],

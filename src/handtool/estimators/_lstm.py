@@ -8,8 +8,9 @@ from numbers import Integral
 import numpy as np
 import torch
 from sklearn.utils._param_validation import Interval
-from sklearn.utils.validation import check_is_fitted, validate_data
+from sklearn.utils.validation import validate_data
 
+from ._engine import FitJob
 from ._modules import LSTMNet, MaskedMSELoss
 from ._sequences import session_indices, training_windows
 from ._steppers import LSTMStepper
@@ -71,6 +72,10 @@ class LSTMRegressor(TorchRegressorBase):
         Torch device to train on (``"cuda"`` for a GPU).
     verbose : int, default=0
         Print skorch's per-epoch table when > 0.
+    warm_start : bool, default=False
+        When True, :meth:`fit` on a fitted model continues from its weights
+        (``max_epochs`` more epochs, a fresh Adam) instead of a new
+        initialisation: fine-tuning, e.g. on a new surgeon's data.
 
     Attributes
     ----------
@@ -134,6 +139,7 @@ class LSTMRegressor(TorchRegressorBase):
         random_state=None,
         device="cpu",
         verbose=0,
+        warm_start=False,
     ):
         self.n_layers = n_layers
         self.n_units = n_units
@@ -149,6 +155,7 @@ class LSTMRegressor(TorchRegressorBase):
         self.random_state = random_state
         self.device = device
         self.verbose = verbose
+        self.warm_start = warm_start
 
     def fit(self, X, y, groups=None):
         """Train on time-ordered rows, one sequence per session.
@@ -167,14 +174,34 @@ class LSTMRegressor(TorchRegressorBase):
         self : LSTMRegressor
             The fitted estimator.
         """
-        self._clear_fitted()
-        try:
-            return self._fit(X, y, groups)
-        except BaseException:
-            self._clear_fitted()
-            raise
+        return self._fit_or_defer(
+            lambda warm, incremental: self._prepare(X, y, groups, warm, incremental),
+            incremental=False,
+        )
 
-    def _fit(self, X, y, groups):
+    def partial_fit(self, X, y, groups=None):
+        """Train one more epoch on ``X, y``, from the current weights.
+
+        Unfitted, this starts from a fresh initialisation. Adam starts afresh
+        on every call; the curves and ``n_epochs_`` run on.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+        y : array-like of shape (n_samples,) or (n_samples, n_outputs)
+        groups : array-like of shape (n_samples,), default=None
+            Session id of each row; ``None`` treats X as one session.
+
+        Returns
+        -------
+        self : LSTMRegressor
+        """
+        return self._fit_or_defer(
+            lambda warm, incremental: self._prepare(X, y, groups, warm, incremental),
+            incremental=True,
+        )
+
+    def _prepare(self, X, y, groups, warm, incremental):
         self._check_params()
         name = type(self).__name__
         if self.burn_in >= self.sequence_length:
@@ -184,11 +211,23 @@ class LSTMRegressor(TorchRegressorBase):
                 "is scored; lower burn_in."
             )
         X, y = validate_data(
-            self, X, y, multi_output=True, y_numeric=True, dtype=np.float64
+            self,
+            X,
+            y,
+            multi_output=True,
+            y_numeric=True,
+            dtype=np.float64,
+            reset=not (incremental and warm is not None),
         )
         sessions = session_indices(groups, len(X), owner=name)
         y_1d = y.ndim == 1
         y2 = y.reshape(len(y), -1)
+        if incremental and warm is not None and y2.shape[1] != self.n_outputs_:
+            raise ValueError(
+                f"y has {y2.shape[1]} outputs, but {name} was fitted on "
+                f"{self.n_outputs_}."
+            )
+        self._check_warm(warm, X.shape[1], y2.shape[1])
         Xw, yw = training_windows(
             X.astype(np.float32),
             y2.astype(np.float32),
@@ -196,30 +235,25 @@ class LSTMRegressor(TorchRegressorBase):
             self.sequence_length,
             self.burn_in,
         )
-        device = self._torch_device()
         seed = self._seed()
         train, valid = self._split(len(Xw), seed, unit="windows")
         if valid is None:
             fit_data, valid_data = (Xw, yw), None
         else:
             fit_data, valid_data = (Xw[train], yw[train]), (Xw[valid], yw[valid])
-        module, module_kwargs, criterion = self._module_spec(X.shape[1], y2.shape[1])
-        with self._seeded(seed, device):
-            net = self._make_net(
-                module,
-                module_kwargs,
-                criterion,
-                seed=seed,
-                device=device,
-                valid=valid_data,
-            )
-            net.fit(*fit_data)
-        self._finish_net(net)
+        self._torch_device()
         self.n_outputs_ = y2.shape[1]
         self.n_sessions_ = len(sessions)
         self._y_1d_ = y_1d
-        self.net_ = net
-        return self
+        return FitJob(
+            estimator=self,
+            fit_data=fit_data,
+            valid_data=valid_data,
+            seed=seed,
+            order_seed=self._order_seed(seed, warm),
+            max_epochs=1 if incremental else self.max_epochs,
+            warm=warm,
+        )
 
     def _module_spec(self, n_in, n_out):
         kwargs = {
@@ -246,7 +280,7 @@ class LSTMRegressor(TorchRegressorBase):
         -------
         y_pred : ndarray of float64, shape (n_samples,) or (n_samples, n_outputs)
         """
-        check_is_fitted(self)
+        self._check_fitted()
         X = validate_data(self, X, reset=False, dtype=np.float64)
         if groups is None and getattr(self, "n_sessions_", 1) > 1:
             warnings.warn(
@@ -288,7 +322,7 @@ class LSTMRegressor(TorchRegressorBase):
 
     def _make_stepper(self):
         """A stateful one-row numpy LSTM step (see handtool.streaming)."""
-        check_is_fitted(self)
+        self._check_fitted()
         lstm = self._predict_module_.lstm
         layers = [
             tuple(

@@ -37,6 +37,7 @@ import torch
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval
+from sklearn.utils.validation import check_is_fitted
 from skorch import NeuralNetRegressor
 from skorch.callbacks import (
     Callback,
@@ -47,6 +48,8 @@ from skorch.callbacks import (
 )
 from skorch.dataset import Dataset
 from skorch.helper import predefined_split
+
+from ._engine import FitJob, WarmStart, collecting
 
 __all__ = [
     "BatchIterator",
@@ -339,7 +342,123 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
         "random_state": ["random_state"],
         "device": [str],
         "verbose": ["verbose"],
+        "warm_start": ["boolean"],
     }
+
+    # -- fit, partial_fit, deferred fits ----------------------------------------
+
+    def __sklearn_is_fitted__(self) -> bool:
+        return hasattr(self, "_predict_module_") and not hasattr(self, "_pending_fit_")
+
+    def _check_fitted(self) -> None:
+        if hasattr(self, "_pending_fit_"):
+            from sklearn.exceptions import NotFittedError
+
+            raise NotFittedError(
+                f"This {type(self).__name__} was fitted inside collect_fits() and "
+                "is not trained yet; call handtool.estimators.fit_pending(jobs) "
+                "first."
+            )
+        check_is_fitted(self)
+
+    def _warm_state(self) -> WarmStart | None:
+        """The fitted weights and curves to continue from, or None if unfitted."""
+        if not self.__sklearn_is_fitted__():
+            return None
+        weights = {
+            k: v.detach().to("cpu", torch.float32).numpy().copy()
+            for k, v in self.net_.module_.state_dict().items()
+        }
+        valid = self.validation_loss_curve_
+        return WarmStart(
+            weights=weights,
+            loss_curve=list(self.loss_curve_),
+            validation_loss_curve=None if valid is None else list(valid),
+            n_epochs=self.n_epochs_,
+        )
+
+    def _fit_or_defer(
+        self, prepare: Callable[..., FitJob], *, incremental: bool
+    ) -> TorchRegressorBase:
+        """Run ``fit`` / ``partial_fit``: prepare the job, then train or record it.
+
+        ``prepare(warm, incremental)`` validates parameters and data, sets
+        the data-derived fitted attributes and returns the :class:`FitJob`.
+        ``partial_fit`` and ``fit`` with ``warm_start=True`` continue from
+        the current weights; a failed ``partial_fit`` check leaves the
+        fitted model as it was, any other failure leaves nothing fitted.
+        """
+        warm = self._warm_state() if (incremental or self.warm_start) else None
+        if not incremental:
+            self._clear_fitted()
+        try:
+            job = prepare(warm, incremental)
+        except BaseException:
+            if not incremental:
+                self._clear_fitted()
+            raise
+        for key in ("net_", "_predict_module_"):
+            self.__dict__.pop(key, None)
+        self._pending_fit_ = job
+        jobs = collecting()
+        if jobs is not None:
+            jobs.append(job)
+            return self
+        self._train(job)
+        return self
+
+    def _check_warm(self, warm: WarmStart | None, n_in: int, n_out: int) -> None:
+        """Refuse to continue from weights of another input or output width."""
+        if warm is None:
+            return
+        module, kwargs, _ = self._module_spec(n_in, n_out)
+        with torch.device("meta"):
+            shapes = {
+                k: tuple(v.shape) for k, v in module(**kwargs).state_dict().items()
+            }
+        have = {k: tuple(np.shape(v)) for k, v in warm.weights.items()}
+        if shapes != have:
+            raise ValueError(
+                f"warm_start=True continues from the fitted network, but it has "
+                f"other shapes than {type(self).__name__}(n_layers={self.n_layers}, "
+                f"n_units={self.n_units}) on {n_in} inputs and {n_out} outputs; "
+                "fit with warm_start=False to start afresh."
+            )
+
+    def _order_seed(self, seed: int, warm: WarmStart | None) -> int:
+        """The mini-batch order's seed: a continued fit draws fresh orders."""
+        done = 0 if warm is None else warm.n_epochs
+        return (seed + 1 + 1_000_003 * done) % _MAX_SEED
+
+    def _train(self, job: FitJob) -> None:
+        """Train a prepared job and install the result (the one training loop)."""
+        try:
+            module, module_kwargs, criterion = self._module_spec(
+                self.n_features_in_, self.n_outputs_
+            )
+            device = self._torch_device()
+            with self._seeded(job.seed, device):
+                net = self._make_net(
+                    module,
+                    module_kwargs,
+                    criterion,
+                    seed=job.order_seed,
+                    device=device,
+                    valid=job.valid_data,
+                    max_epochs=job.max_epochs,
+                )
+                net.initialize()
+                if job.warm is not None:
+                    net.module_.load_state_dict(
+                        {k: torch.as_tensor(v) for k, v in job.warm.weights.items()}
+                    )
+                net.partial_fit(*job.fit_data)
+            self._finish_net(net, job.warm)
+            del self._pending_fit_
+            self.net_ = net
+        except BaseException:
+            self._clear_fitted()
+            raise
 
     # -- fitting helpers --------------------------------------------------------
 
@@ -460,15 +579,27 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
             **params,
         )
 
-    def _finish_net(self, net: _Net) -> None:
-        """Record the learning curves and drop what a fitted model does not need."""
+    def _finish_net(self, net: _Net, warm: WarmStart | None = None) -> None:
+        """Record the learning curves and drop what a fitted model does not need.
+
+        A continued fit (``warm``) appends to the curves it continues.
+        """
         history = net.history
-        self.loss_curve_ = [float(v) for v in history[:, "train_loss"]]
+        loss = [float(v) for v in history[:, "train_loss"]]
         if self.validation is not None:
-            self.validation_loss_curve_ = [float(v) for v in history[:, "valid_loss"]]
+            valid = [float(v) for v in history[:, "valid_loss"]]
         else:
-            self.validation_loss_curve_ = None
-        self.n_epochs_ = len(history)
+            valid = None
+        n_epochs = len(history)
+        if warm is not None:
+            loss = warm.loss_curve + loss
+            if valid is not None:
+                before = warm.validation_loss_curve
+                valid = (before or [math.nan] * warm.n_epochs) + valid
+            n_epochs += warm.n_epochs
+        self.loss_curve_ = loss
+        self.validation_loss_curve_ = valid
+        self.n_epochs_ = n_epochs
         for row in history:
             row["batches"] = []  # per-batch records: megabytes in every pickle
         net.train_split = None  # the validation arrays are not part of the model

@@ -1,0 +1,140 @@
+"""Deferred fits: collect many torch fits, then train them together.
+
+:func:`collect_fits` turns every torch estimator's ``fit`` inside the block
+into a validated, recorded :class:`FitJob`; :func:`fit_pending` trains the
+jobs. A search collects a whole grid (candidates x folds x seeds) this way,
+through Pipelines and target transformers unchanged, and trains it in one
+call, so the jobs can be grouped into stacked models.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["FitJob", "WarmStart", "collect_fits", "collecting", "fit_pending"]
+
+_COLLECTING: ContextVar[list[FitJob] | None] = ContextVar(
+    "handtool_collect_fits", default=None
+)
+
+
+@dataclass
+class WarmStart:
+    """What a warm-started fit continues from: weights and the curves so far."""
+
+    weights: dict[str, Any]
+    loss_curve: list[float]
+    validation_loss_curve: list[float] | None
+    n_epochs: int
+
+
+@dataclass
+class FitJob:
+    """One recorded fit: the estimator and exactly what its ``fit`` would train on.
+
+    ``fit_data`` and ``valid_data`` are ``(X, y)`` float32 arrays (for the
+    LSTM: windows), ``seed`` drives init and dropout, ``order_seed`` the
+    mini-batch order, ``max_epochs`` the epochs of this fit. ``error`` holds
+    the exception of a failed job when :func:`fit_pending` ran with
+    ``errors="record"``.
+    """
+
+    estimator: Any
+    fit_data: tuple[Any, Any]
+    valid_data: tuple[Any, Any] | None
+    seed: int
+    order_seed: int
+    max_epochs: int
+    warm: WarmStart | None = None
+    error: BaseException | None = field(default=None, repr=False)
+
+    @property
+    def done(self) -> bool:
+        """Whether the job has been trained (or has failed)."""
+        return getattr(self.estimator, "_pending_fit_", None) is not self
+
+
+def collecting() -> list[FitJob] | None:
+    """The job list of the innermost :func:`collect_fits` block, or None outside one."""
+    return _COLLECTING.get()
+
+
+@contextmanager
+def collect_fits() -> Iterator[list[FitJob]]:
+    """Record the fits of torch estimators in the block instead of running them.
+
+    Inside the block, ``fit`` (and ``partial_fit``) of a
+    :class:`~handtool.estimators.DFNNRegressor` or
+    :class:`~handtool.estimators.LSTMRegressor` checks its parameters and
+    data as a real fit does (errors raise at once; ``n_features_in_`` and
+    the like are set), records a :class:`FitJob` and returns the estimator
+    untrained: its ``predict`` raises ``NotFittedError`` until
+    :func:`fit_pending` has trained it. Pipelines and target transformers
+    around it fit their other steps normally, so the job holds the data the
+    network would have seen. Other estimators fit normally.
+
+    Yields
+    ------
+    jobs : list of FitJob
+        The jobs recorded in the block, in order.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from sklearn.pipeline import make_pipeline
+    >>> from sklearn.preprocessing import StandardScaler
+    >>> from handtool.estimators import DFNNRegressor, collect_fits, fit_pending
+    >>> X = np.random.default_rng(0).normal(size=(60, 3)); y = X.sum(axis=1)
+    >>> models = [make_pipeline(StandardScaler(), DFNNRegressor(
+    ...     n_units=n, max_epochs=3, random_state=0)) for n in (4, 8)]
+    >>> with collect_fits() as jobs:
+    ...     for model in models:
+    ...         _ = model.fit(X, y)
+    >>> len(jobs)
+    2
+    >>> fit_pending(jobs)
+    >>> models[1].predict(X[:2]).shape
+    (2,)
+    """
+    jobs: list[FitJob] = []
+    token = _COLLECTING.set(jobs)
+    try:
+        yield jobs
+    finally:
+        _COLLECTING.reset(token)
+
+
+def fit_pending(jobs: Iterable[FitJob], *, errors: str = "raise") -> None:
+    """Train the jobs recorded by :func:`collect_fits`.
+
+    Afterwards each job's estimator is exactly as if its own ``fit`` had run
+    (weights, ``loss_curve_``, ``validation_loss_curve_``, ``n_epochs_``),
+    and the Pipelines around it are usable. Jobs already trained are
+    skipped. Jobs pickle with their estimators: pickle the outer estimators
+    and the jobs in one object, train the jobs elsewhere, and send the outer
+    estimators back.
+
+    Parameters
+    ----------
+    jobs : iterable of FitJob
+    errors : {"raise", "record"}, default="raise"
+        ``"raise"``: the first failing job's exception propagates (jobs
+        after it stay pending). ``"record"``: a failed job keeps its
+        exception in ``job.error``, its estimator is left unfitted, and the
+        other jobs train.
+    """
+    if errors not in ("raise", "record"):
+        raise ValueError(f"errors={errors!r}: use 'raise' or 'record'.")
+    for job in list(jobs):
+        if job.done:
+            continue
+        try:
+            job.estimator._train(job)
+        except Exception as err:
+            if errors == "raise":
+                raise
+            job.error = err
