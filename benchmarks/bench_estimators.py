@@ -111,7 +111,7 @@ def _peers(X: np.ndarray, y: np.ndarray):
 
     return {
         "bare torch loop": lambda epochs: _bare_torch_fit(X, y, epochs=epochs),
-        "DFNNRegressor (skorch)": dfnn,
+        "DFNNRegressor": dfnn,
         "sklearn MLPRegressor": mlp,
     }
 
@@ -164,12 +164,12 @@ def _fit_benchmark(X: np.ndarray, y: np.ndarray) -> None:
         ("protocol run, CPU time", cpu),
         ("best of rounds, CPU time", best),
     ):
-        ratio = times["DFNNRegressor (skorch)"] / times[bare]
+        ratio = times["DFNNRegressor"] / times[bare]
         verdict = "met" if ratio <= 1.3 else "NOT met"
         print(
             f"{label}: DFNNRegressor / bare torch = {ratio:.2f} (target <= 1.3: "
             f"{verdict}); DFNNRegressor / MLPRegressor = "
-            f"{times['DFNNRegressor (skorch)'] / times['sklearn MLPRegressor']:.2f}"
+            f"{times['DFNNRegressor'] / times['sklearn MLPRegressor']:.2f}"
         )
 
 

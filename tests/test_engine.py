@@ -19,6 +19,7 @@ from handtool.estimators import (
     fit_pending,
     make_study_pipeline,
 )
+from handtool.estimators._modules import MLP
 
 torch.set_num_threads(1)
 
@@ -168,3 +169,90 @@ def test_partial_fit_trains_one_epoch_per_call(kind, data):
     with pytest.raises(ValueError, match="expecting 3 features"):
         _fit(first, kind, X[:, :2], y, groups, method="partial_fit")
     np.testing.assert_array_equal(_predict(first, kind, X, groups), kept)
+
+
+@pytest.mark.parametrize("activation", ["relu", "tanh", "sigmoid", "identity"])
+def test_the_kernel_trains_as_torch_autograd_and_adam_do(activation, data):
+    """Manual gradients and Adam against torch's, from the same init and order."""
+    X, y, _ = data
+    model = DFNNRegressor(
+        **{**FAST["dfnn"], "max_epochs": 2, "lr": 1e-2}, activation=activation
+    )
+    with collect_fits() as jobs:
+        model.fit(X, y)
+    (job,) = jobs
+    spec = model._net_spec(job)
+    net = MLP(3, 2, 2, 8, activation)
+    net.load_state_dict({k: torch.as_tensor(v) for k, v in spec.init.items()})
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    Xt, yt = torch.as_tensor(spec.X), torch.as_tensor(spec.y)
+    order = np.random.default_rng(spec.order_seed)
+    for _ in range(2):
+        perm = torch.as_tensor(order.permutation(len(Xt)))
+        for start in range(0, len(perm), 32):
+            idx = perm[start : start + 32]
+            opt.zero_grad()
+            torch.nn.functional.mse_loss(net(Xt[idx]), yt[idx]).backward()
+            opt.step()
+    fit_pending(jobs)
+    for key, value in net.state_dict().items():
+        np.testing.assert_allclose(
+            model.net_.module_.state_dict()[key].numpy(), value.numpy(), atol=1e-5
+        )
+
+
+def test_a_stack_ends_each_network_as_its_own_fit(data):
+    """Widths, rows, seeds, learning rates, early stopping and dropout differ."""
+    X, y, _ = data
+    rng = np.random.default_rng(0)
+    cases = []
+    for i, (units, rows, lr) in enumerate(
+        [(8, 120, 1e-2), (5, 97, 1e-2), (8, 64, 3e-2), (6, 120, 1e-3), (8, 33, 1e-2)]
+    ):
+        keep = np.sort(rng.choice(len(X), rows, replace=False))
+        params = {
+            **FAST["dfnn"],
+            "n_units": units,
+            "lr": lr,
+            "random_state": i,
+            "max_epochs": 12,
+            "validation": 0.25,
+            "early_stopping": True,
+            "patience": 2,
+        }
+        cases.append((params, X[keep], y[keep]))
+    stacked = [DFNNRegressor(**params) for params, _, _ in cases]
+    with collect_fits() as jobs:
+        for model, (_, Xk, yk) in zip(stacked, cases, strict=True):
+            model.fit(Xk, yk)
+    fit_pending(jobs)
+    epochs = set()
+    for model, (params, Xk, yk) in zip(stacked, cases, strict=True):
+        alone = DFNNRegressor(**params).fit(Xk, yk)
+        np.testing.assert_allclose(model.predict(X), alone.predict(X), atol=1e-6)
+        assert model.loss_curve_ == pytest.approx(alone.loss_curve_, rel=1e-6)
+        assert model.n_epochs_ == alone.n_epochs_ == len(model.net_.history)
+        epochs.add(model.n_epochs_)
+    assert min(epochs) < 12  # some stopped early, in a stack that went on
+
+
+def test_dropout_in_a_stack_is_each_network_s_own(data):
+    X, y, _ = data
+    params = [{**FAST["dfnn"], "dropout": 0.3, "random_state": s} for s in (0, 1)]
+    stacked = [DFNNRegressor(**p) for p in params]
+    with collect_fits() as jobs:
+        for model in stacked:
+            model.fit(X, y)
+    fit_pending(jobs)
+    for model, p in zip(stacked, params, strict=True):
+        alone = DFNNRegressor(**p).fit(X, y)
+        np.testing.assert_allclose(model.predict(X), alone.predict(X), atol=1e-6)
+    assert not np.allclose(stacked[0].predict(X), stacked[1].predict(X))
+
+
+def test_verbose_prints_the_epoch_table(data, capsys):
+    X, y, _ = data
+    DFNNRegressor(**FAST["dfnn"], validation=0.2, verbose=1).fit(X, y)
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split() == ["epoch", "train_loss", "valid_loss", "dur"]
+    assert len(lines) == 2 + FAST["dfnn"]["max_epochs"]

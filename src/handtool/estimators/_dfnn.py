@@ -9,8 +9,9 @@ from sklearn.utils.validation import validate_data
 
 from ._engine import FitJob
 from ._modules import ACTIVATIONS, MLP
+from ._stacked import NetSpec
 from ._steppers import MLPStepper
-from ._torch import TorchRegressorBase, one_torch_thread
+from ._torch import _MAX_SEED, TorchRegressorBase, one_torch_thread
 
 __all__ = ["DFNNRegressor"]
 
@@ -19,8 +20,10 @@ class DFNNRegressor(TorchRegressorBase):
     """Deep feed-forward network (``n_layers`` x ``n_units``) trained with Adam on MSE.
 
     The study's DFNN as a scikit-learn regressor: plain hyperparameters here,
-    a :class:`skorch.NeuralNetRegressor` built in :meth:`fit` as ``net_``
-    (float32). Multi-output ``y``. :meth:`predict` runs a float64 CPU copy of
+    trained (float32) by handtool's stacked kernel (manual gradients and one
+    flat Adam, on numpy on a CPU; see :func:`~handtool.estimators.fit_pending`
+    for many fits at once), the trained module kept in a
+    :class:`skorch.NeuralNetRegressor` as ``net_``. Multi-output ``y``. :meth:`predict` runs a float64 CPU copy of
     the trained module, so a row gives the same prediction alone or in a batch,
     and equals the real-time stepper of :func:`handtool.streaming.make_stepper`. The study normalised inputs
     and outputs: put a :class:`~sklearn.preprocessing.StandardScaler` in front
@@ -59,7 +62,7 @@ class DFNNRegressor(TorchRegressorBase):
         Torch device to train on (``"cuda"`` for a GPU). Prediction runs
         where the model was loaded; a GPU-trained model loads on a CPU.
     verbose : int, default=0
-        Print skorch's per-epoch table when > 0.
+        Print the per-epoch table (losses, seconds) when > 0.
     warm_start : bool, default=False
         When True, :meth:`fit` on a fitted model continues from its weights
         (``max_epochs`` more epochs, a fresh Adam) instead of a new
@@ -218,6 +221,32 @@ class DFNNRegressor(TorchRegressorBase):
             order_seed=self._order_seed(seed, warm),
             max_epochs=1 if incremental else self.max_epochs,
             warm=warm,
+        )
+
+    def _net_spec(self, job):
+        X, y = job.fit_data
+        Xv, yv = job.valid_data if job.valid_data is not None else (None, None)
+        return NetSpec(
+            n_in=self.n_features_in_,
+            n_out=self.n_outputs_,
+            n_layers=self.n_layers,
+            n_units=self.n_units,
+            activation=self.activation,
+            dropout=float(self.dropout),
+            lr=float(self.lr),
+            batch_size=int(self.batch_size),
+            max_epochs=job.max_epochs,
+            early_stopping=bool(self.early_stopping),
+            patience=int(self.patience),
+            X=X,
+            y=y,
+            X_valid=Xv,
+            y_valid=yv,
+            init=self._init_weights(job),
+            order_seed=job.order_seed,
+            dropout_seed=(job.seed + 2) % _MAX_SEED,
+            owner=type(self).__name__,
+            on_epoch=self._epoch_hook(job),
         )
 
     def _module_spec(self, n_in, n_out):

@@ -109,7 +109,15 @@ def collect_fits() -> Iterator[list[FitJob]]:
 
 
 def fit_pending(jobs: Iterable[FitJob], *, errors: str = "raise") -> None:
-    """Train the jobs recorded by :func:`collect_fits`.
+    """Train the jobs recorded by :func:`collect_fits`, many networks at once.
+
+    The DFNN jobs that share depth, input and output widths, activation,
+    dropout, batch size, device and whether they validate are trained
+    together as one stacked model (:mod:`handtool.estimators._stacked`),
+    widths within a factor of two of each other padded to the widest; each
+    network keeps its own data, order, validation set, early stopping and
+    learning rate, and ends as its own fit would have ended it. Jobs the
+    kernel does not take (the LSTM, for now) train one after the other.
 
     Afterwards each job's estimator is exactly as if its own ``fit`` had run
     (weights, ``loss_curve_``, ``validation_loss_curve_``, ``n_epochs_``),
@@ -122,19 +130,84 @@ def fit_pending(jobs: Iterable[FitJob], *, errors: str = "raise") -> None:
     ----------
     jobs : iterable of FitJob
     errors : {"raise", "record"}, default="raise"
-        ``"raise"``: the first failing job's exception propagates (jobs
-        after it stay pending). ``"record"``: a failed job keeps its
-        exception in ``job.error``, its estimator is left unfitted, and the
-        other jobs train.
+        ``"raise"``: the first failed job's exception propagates once the
+        stack it was trained in is done (the other networks of that stack
+        are fitted; later stacks stay pending). ``"record"``: a failed job
+        keeps its exception in ``job.error``, its estimator is left
+        unfitted, and every other job trains.
     """
+    from ._stacked import stack_key, train_stack
+
     if errors not in ("raise", "record"):
         raise ValueError(f"errors={errors!r}: use 'raise' or 'record'.")
+    groups: dict[tuple, list[tuple[FitJob, Any]]] = {}
+    alone: list[FitJob] = []
+    failed: list[BaseException] = []
+
+    def fail(job: FitJob, err: BaseException) -> None:
+        job.error = err
+        if errors == "raise":
+            raise err
+
     for job in list(jobs):
         if job.done:
             continue
+        spec = job.estimator._net_spec(job)
+        if spec is None:
+            alone.append(job)
+        else:
+            device = str(job.estimator._torch_device())
+            groups.setdefault(stack_key(spec, device), []).append((job, spec))
+    for key, members in groups.items():
+        for chunk in _chunks(members):
+            with _one_blas_thread():
+                results = train_stack([spec for _, spec in chunk], key[-1])
+            for (job, _), result in zip(chunk, results, strict=True):
+                try:
+                    job.estimator._install(job, result)
+                except Exception as err:
+                    job.error = err
+                    failed.append(err)
+            if failed and errors == "raise":
+                raise failed[0]
+    for job in alone:
         try:
-            job.estimator._train(job)
+            job.estimator._train_alone(job)
         except Exception as err:
-            if errors == "raise":
-                raise
-            job.error = err
+            fail(job, err)
+
+
+_CONTROLLER: list[Any] = []
+
+
+def _one_blas_thread() -> Any:
+    """numpy's BLAS on one thread (the study's small nets run faster so)."""
+    if not _CONTROLLER:
+        from threadpoolctl import ThreadpoolController
+
+        _CONTROLLER.append(ThreadpoolController())  # finding the libraries is slow
+    return _CONTROLLER[0].limit(limits=1, user_api="blas")
+
+
+# Stacks: widths within this factor of the widest, and at most this many
+# bytes of stacked training data (each network's rows are copied per epoch).
+_WIDTH_FACTOR = 2
+_STACK_BYTES = 256 * 2**20
+
+
+def _chunks(members: list[tuple[FitJob, Any]]) -> Iterator[list[tuple[FitJob, Any]]]:
+    """Split one group into stacks of similar widths and bounded memory."""
+    members = sorted(members, key=lambda m: m[1].n_units)
+    chunk: list[tuple[FitJob, Any]] = []
+    for member in members:
+        spec = member[1]
+        if chunk:
+            narrowest = chunk[0][1].n_units
+            rows = max(len(s.X) for _, s in [*chunk, member])
+            size = (len(chunk) + 1) * rows * (spec.n_in + spec.n_out) * 4 * 2
+            if spec.n_units > _WIDTH_FACTOR * narrowest or size > _STACK_BYTES:
+                yield chunk
+                chunk = []
+        chunk.append(member)
+    if chunk:
+        yield chunk

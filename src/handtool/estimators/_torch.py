@@ -50,6 +50,7 @@ from skorch.dataset import Dataset
 from skorch.helper import predefined_split
 
 from ._engine import FitJob, WarmStart, collecting
+from ._stacked import NetResult, NetSpec
 
 __all__ = [
     "BatchIterator",
@@ -431,7 +432,17 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
         return (seed + 1 + 1_000_003 * done) % _MAX_SEED
 
     def _train(self, job: FitJob) -> None:
-        """Train a prepared job and install the result (the one training loop)."""
+        """Train one prepared job (through the engine, as a stack of one)."""
+        from ._engine import fit_pending
+
+        fit_pending([job])
+
+    def _net_spec(self, job: FitJob) -> NetSpec | None:
+        """The job as the stacked kernel's spec; None: train it with ``_train_alone``."""
+        return None
+
+    def _train_alone(self, job: FitJob) -> None:
+        """Train a job the kernel does not take, with skorch's loop."""
         try:
             module, module_kwargs, criterion = self._module_spec(
                 self.n_features_in_, self.n_outputs_
@@ -454,6 +465,77 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
                     )
                 net.partial_fit(*job.fit_data)
             self._finish_net(net, job.warm)
+            del self._pending_fit_
+            self.net_ = net
+        except BaseException:
+            self._clear_fitted()
+            raise
+
+    def _init_weights(self, job: FitJob) -> dict[str, np.ndarray]:
+        """The weights a job starts from: warm ones, or the seeded torch init."""
+        if job.warm is not None:
+            return job.warm.weights
+        module, module_kwargs, _ = self._module_spec(
+            self.n_features_in_, self.n_outputs_
+        )
+        with self._seeded(job.seed, torch.device("cpu")):
+            net = module(**module_kwargs)
+        return {k: v.detach().numpy().copy() for k, v in net.state_dict().items()}
+
+    def _epoch_hook(self, job: FitJob) -> Callable[..., None] | None:
+        """The per-epoch call of a kernel fit: fit_progress callbacks, verbose table."""
+        callbacks = _EPOCH_CALLBACKS.get()
+        verbose = bool(self.verbose)
+        if not callbacks and not verbose:
+            return None
+        has_valid = job.valid_data is not None
+
+        def on_epoch(epoch: int, loss: float, vloss: float | None, dur: float):
+            if verbose:
+                if epoch == 1:
+                    head = "  epoch    train_loss" + ("    valid_loss" * has_valid)
+                    print(head + "     dur")
+                    print(
+                        "-------  ------------"
+                        + ("  ------------" * has_valid)
+                        + "  ------"
+                    )
+                row = f"{epoch:>7}  {loss:>12.4f}"
+                if vloss is not None:
+                    row += f"  {vloss:>12.4f}"
+                print(row + f"  {dur:.4f}", flush=True)
+            for callback in callbacks:
+                callback(self, epoch, job.max_epochs, loss)
+
+        return on_epoch
+
+    def _install(self, job: FitJob, result: NetResult) -> None:
+        """Make the estimator what its own fit would have made of ``result``."""
+        try:
+            if result.error is not None:
+                raise result.error
+            assert result.weights is not None
+            net = self._build_net(result.weights, str(self._torch_device()))
+            loss, valid = list(result.train_loss), result.valid_loss
+            epochs = len(loss)
+            for i in range(epochs):
+                net.history.new_epoch()
+                net.history.record("epoch", i + 1)
+                net.history.record("train_loss", loss[i])
+                if valid is not None:
+                    net.history.record("valid_loss", valid[i])
+                net.history.record("dur", result.durations[i])
+                net.history.record("batches", [])
+            warm = job.warm
+            if warm is not None:
+                loss = warm.loss_curve + loss
+                if valid is not None:
+                    before = warm.validation_loss_curve
+                    valid = (before or [math.nan] * warm.n_epochs) + list(valid)
+                epochs += warm.n_epochs
+            self.loss_curve_ = loss
+            self.validation_loss_curve_ = None if valid is None else list(valid)
+            self.n_epochs_ = epochs
             del self._pending_fit_
             self.net_ = net
         except BaseException:
@@ -540,6 +622,7 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
         device: torch.device,
         valid: tuple[np.ndarray, np.ndarray] | None = None,
         max_epochs: int | None = None,
+        fused: bool = True,
     ) -> _Net:
         epochs = self.max_epochs if max_epochs is None else max_epochs
         callbacks: list[tuple[str, Callback]] = [
@@ -557,7 +640,9 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
             )
         dev = str(device)
         params = {f"module__{k}": v for k, v in module_kwargs.items()}
-        params.update({f"optimizer__{k}": v for k, v in _adam_kwargs(device).items()})
+        if fused:
+            adam = _adam_kwargs(device)
+            params.update({f"optimizer__{k}": v for k, v in adam.items()})
         return _Net(
             module,
             criterion=criterion,
@@ -649,13 +734,24 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
                 )
                 device = "cpu"
         self.device = device
+        self.net_ = self._build_net(weights, device)
+
+    def _build_net(self, weights: dict[str, Any], device: str) -> _Net:
+        """A skorch net holding ``weights``; sets the float64 predict module too."""
         module, module_kwargs, criterion = self._module_spec(
             self.n_features_in_, self.n_outputs_
         )
-        torch_device = self._torch_device()
+        torch_device = torch.device(device)
         with self._seeded(0, torch_device):
+            # It holds trained weights: no fused Adam (probing for it costs
+            # seconds of imports on the first call).
             net = self._make_net(
-                module, module_kwargs, criterion, seed=0, device=torch_device
+                module,
+                module_kwargs,
+                criterion,
+                seed=0,
+                device=torch_device,
+                fused=False,
             )
             net.initialize()
         net.module_.load_state_dict(
@@ -663,7 +759,7 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
         )
         net.module_.eval()
         self._predict_module_ = predict_module(net.module_)
-        self.net_ = net
+        return net
 
     # -- shared API -------------------------------------------------------------
 

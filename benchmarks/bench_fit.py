@@ -1,0 +1,229 @@
+"""One paper-protocol fit: handtool's DFNN against a plain eager torch loop and Keras.
+
+Targets (issue 13), side by side in this process on one core:
+
+- speed: one fit of the study's protocol (DFNN 2 x 20, Adam 1e-3, MSE,
+  batch 32, 200 epochs, 8,000 rows) at least 15x faster than Keras and no
+  slower than a plain eager torch loop (autograd, fused Adam, the tensors
+  held once, batches sliced from a fresh permutation each epoch);
+- accuracy: over at least 5 seeds, handtool's study pipeline and a plain
+  torch loop with the same protocol (standardised X and y, the same net,
+  optimiser, epochs and batch) on sessions held out of the simulator's data
+  (``GroupKFold(3)`` by session); handtool's mean RMSE within 3 % of the
+  plain loop's, or better, with the spread over seeds.
+
+Keras is timed when ``tensorflow`` (``pip install tensorflow-cpu``) is
+installed, with one intra- and inter-op thread; otherwise it is skipped with
+a message. ``HANDTOOL_BENCH_EPOCHS`` (default 200) and
+``HANDTOOL_BENCH_SEEDS`` (default 5) shorten the runs for a quick look; the
+targets are stated for 200 epochs.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import torch
+from sklearn.model_selection import GroupKFold
+from sklearn.preprocessing import StandardScaler
+from torch import nn
+
+from benchmarks._util import pin_one_core, print_table
+from handtool.datasets import make_hand_tool_dataset
+from handtool.estimators import (
+    DFNNRegressor,
+    collect_fits,
+    fit_pending,
+    make_study_pipeline,
+)
+from handtool.metrics import rmse_per_output
+
+EPOCHS = int(os.environ.get("HANDTOOL_BENCH_EPOCHS", "200"))
+SEEDS = int(os.environ.get("HANDTOOL_BENCH_SEEDS", "5"))
+N_FIT = 8_000
+BATCH = 32
+
+
+def plain_torch_fit(
+    X: np.ndarray, y: np.ndarray, *, epochs: int, seed: int = 0
+) -> nn.Module:
+    """The study's 2 x 20 net in a plain eager torch loop; returns the trained net."""
+    torch.manual_seed(seed)
+    net = nn.Sequential(
+        nn.Linear(X.shape[1], 20),
+        nn.ReLU(),
+        nn.Linear(20, 20),
+        nn.ReLU(),
+        nn.Linear(20, y.shape[1]),
+    )
+    try:
+        opt = torch.optim.Adam(net.parameters(), lr=1e-3, fused=True)
+    except (RuntimeError, TypeError):
+        opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    loss_fn = nn.MSELoss()
+    Xt = torch.from_numpy(X.astype(np.float32))
+    yt = torch.from_numpy(y.astype(np.float32))
+    gen = torch.Generator().manual_seed(seed)
+    n = len(Xt)
+    for _ in range(epochs):
+        order = torch.randperm(n, generator=gen)
+        for start in range(0, n, BATCH):
+            idx = order[start : start + BATCH]
+            opt.zero_grad()
+            loss = loss_fn(net(Xt[idx]), yt[idx])
+            loss.backward()
+            opt.step()
+    return net
+
+
+def _keras_fit(X: np.ndarray, y: np.ndarray, *, epochs: int):
+    """The same fit in Keras, or None when tensorflow is not installed."""
+    try:
+        os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+        import tensorflow as tf
+    except ImportError:
+        return None
+    tf.config.threading.set_intra_op_parallelism_threads(1)
+    tf.config.threading.set_inter_op_parallelism_threads(1)
+    keras = tf.keras
+    keras.utils.set_random_seed(0)
+    model = keras.Sequential(
+        [
+            keras.Input((X.shape[1],)),
+            keras.layers.Dense(20, activation="relu"),
+            keras.layers.Dense(20, activation="relu"),
+            keras.layers.Dense(y.shape[1]),
+        ]
+    )
+    model.compile(optimizer=keras.optimizers.Adam(1e-3), loss="mse")
+    model.fit(X, y, batch_size=BATCH, epochs=epochs, shuffle=True, verbose=0)
+    return model
+
+
+def _timed(fn):
+    wall, cpu = time.perf_counter(), time.process_time()
+    out = fn()
+    return time.perf_counter() - wall, time.process_time() - cpu, out
+
+
+def speed() -> None:
+    ds = make_hand_tool_dataset(random_state=0)
+    X = StandardScaler().fit_transform(ds.X[:N_FIT])
+    y = StandardScaler().fit_transform(ds.y[:N_FIT])
+    steps = EPOCHS * int(np.ceil(len(X) / BATCH))
+    print(
+        f"one fit: DFNN 2 x 20, Adam 1e-3, batch {BATCH}, {EPOCHS} epochs, "
+        f"{len(X)} rows ({steps} steps), one core"
+    )
+    # First calls (imports, kernel selection) are not counted.
+    DFNNRegressor(max_epochs=1, random_state=0).fit(X[:256], y[:256])
+    plain_torch_fit(X[:256], y[:256], epochs=1)
+    peers = {
+        "handtool DFNNRegressor": lambda: DFNNRegressor(
+            max_epochs=EPOCHS, batch_size=BATCH, random_state=0
+        ).fit(X, y),
+        "plain eager torch loop": lambda: plain_torch_fit(X, y, epochs=EPOCHS),
+    }
+    if _keras_fit(X[:64], y[:64], epochs=1) is None:
+        print(
+            "Keras: skipped (tensorflow is not installed: pip install tensorflow-cpu)"
+        )
+    else:
+        peers["Keras"] = lambda: _keras_fit(X, y, epochs=EPOCHS)
+    times = {name: _timed(fn)[:2] for name, fn in peers.items()}
+    ours = times["handtool DFNNRegressor"][1]
+    rows = [
+        {
+            "peer": name,
+            "wall s": f"{wall:.2f}",
+            "CPU s": f"{cpu:.2f}",
+            "CPU us/step": f"{1e6 * cpu / steps:.0f}",
+            "x handtool (CPU)": f"{cpu / ours:.2f}",
+        }
+        for name, (wall, cpu) in times.items()
+    ]
+    print_table(rows, list(rows[0]))
+    plain = times["plain eager torch loop"][1] / ours
+    print(
+        f"plain eager torch / handtool = {plain:.2f} (target >= 1: "
+        f"{'met' if plain >= 1 else 'NOT met'})"
+    )
+    if "Keras" in times:
+        keras = times["Keras"][1] / ours
+        print(
+            f"Keras / handtool = {keras:.2f} (target >= 15: "
+            f"{'met' if keras >= 15 else 'NOT met'})"
+        )
+
+
+def accuracy() -> None:
+    ds = make_hand_tool_dataset(random_state=0)
+    splits = list(GroupKFold(n_splits=3).split(ds.X, ds.y, ds.groups))
+    print(
+        f"\naccuracy: {len(ds.X)} rows, {ds.n_sessions} sessions, GroupKFold(3) by "
+        f"session, {SEEDS} seeds, {EPOCHS} epochs; mean over outputs and folds of "
+        "the held-out RMSE (degrees)"
+    )
+    ours = {}
+    models = {}
+    with collect_fits() as jobs:  # the 5 seeds x 3 folds train as one stack
+        for seed in range(SEEDS):
+            for f, (train, _) in enumerate(splits):
+                model = make_study_pipeline(
+                    "dfnn", max_epochs=EPOCHS, random_state=seed
+                )
+                models[seed, f] = model.fit(ds.X[train], ds.y[train])
+    fit_pending(jobs)
+    plain = {}
+    for seed in range(SEEDS):
+        a, b = [], []
+        for f, (train, test) in enumerate(splits):
+            a.append(rmse_per_output(ds.y[test], models[seed, f].predict(ds.X[test])))
+            sx = StandardScaler().fit(ds.X[train])
+            sy = StandardScaler().fit(ds.y[train])
+            net = plain_torch_fit(
+                sx.transform(ds.X[train]),
+                sy.transform(ds.y[train]),
+                epochs=EPOCHS,
+                seed=seed,
+            )
+            with torch.no_grad():
+                pred = net(
+                    torch.from_numpy(sx.transform(ds.X[test]).astype(np.float32))
+                )
+            b.append(rmse_per_output(ds.y[test], sy.inverse_transform(pred.numpy())))
+        ours[seed] = float(np.mean(a))
+        plain[seed] = float(np.mean(b))
+    rows = []
+    for name, per_seed in (
+        ("handtool study pipeline", ours),
+        ("plain torch loop", plain),
+    ):
+        v = np.array(list(per_seed.values()))
+        rows.append(
+            {
+                "model": name,
+                "mean RMSE": f"{v.mean():.3f}",
+                "sd over seeds": f"{v.std(ddof=1) if len(v) > 1 else 0:.3f}",
+                "min": f"{v.min():.3f}",
+                "max": f"{v.max():.3f}",
+            }
+        )
+    print_table(rows, list(rows[0]))
+    ratio = np.mean(list(ours.values())) / np.mean(list(plain.values()))
+    print(
+        f"handtool / plain mean RMSE = {ratio:.3f} (target <= 1.03: "
+        f"{'met' if ratio <= 1.03 else 'NOT met'})"
+    )
+
+
+def main() -> None:
+    pin_one_core()
+    speed()
+    accuracy()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,575 @@
+"""The stacked DFNN kernel: K networks trained as one, manual gradients, one Adam.
+
+K feed-forward networks of one depth are held as stacked weights
+``W[l]: (K, a, b)`` (each network's ``x @ W + b``), every parameter of a
+network a view of one row of one flat ``(K, P)`` buffer, so Adam is about a
+dozen array operations per step for all K networks together. Forward and
+backward (MSE loss; relu, tanh, sigmoid or identity; dropout) are written
+out by hand: at the study's sizes a step is a handful of tiny matrix
+products, and the cost is per-operation overhead, which autograd and
+torch's dispatcher multiply.
+
+Measured on a 2-core machine, one thread, DFNN 15-20-20-4, batch 32, per
+optimizer step: eager torch with autograd and fused Adam ~1200 us; the same
+step written by hand in torch under ``no_grad`` with foreach Adam ~600 us;
+this kernel on numpy ~230 us. So on a CPU the kernel runs on numpy (the
+:class:`_Numpy` backend); on a CUDA device on torch tensors
+(:class:`_Torch`), where the launch of a few dozen kernels per step for all
+K networks at once is what counts.
+
+Each network trains exactly as it would alone: its own rows, its own
+permutation per epoch (seeded by its ``order_seed``), its own validation
+set, early stopping, learning rate and Adam step count. Networks of
+different widths share a stack padded to the widest: the padded weights
+start at zero and their gradients are masked to zero, so Adam (whose
+moments stay zero) never moves them. Networks with fewer rows finish their
+epoch's batches early; the steps after that are masked per network (Adam's
+moments and step count do not move, not only the gradient), and a network
+that stops early leaves the stack at the end of that epoch.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.special import expit
+
+__all__ = ["NetResult", "NetSpec", "stack_key", "train_stack"]
+
+_BETA1, _BETA2, _EPS = 0.9, 0.999, 1e-8
+# Early stopping as skorch's EarlyStopping: relative improvement threshold.
+_THRESHOLD = 1e-4
+
+
+@dataclass
+class NetSpec:
+    """One network to train: architecture, training parameters and data.
+
+    ``init`` is the network's state dict as the torch ``MLP`` names it
+    (``layers.<i>.weight`` of shape (out, in), ``layers.<i>.bias``), float32.
+    """
+
+    n_in: int
+    n_out: int
+    n_layers: int
+    n_units: int
+    activation: str
+    dropout: float
+    lr: float
+    batch_size: int
+    max_epochs: int
+    early_stopping: bool
+    patience: int
+    X: np.ndarray
+    y: np.ndarray
+    X_valid: np.ndarray | None
+    y_valid: np.ndarray | None
+    init: dict[str, np.ndarray]
+    order_seed: int
+    dropout_seed: int
+    owner: str = "DFNNRegressor"
+    on_epoch: Callable[[int, float, float | None, float], None] | None = field(
+        default=None, repr=False, compare=False
+    )
+
+
+@dataclass
+class NetResult:
+    """What training one network gave: weights (torch names), curves, or an error."""
+
+    weights: dict[str, np.ndarray] | None
+    train_loss: list[float]
+    valid_loss: list[float] | None
+    durations: list[float]
+    error: BaseException | None = None
+
+
+def stack_key(spec: NetSpec, device: str) -> tuple:
+    """Networks with equal keys can share a stack (widths may differ)."""
+    return (
+        spec.n_in,
+        spec.n_out,
+        spec.n_layers,
+        spec.activation,
+        spec.dropout,
+        spec.batch_size,
+        spec.X_valid is None,
+        device,
+    )
+
+
+# -- array backends -----------------------------------------------------------
+
+
+class _Numpy:
+    """float32 numpy arrays on the CPU."""
+
+    def asarray(self, a: Any) -> Any:
+        return np.ascontiguousarray(a, dtype=np.float32)
+
+    def zeros(self, shape: tuple[int, ...]) -> Any:
+        return np.zeros(shape, dtype=np.float32)
+
+    def numpy(self, a: Any) -> np.ndarray:
+        return np.asarray(a)
+
+    def index(self, idx: np.ndarray) -> Any:
+        return idx
+
+    def mm(self, a: Any, b: Any, out: Any = None) -> Any:
+        return np.matmul(a, b, out=out)
+
+    def rowsum(self, g: Any, out: Any) -> None:
+        np.sum(g, axis=1, keepdims=True, out=out)
+
+    def sumsq(self, d: Any) -> np.ndarray:
+        return np.einsum("kbo,kbo->k", d, d)
+
+    def sqrt(self, v: Any, out: Any) -> None:
+        np.sqrt(v, out=out)
+
+    def mul(self, a: Any, b: Any, out: Any) -> None:
+        np.multiply(a, b, out=out)
+
+    def div(self, a: Any, b: Any, out: Any) -> None:
+        np.divide(a, b, out=out)
+
+    def activate(self, name: str, z: Any) -> None:
+        if name == "relu":
+            np.maximum(z, 0, out=z)
+        elif name == "tanh":
+            np.tanh(z, out=z)
+        elif name == "sigmoid":
+            expit(z, out=z)
+
+    def row_mask(self, counts: np.ndarray, n: int) -> Any:
+        return (np.arange(n)[None, :] < counts[:, None])[:, :, None].astype(np.float32)
+
+    def dropout_mask(self, keep: np.ndarray) -> Any:
+        return keep
+
+
+class _Torch:
+    """float32 torch tensors on one device (a CUDA GPU)."""
+
+    def __init__(self, device: str) -> None:
+        import torch
+
+        self.torch = torch
+        self.device = torch.device(device)
+
+    def asarray(self, a: Any) -> Any:
+        return self.torch.as_tensor(
+            np.ascontiguousarray(a, dtype=np.float32), device=self.device
+        )
+
+    def zeros(self, shape: tuple[int, ...]) -> Any:
+        return self.torch.zeros(shape, dtype=self.torch.float32, device=self.device)
+
+    def numpy(self, a: Any) -> np.ndarray:
+        return a.detach().cpu().numpy()
+
+    def index(self, idx: np.ndarray) -> Any:
+        return self.torch.as_tensor(idx, device=self.device)
+
+    def mm(self, a: Any, b: Any, out: Any = None) -> Any:
+        r = self.torch.matmul(a, b)
+        if out is None:
+            return r
+        out.copy_(r)
+        return out
+
+    def rowsum(self, g: Any, out: Any) -> None:
+        out.copy_(g.sum(dim=1, keepdim=True))
+
+    def sumsq(self, d: Any) -> np.ndarray:
+        return d.square().sum(dim=(1, 2))
+
+    def sqrt(self, v: Any, out: Any) -> None:
+        self.torch.sqrt(v, out=out)
+
+    def mul(self, a: Any, b: Any, out: Any) -> None:
+        self.torch.mul(a, b, out=out)
+
+    def div(self, a: Any, b: Any, out: Any) -> None:
+        self.torch.div(a, b, out=out)
+
+    def activate(self, name: str, z: Any) -> None:
+        if name == "relu":
+            z.clamp_min_(0)
+        elif name == "tanh":
+            z.tanh_()
+        elif name == "sigmoid":
+            z.sigmoid_()
+
+    def row_mask(self, counts: np.ndarray, n: int) -> Any:
+        return self.asarray(
+            (np.arange(n)[None, :] < counts[:, None])[:, :, None].astype(np.float32)
+        )
+
+    def dropout_mask(self, keep: np.ndarray) -> Any:
+        return self.asarray(keep)
+
+
+def backend(device: str) -> _Numpy | _Torch:
+    """numpy on the CPU, torch tensors on any other device."""
+    return _Numpy() if device == "cpu" else _Torch(device)
+
+
+# -- the stack ----------------------------------------------------------------
+
+
+class _Stack:
+    """K networks of one depth as stacked, padded weights on one flat buffer.
+
+    Layer l is one ``(K, a + 1, b)`` block: the weights (input x output) and
+    the bias as its last row; every layer's input carries a column of ones,
+    so one matrix product gives the layer's output and one its gradient
+    (weights and bias together).
+    """
+
+    def __init__(self, specs: Sequence[NetSpec], xp: _Numpy | _Torch) -> None:
+        self.specs = list(specs)
+        self.xp = xp
+        first = specs[0]
+        self.depth = first.n_layers
+        self.activation = first.activation
+        self.dropout = first.dropout
+        self.batch_size = first.batch_size
+        self.width = max(s.n_units for s in specs)
+        self.dims = [first.n_in] + [self.width] * self.depth + [first.n_out]
+        self.shapes = [
+            (a, b) for a, b in zip(self.dims[:-1], self.dims[1:], strict=True)
+        ]
+        K = len(specs)
+        self.P = sum((a + 1) * b for a, b in self.shapes)
+        flat = np.zeros((K, self.P), dtype=np.float32)
+        mask = np.zeros((K, self.P), dtype=np.float32)
+        for k, spec in enumerate(specs):
+            blocks = zip(
+                self._views(flat[k : k + 1]),
+                self._views(mask[k : k + 1]),
+                self._names(),
+                strict=True,
+            )
+            for block, mblock, (name_w, name_b) in blocks:
+                weight = np.asarray(spec.init[name_w], dtype=np.float32).T
+                bias = np.asarray(spec.init[name_b], dtype=np.float32)
+                a, b = weight.shape
+                block[0, :a, :b] = weight
+                block[0, -1, :b] = bias
+                mblock[0, :a, :b] = 1
+                mblock[0, -1, :b] = 1
+        same = all(s.n_units == self.width for s in specs)
+        self.flat = xp.asarray(flat)
+        self.grad = xp.zeros((K, self.P))
+        self.m = xp.zeros((K, self.P))
+        self.v = xp.zeros((K, self.P))
+        self.tmp = xp.zeros((K, self.P))
+        self.tmp2 = xp.zeros((K, self.P))
+        self.gmask = None if same else xp.asarray(mask)
+        self._bind()
+
+    def _names(self) -> list[tuple[str, str]]:
+        # MLP's Sequential: Linear, activation[, Dropout] per hidden layer, then the head.
+        step = 3 if self.dropout > 0 else 2
+        idx = [step * i for i in range(self.depth)] + [step * self.depth]
+        return [(f"layers.{i}.weight", f"layers.{i}.bias") for i in idx]
+
+    def _views(self, buf: Any) -> list:
+        out = []
+        offset = 0
+        K = buf.shape[0]
+        for a, b in self.shapes:
+            size = (a + 1) * b
+            out.append(buf[:, offset : offset + size].reshape(K, a + 1, b))
+            offset += size
+        return out
+
+    def _bind(self) -> None:
+        self.W = self._views(self.flat)
+        self.G = self._views(self.grad)
+        self._buffers: dict[int, list] = {}
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only the networks ``rows`` (the others have finished)."""
+        self.specs = [self.specs[i] for i in rows]
+        idx = self.xp.index(rows)
+        for name in ("flat", "grad", "m", "v", "tmp", "tmp2", "gmask"):
+            value = getattr(self, name)
+            if value is not None:
+                setattr(self, name, value[idx])
+        self._bind()
+
+    def weights(self, k: int, flat: Any = None) -> dict[str, np.ndarray]:
+        """Network k's weights, unpadded, named and shaped as the torch MLP's."""
+        spec = self.specs[k]
+        row = self.xp.numpy(self.flat[k : k + 1] if flat is None else flat)
+        out: dict[str, np.ndarray] = {}
+        for block, (name_w, name_b) in zip(
+            self._views(row), self._names(), strict=True
+        ):
+            b, a = spec.init[name_w].shape
+            out[name_w] = np.ascontiguousarray(block[0, :a, :b].T)
+            out[name_b] = np.ascontiguousarray(block[0, -1, :b])
+        return out
+
+    # -- one step ------------------------------------------------------------
+
+    def _hidden(self, n: int) -> list:
+        """Per batch size: the hidden layers' outputs, each with its ones column."""
+        bufs = self._buffers.get(n)
+        if bufs is None:
+            K = self.flat.shape[0]
+            bufs = []
+            for _ in range(self.depth):
+                buf = self.xp.zeros((K, n, self.width + 1))
+                buf[:, :, -1] = 1
+                bufs.append(buf)
+            self._buffers[n] = bufs
+        return bufs
+
+    def forward(self, x: Any, keep: list | None = None) -> tuple[list, list]:
+        """Inputs of every layer (with their ones column), and the outputs last.
+
+        ``x`` carries its ones column. Also returns the hidden activations
+        before dropout, for their derivative.
+        """
+        xp = self.xp
+        hs = [x]
+        acts = []
+        bufs = self._hidden(x.shape[1])
+        for layer, w in enumerate(self.W):
+            if layer == self.depth:
+                hs.append(xp.mm(hs[-1], w))
+                break
+            out = bufs[layer]
+            z = out[:, :, :-1]
+            xp.mm(hs[-1], w, out=z)
+            xp.activate(self.activation, z)
+            if keep is None:
+                acts.append(z)
+            else:
+                acts.append(z * 1)
+                z *= keep[layer]
+            hs.append(out)
+        return hs, acts
+
+    def backward(self, hs: list, acts: list, g: Any, keep: list | None) -> None:
+        """Gradients of the loss whose output gradient is ``g`` into ``self.grad``."""
+        xp = self.xp
+        name = self.activation
+        for layer in range(self.depth, -1, -1):
+            xp.mm(hs[layer].swapaxes(1, 2), g, out=self.G[layer])
+            if layer == 0:
+                break
+            g = xp.mm(g, self.W[layer][:, :-1, :].swapaxes(1, 2))
+            if keep is not None:
+                g *= keep[layer - 1]
+            h = acts[layer - 1]
+            if name == "relu":
+                g *= h > 0
+            elif name == "tanh":
+                g *= 1 - h * h
+            elif name == "sigmoid":
+                g *= h * (1 - h)
+
+    def adam(self, a1: Any, c1: Any, a2: Any, c2: Any, e: Any, s: Any) -> None:
+        """One masked Adam step: per-network coefficients, shape (K, 1) or scalars.
+
+        torch's ``p -= lr / bc1 * m / (sqrt(v) / sqrt(bc2) + eps)`` as
+        ``p -= s * m / (sqrt(v) + e)`` with ``s = lr sqrt(bc2) / bc1`` and
+        ``e = eps sqrt(bc2)``: two array operations fewer. For a network
+        that does not step, a1 = a2 = 1 and c1 = c2 = s = 0, so its
+        weights, moments and step count stay as they are.
+        """
+        xp = self.xp
+        g, m, v, t, t2 = self.grad, self.m, self.v, self.tmp, self.tmp2
+        if self.gmask is not None:
+            g *= self.gmask
+        m *= a1
+        xp.mul(g, c1, out=t2)
+        m += t2
+        v *= a2
+        xp.mul(g, g, out=t2)
+        t2 *= c2
+        v += t2
+        xp.sqrt(v, out=t)
+        t += e
+        xp.div(m, t, out=t2)
+        t2 *= s
+        self.flat -= t2
+
+
+# -- training -----------------------------------------------------------------
+
+
+def _padded(arrays: list[np.ndarray], n: int, ones: bool = False) -> np.ndarray:
+    """Stack row arrays, padded with zero rows to ``n``; a ones column if asked."""
+    width = arrays[0].shape[1]
+    out = np.zeros((len(arrays), n, width + ones), dtype=np.float32)
+    for k, a in enumerate(arrays):
+        out[k, : len(a), :width] = a
+    if ones:
+        out[:, :, width] = 1
+    return out
+
+
+def train_stack(specs: Sequence[NetSpec], device: str = "cpu") -> list[NetResult]:
+    """Train the networks of one stack together; one result per spec, in order.
+
+    All specs must share :func:`stack_key`. A network whose training loss
+    becomes NaN or infinite gets a ``FloatingPointError`` as its result's
+    ``error`` and leaves the stack; the others go on.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        return _train(list(specs), backend(device))
+
+
+def _train(specs: list[NetSpec], xp: _Numpy | _Torch) -> list[NetResult]:
+    K = len(specs)
+    stack = _Stack(specs, xp)
+    bs = stack.batch_size
+    n_out = specs[0].n_out
+    n = np.array([len(s.X) for s in specs])
+    n_max = int(n.max())
+    X = xp.asarray(_padded([s.X for s in specs], n_max, ones=True))
+    Y = xp.asarray(_padded([s.y for s in specs], n_max))
+    has_valid = specs[0].X_valid is not None
+    if has_valid:
+        nv = np.array([len(s.X_valid) for s in specs])
+        Xv = xp.asarray(_padded([s.X_valid for s in specs], int(nv.max()), True))
+        Yv = xp.asarray(_padded([s.y_valid for s in specs], int(nv.max())))
+        vmask = xp.row_mask(nv, int(nv.max()))
+    lr = np.array([s.lr for s in specs], dtype=np.float64)
+    max_epochs = np.array([s.max_epochs for s in specs])
+    order_rngs = [np.random.default_rng(s.order_seed) for s in specs]
+    drop_rngs = [np.random.default_rng(s.dropout_seed) for s in specs]
+    p_drop = stack.dropout
+    steps_done = np.zeros(K, dtype=np.int64)
+    results = [NetResult(None, [], [] if has_valid else None, []) for _ in specs]
+    best = [math.inf] * K
+    misses = [0] * K
+    best_flat: list[Any] = [None] * K
+    live = np.arange(K)  # spec index of each stack row
+    epoch = 0
+    while len(live):
+        epoch += 1
+        t0 = time.perf_counter()
+        nl = n[live]
+        order = np.zeros((len(live), n_max), dtype=np.int64)
+        for row, k in enumerate(live):
+            order[row, : n[k]] = order_rngs[k].permutation(n[k])
+        rows = xp.index(np.arange(len(live))[:, None])
+        idx = xp.index(order)
+        Xl, Yl = (X, Y) if len(live) == K else (X[xp.index(live)], Y[xp.index(live)])
+        Xp, Yp = Xl[rows, idx], Yl[rows, idx]
+        n_steps = math.ceil(nl.max() / bs)
+        full_steps = int(nl.min() // bs)
+        # Per-step, per-network Adam coefficients for the whole epoch at once.
+        counts = np.clip(nl[None, :] - bs * np.arange(n_steps)[:, None], 0, bs)
+        active = counts > 0
+        t = steps_done[live][None, :] + np.cumsum(active, axis=0)
+        bc1 = 1 - _BETA1**t
+        bc2 = 1 - _BETA2**t
+        coef = [
+            np.where(active, _BETA1, 1.0),
+            np.where(active, 1 - _BETA1, 0.0),
+            np.where(active, _BETA2, 1.0),
+            np.where(active, 1 - _BETA2, 0.0),
+            _EPS * np.sqrt(bc2),
+            np.where(active, lr[live][None, :] * np.sqrt(bc2) / bc1, 0.0),
+        ]
+        coef_x = [xp.asarray(c[:, :, None]) for c in coef]
+        sumsq = []
+        full_scale = 2.0 / (bs * n_out)
+        keeps: list[Any] | None = None
+        for s in range(n_steps):
+            lo = s * bs
+            xb, yb = Xp[:, lo : lo + bs], Yp[:, lo : lo + bs]
+            if p_drop > 0:
+                keeps = [
+                    xp.dropout_mask(
+                        np.stack(
+                            [
+                                (
+                                    drop_rngs[k].random((xb.shape[1], stack.width))
+                                    >= p_drop
+                                )
+                                / np.float32(1 - p_drop)
+                                for k in live
+                            ]
+                        ).astype(np.float32)
+                    )
+                    for _ in range(stack.depth)
+                ]
+            hs, acts = stack.forward(xb, keeps)
+            g = hs[-1]  # a fresh array: the residual, then the output gradient
+            g -= yb
+            if s < full_steps:
+                sumsq.append(xp.sumsq(g))
+                g *= full_scale
+            else:
+                c = counts[s]
+                g *= xp.row_mask(c, xb.shape[1])
+                sumsq.append(xp.sumsq(g))
+                scale = np.where(c > 0, 2.0 / (np.maximum(c, 1) * n_out), 0.0)
+                g *= xp.asarray(scale[:, None, None])
+            stack.backward(hs, acts, g, keeps)
+            stack.adam(*(cx[s] for cx in coef_x))
+        steps_done[live] += active.sum(axis=0)
+        train_loss = sum(xp.numpy(v) for v in sumsq) / (nl * n_out)
+        if has_valid:
+            Xvl = Xv if len(live) == K else Xv[xp.index(live)]
+            Yvl = Yv if len(live) == K else Yv[xp.index(live)]
+            vm = vmask if len(live) == K else vmask[xp.index(live)]
+            hs, _ = stack.forward(Xvl)
+            d = (hs[-1] - Yvl) * vm
+            valid_loss = xp.numpy(xp.sumsq(d)) / (nv[live] * n_out)
+        duration = time.perf_counter() - t0
+        done = np.zeros(len(live), dtype=bool)
+        for row, k in enumerate(live):
+            spec, res = specs[k], results[k]
+            loss = float(train_loss[row])
+            res.train_loss.append(loss)
+            res.durations.append(duration)
+            vloss = None
+            if has_valid:
+                vloss = float(valid_loss[row])
+                res.valid_loss.append(vloss)
+            if not math.isfinite(loss):
+                res.error = FloatingPointError(
+                    f"{spec.owner} training diverged: the training loss is {loss!r} "
+                    f"at epoch {epoch}. Lower lr (now {spec.lr!r}) or scale X and y "
+                    "(StandardScaler in a Pipeline, TransformedTargetRegressor for y)."
+                )
+                done[row] = True
+                continue
+            if spec.on_epoch is not None:
+                spec.on_epoch(epoch, loss, vloss, duration)
+            if spec.early_stopping:
+                if vloss < best[k]:
+                    best[k] = vloss - _THRESHOLD * vloss
+                    misses[k] = 0
+                    best_flat[k] = (epoch, stack.flat[row : row + 1] * 1)
+                else:
+                    misses[k] += 1
+                if misses[k] == spec.patience:
+                    done[row] = True
+            if epoch >= max_epochs[k]:
+                done[row] = True
+            if done[row]:
+                saved = best_flat[k]
+                use = None if saved is None or saved[0] == epoch else saved[1]
+                res.weights = stack.weights(row, use)
+        if done.any():
+            keep = np.flatnonzero(~done)
+            live = live[keep]
+            if len(live):
+                stack.keep(keep)
+    return results
