@@ -29,9 +29,15 @@ from ._foxglove import (
     polaris_tools,
 )
 from ._proto import StreamCodec
-from ._schemas import FOXGLOVE_SCHEMAS, schema_bytes
+from ._schemas import FOXGLOVE_SCHEMAS, MESSAGE_ENCODING, SCHEMA_ENCODING, schema_bytes
 
-__all__ = ["FoxgloveViews", "LivePublisher", "foxglove_schema", "jaw_calibration_of"]
+__all__ = [
+    "Emitter",
+    "FoxgloveViews",
+    "LivePublisher",
+    "foxglove_schema",
+    "jaw_calibration_of",
+]
 
 _SCHEMAS_BY_TYPE: dict[type, Any] = {}
 
@@ -56,6 +62,109 @@ def jaw_calibration_of(calibration: Any) -> Any:
         except Exception:  # stored as given; only the /jaw view is missing
             return None
     return None
+
+
+class Emitter:
+    """Where :class:`FoxgloveViews` sends its messages: the file, a live view, or both.
+
+    A subclass says where one encoded message goes (:meth:`emit`); the
+    ``emit_*`` methods encode a message and name its channel, the same way
+    for every emitter, so that what is seen live is what is recorded.
+    """
+
+    @property
+    def wants_live(self) -> bool:
+        """Whether a live view takes messages (views then run at full rate)."""
+        return True
+
+    def emit(
+        self,
+        topic: str,
+        host_ns: int,
+        data: bytes,
+        *,
+        sequence: int = 0,
+        record: bool = True,
+        schema_name: str,
+        schema_encoding: str,
+        schema_data: bytes,
+        message_encoding: str,
+        metadata: Mapping[str, str] | None = None,
+    ) -> None:
+        """Send one encoded message on the channel ``topic`` (``record=False``: live only)."""
+        raise NotImplementedError
+
+    def emit_foxglove(
+        self,
+        topic: str,
+        meta: dict[str, str],
+        host_ns: int,
+        msg: Any,
+        *,
+        record: bool = True,
+    ) -> None:
+        """One ``foxglove.messages`` object, in Foxglove's protobuf schema."""
+        schema = foxglove_schema(type(msg))
+        self.emit(
+            topic,
+            int(host_ns),
+            msg.encode(),
+            record=record,
+            schema_name=schema.name,
+            schema_encoding=schema.encoding,
+            schema_data=schema.data,
+            message_encoding="protobuf",
+            metadata=meta,
+        )
+
+    def emit_json(
+        self,
+        topic: str,
+        schema_name: str,
+        meta: dict[str, str],
+        host_ns: int,
+        msg: Any,
+        *,
+        record: bool = True,
+    ) -> None:
+        """One JSON message (logs, status) in a JSON schema."""
+        schema = FOXGLOVE_SCHEMAS.get(schema_name, {"type": "object"})
+        self.emit(
+            topic,
+            int(host_ns),
+            encode(msg),
+            record=record,
+            schema_name=schema_name,
+            schema_encoding=SCHEMA_ENCODING,
+            schema_data=schema_bytes(schema),
+            message_encoding=MESSAGE_ENCODING,
+            metadata=meta,
+        )
+
+    def emit_proto(
+        self,
+        topic: str,
+        codec: StreamCodec,
+        meta: dict[str, str],
+        host_ns: int,
+        fields: Mapping[str, Any],
+        counter: int = 0,
+        *,
+        record: bool = True,
+    ) -> None:
+        """One message of a :class:`StreamCodec` type (``/jaw``, a device stream)."""
+        self.emit(
+            topic,
+            int(host_ns),
+            codec.encode(counter, fields),
+            sequence=int(counter),
+            record=record,
+            schema_name=codec.schema_name,
+            schema_encoding="protobuf",
+            schema_data=codec.schema_data,
+            message_encoding="protobuf",
+            metadata=meta,
+        )
 
 
 class _Pace:
@@ -91,11 +200,9 @@ class FoxgloveViews:
 
     Parameters
     ----------
-    emitter : object
-        With ``emit_foxglove(topic, meta, host_ns, msg)`` (a
-        ``foxglove.messages`` object), ``emit_json(topic, schema_name, meta,
-        host_ns, msg)`` and ``emit_proto(topic, codec, meta, host_ns,
-        fields)``.
+    emitter : Emitter
+        Where the messages go: the session writer, or a
+        :class:`LivePublisher`.
     hand_model : HandModel
     skeleton_rate : float
         Most skeleton messages per second, live.
@@ -275,7 +382,7 @@ class FoxgloveViews:
             )
 
 
-class LivePublisher:
+class LivePublisher(Emitter):
     """An emitter for :class:`FoxgloveViews` that publishes on a live view only.
 
     Samples are queued and turned into messages on a thread of its own, so
@@ -323,85 +430,30 @@ class LivePublisher:
             self._thread.start()
 
     # ---------------------------------------------------------- the emitter
-    wants_live = True
-
-    def emit_foxglove(
+    def emit(
         self,
         topic: str,
-        meta: dict[str, str],
         host_ns: int,
-        msg: Any,
+        data: bytes,
         *,
+        sequence: int = 0,
         record: bool = True,
+        **channel: Any,
     ) -> None:
-        schema = foxglove_schema(type(msg))
-        self.live.publish(
-            topic,
-            msg.encode(),
-            host_ns,
-            schema_name=schema.name,
-            schema_encoding=schema.encoding,
-            schema_data=schema.data,
-            message_encoding="protobuf",
-            metadata=meta,
-        )
-
-    def emit_json(
-        self,
-        topic: str,
-        schema_name: str,
-        meta: dict[str, str],
-        host_ns: int,
-        msg: Any,
-        *,
-        record: bool = True,
-    ) -> None:
-        schema = FOXGLOVE_SCHEMAS.get(schema_name, {"type": "object"})
-        self.live.publish(
-            topic,
-            encode(msg),
-            host_ns,
-            schema_name=schema_name,
-            schema_encoding="jsonschema",
-            schema_data=schema_bytes(schema),
-            message_encoding="json",
-            metadata=meta,
-        )
-
-    def emit_proto(
-        self,
-        topic: str,
-        codec: StreamCodec,
-        meta: dict[str, str],
-        host_ns: int,
-        fields: Mapping[str, Any],
-        counter: int = 0,
-        *,
-        record: bool = True,
-    ) -> None:
-        self.live.publish(
-            topic,
-            codec.encode(counter, fields),
-            host_ns,
-            schema_name=codec.schema_name,
-            schema_encoding="protobuf",
-            schema_data=codec.schema_data,
-            message_encoding="protobuf",
-            metadata=meta,
-        )
+        self.live.publish(topic, data, host_ns, **channel)
 
     def publish_json(
         self, topic: str, schema: dict[str, Any], host_ns: int, msg: Any
     ) -> None:
         """Publish one JSON message in a JSON schema of your own (``title``: its name)."""
-        self.live.publish(
+        self.emit(
             topic,
-            encode(msg),
             host_ns,
+            encode(msg),
             schema_name=str(schema.get("title", topic)),
-            schema_encoding="jsonschema",
+            schema_encoding=SCHEMA_ENCODING,
             schema_data=schema_bytes(schema),
-            message_encoding="json",
+            message_encoding=MESSAGE_ENCODING,
         )
 
     # ------------------------------------------------------------- samples

@@ -18,17 +18,8 @@ from ..exceptions import RecordingError
 from ..hand import HandModel
 from ._codec import encode, foxglove_time, to_json_text
 from ._proto import StreamCodec
-from ._schemas import (
-    FOXGLOVE_SCHEMAS,
-    LIBRARY,
-    MESSAGE_ENCODING,
-    PROFILE,
-    SCHEMA_ENCODING,
-    describe_field,
-    schema_bytes,
-    unit_of,
-)
-from ._views import FoxgloveViews, foxglove_schema
+from ._schemas import LIBRARY, PROFILE, describe_field, unit_of
+from ._views import Emitter, FoxgloveViews
 
 __all__ = ["SessionWriter"]
 
@@ -43,7 +34,7 @@ INDEX_TYPES = IndexType.ALL & ~IndexType.MESSAGE
 DEFAULT_MIN_FREE_BYTES = 200 * 1024 * 1024
 
 
-class SessionWriter:
+class SessionWriter(Emitter):
     """Low-level writer of one session file.
 
     Not thread-safe: :class:`~handtool.recording.Recorder` feeds it from a
@@ -329,16 +320,17 @@ class SessionWriter:
     def _channel(
         self,
         topic: str,
-        schema_name: str,
-        meta: dict[str, str],
         *,
-        schema_encoding: str = SCHEMA_ENCODING,
-        schema_data: bytes = b"",
-        message_encoding: str = MESSAGE_ENCODING,
+        schema_name: str,
+        schema_encoding: str,
+        schema_data: bytes,
+        message_encoding: str,
+        metadata: Mapping[str, str] | None = None,
     ) -> int:
         key = (topic, schema_name)
         if key not in self._channels:
             sid = self._schema(schema_name, schema_encoding, schema_data)
+            meta = dict(metadata or {})
             cid = self._channels[key] = self._require().register_channel(
                 topic=topic,
                 message_encoding=message_encoding,
@@ -358,76 +350,27 @@ class SessionWriter:
             )
         return self._channels[key]
 
-    def _json_channel(
-        self, topic: str, schema_name: str, schema: dict[str, Any], meta: dict[str, str]
-    ) -> int:
-        return self._channel(topic, schema_name, meta, schema_data=schema_bytes(schema))
-
-    # The emitter of the Foxglove views (see FoxgloveViews); ``record=False``:
-    # to the live view only.
+    # The emitter of the Foxglove views (see Emitter); ``record=False``: to
+    # the live view only.
     @property
     def wants_live(self) -> bool:
         """Whether a live view takes messages (views then run at full rate)."""
         return self.live is not None
 
-    def emit_foxglove(
+    def emit(
         self,
         topic: str,
-        meta: dict[str, str],
         host_ns: int,
-        msg: Any,
+        data: bytes,
         *,
+        sequence: int = 0,
         record: bool = True,
+        **channel: Any,
     ) -> None:
-        """Write one ``foxglove.messages`` object, in Foxglove's protobuf schema."""
-        schema = foxglove_schema(type(msg))
-        channel = self._channel(
-            topic,
-            schema.name,
-            meta,
-            schema_encoding=schema.encoding,
-            schema_data=schema.data,
-            message_encoding="protobuf",
+        """Write one encoded message on the channel ``topic``, registered on first use."""
+        self._write(
+            self._channel(topic, **channel), host_ns, data, sequence, record=record
         )
-        self._write(channel, int(host_ns), msg.encode(), record=record)
-
-    def emit_json(
-        self,
-        topic: str,
-        schema_name: str,
-        meta: dict[str, str],
-        host_ns: int,
-        msg: Any,
-        *,
-        record: bool = True,
-    ) -> None:
-        """Write one JSON message (logs, status) in a JSON schema."""
-        schema = FOXGLOVE_SCHEMAS.get(schema_name, {"type": "object"})
-        channel = self._json_channel(topic, schema_name, schema, meta)
-        self._write(channel, int(host_ns), encode(msg), record=record)
-
-    def emit_proto(
-        self,
-        topic: str,
-        codec: StreamCodec,
-        meta: dict[str, str],
-        host_ns: int,
-        fields: Mapping[str, Any],
-        counter: int = 0,
-        *,
-        record: bool = True,
-    ) -> None:
-        """Write one message of a :class:`StreamCodec` type (``/jaw``)."""
-        channel = self._channel(
-            topic,
-            codec.schema_name,
-            meta,
-            schema_encoding="protobuf",
-            schema_data=codec.schema_data,
-            message_encoding="protobuf",
-        )
-        data = codec.encode(counter, fields)
-        self._write(channel, int(host_ns), data, int(counter), record=record)
 
     def _write(
         self,
@@ -524,11 +467,11 @@ class SessionWriter:
             }
             channel = self._channel(
                 topic,
-                codec.schema_name,
-                chan_meta,
+                schema_name=codec.schema_name,
                 schema_encoding="protobuf",
                 schema_data=codec.schema_data,
                 message_encoding="protobuf",
+                metadata=chan_meta,
             )
             self._stream_channel[key] = channel
         data = self._codecs[key].encode(counter, fields)
@@ -547,40 +490,38 @@ class SessionWriter:
         self, device: str, host_ns: int, message: str, *, level: int = 2
     ) -> None:
         """Log an event of a device (errors, reconnections) as ``foxglove.Log``."""
-        msg = {
-            "timestamp": foxglove_time(host_ns),
-            "level": int(level),
-            "message": str(message),
-            "name": device,
-            "file": "",
-            "line": 0,
-            "host_ns": int(host_ns),
-        }
-        self.emit_json(
-            f"/{device}/log",
-            "foxglove.Log",
-            {"device": device, "view": "log"},
-            int(host_ns),
-            msg,
-        )
+        self._log(device, "log", host_ns, level, str(message))
 
     def write_corrupt(self, device: str, host_ns: int, raw: bytes, reason: str) -> None:
         """Log one piece of input a device rejected (``foxglove.Log``)."""
+        raw = bytes(raw)
+        self._log(
+            device,
+            "corrupt",
+            host_ns,
+            3,
+            f"{reason}: {raw[:200]!r}",
+            reason=str(reason),
+            raw_b64=base64.b64encode(raw).decode(),
+        )
+
+    def _log(
+        self, device: str, view: str, host_ns: int, level: int, text: str, **extra: str
+    ) -> None:
         msg = {
             "timestamp": foxglove_time(host_ns),
-            "level": 3,
-            "message": f"{reason}: {bytes(raw)[:200]!r}",
+            "level": int(level),
+            "message": text,
             "name": device,
             "file": "",
             "line": 0,
             "host_ns": int(host_ns),
-            "reason": str(reason),
-            "raw_b64": base64.b64encode(bytes(raw)).decode(),
+            **extra,
         }
         self.emit_json(
-            f"/{device}/corrupt",
+            f"/{device}/{view}",
             "foxglove.Log",
-            {"device": device, "view": "corrupt"},
+            {"device": device, "view": view},
             int(host_ns),
             msg,
         )
