@@ -8,12 +8,12 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from types import TracebackType
 from typing import Any, Self
 
-from ..devices import Device, Frame
-from ..exceptions import DeviceError, ProtocolError, RecordingError
+from ..devices import Device
+from ..exceptions import RecordingError
 from ..hand import HandModel
+from ._device_reader import DeviceReader
 from ._foxglove import mounts_from_static_pose
 from ._status import (
     RecorderStatus,
@@ -27,8 +27,6 @@ from ._writer import DEFAULT_MIN_FREE_BYTES, SessionWriter
 __all__ = ["Recorder"]
 
 _STOP = object()
-#: Longest time spent at stop() taking the frames a device still holds.
-_FINAL_DRAIN_S = 0.5
 
 
 class Recorder:
@@ -194,14 +192,9 @@ class Recorder:
         self.hand_model = self._writer.hand_model
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._stop = threading.Event()
-        self._readers: list[threading.Thread] = []
+        self._readers: dict[str, DeviceReader] = {}
         self._writer_thread: threading.Thread | None = None
         self._opened: list[Device] = []
-        self._counts: dict[tuple[str, str], int] = {}
-        # Corrupt records of each device written so far (its stats.corrupt
-        # when they were), and device errors ridden out.
-        self._seen_corrupt: dict[str, int] = {}
-        self._transient: dict[str, int] = dict.fromkeys(self.devices, 0)
         self._dropped = 0
         self._error: BaseException | None = None
         self._t0_ns = 0
@@ -266,8 +259,19 @@ class Recorder:
                 f"this recorder already ran ({str(self.path)!r}); make a new one."
             )
         self._writer.open()
-        # What a device rejects while it opens belongs to this session too.
-        self._seen_corrupt = {n: d.stats.corrupt for n, d in self.devices.items()}
+        # Made before the devices open: what a device rejects while it opens
+        # belongs to this session too.
+        self._readers = {
+            name: DeviceReader(
+                name,
+                dev,
+                put=self._put,
+                stop=self._stop,
+                reconnect=self.reconnect,
+                max_transient_errors=self.max_transient_errors,
+            )
+            for name, dev in self.devices.items()
+        }
         try:
             for dev in self.devices.values():
                 if not dev.is_open:
@@ -295,15 +299,8 @@ class Recorder:
             target=self._writer_loop, name="handtool-recorder-writer", daemon=True
         )
         self._writer_thread.start()
-        for name, dev in self.devices.items():
-            t = threading.Thread(
-                target=self._reader_loop,
-                args=(name, dev),
-                name=f"handtool-recorder-{name}",
-                daemon=True,
-            )
-            self._readers.append(t)
-            t.start()
+        for reader in self._readers.values():
+            reader.start()
         return self
 
     def stop(self) -> RecorderStatus:
@@ -322,8 +319,8 @@ class Recorder:
         if self._final is not None:
             return self._final
         self._stop.set()
-        for t in self._readers:
-            t.join()
+        for reader in self._readers.values():
+            reader.join()
         self._t_stop_ns = time.monotonic_ns()
         self._queue.put(_STOP)
         if self._writer_thread is not None:
@@ -339,8 +336,8 @@ class Recorder:
                 )
         # What the devices rejected while closing (a line cut by the close);
         # the writer thread is gone, so these are written from here.
-        for name, dev in self.devices.items():
-            for item in self._corrupt_items(name, dev):
+        for reader in self._readers.values():
+            for item in reader.corrupt_items():
                 self._write_now(item)
         status = self.status()
         if self._error is None:
@@ -369,12 +366,7 @@ class Recorder:
     def __enter__(self) -> Self:
         return self.start()
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
         if self._started and self._final is None:
             try:
                 self.stop()
@@ -410,7 +402,11 @@ class Recorder:
     def status(self) -> RecorderStatus:
         """Frames per stream, recent rates, drops, corrupt input, bytes written."""
         now = time.monotonic()
-        counts = dict(self._counts)
+        counts = {
+            (name, stream): n
+            for name, reader in self._readers.items()
+            for stream, n in list(reader.counts.items())
+        }
         if self._last is None:
             dt = (time.monotonic_ns() - self._t0_ns) / 1e9 if self._started else 0.0
             if dt > 0:
@@ -437,7 +433,11 @@ class Recorder:
             devices={
                 name: {
                     **dev.stats.as_dict(),
-                    "transient_errors": self._transient.get(name, 0),
+                    "transient_errors": (
+                        self._readers[name].transient_errors
+                        if name in self._readers
+                        else 0
+                    ),
                 }
                 for name, dev in self.devices.items()
             },
@@ -460,35 +460,6 @@ class Recorder:
         self._queue.put(item)
         return True
 
-    def _corrupt_items(self, name: str, dev: Device) -> list[tuple[Any, ...]]:
-        """Queue items for the corrupt records not written yet."""
-        seen = self._seen_corrupt.get(name, 0)
-        total = dev.stats.corrupt
-        new = total - seen
-        if new <= 0:
-            return []
-        self._seen_corrupt[name] = total
-        log = dev.corrupt_log
-        have = min(new, len(log))
-        items: list[tuple[Any, ...]] = []
-        if have < new:
-            items.append(
-                (
-                    "l",
-                    name,
-                    time.monotonic_ns(),
-                    4,
-                    f"{new - have} corrupt records fell out of the in-memory log "
-                    "before they could be written",
-                )
-            )
-        items += [("c", name, rec) for rec in list(log)[len(log) - have :]]
-        return items
-
-    def _drain_corrupt(self, name: str, dev: Device) -> None:
-        for item in self._corrupt_items(name, dev):
-            self._put(item)
-
     def _write_now(self, item: tuple[Any, ...]) -> None:
         """Write one queue item from this thread (the writer thread is done)."""
         if self._error is not None:
@@ -497,112 +468,6 @@ class Recorder:
             self._write_item(item)
         except RecordingError as err:
             self._error = err
-
-    def _record_frame(self, name: str, frame: Frame) -> None:
-        try:
-            records = frame.stream_records()
-        except Exception as err:
-            self._put(
-                (
-                    "l",
-                    name,
-                    frame.host_ns,
-                    4,
-                    f"frame {frame!r:.200} has no stream_records(): {err!r}",
-                )
-            )
-            return
-        counts = self._counts
-        host_ns = frame.host_ns
-        for stream, (counter, fields) in records.items():
-            if self._put(("s", name, stream, host_ns, counter, fields)):
-                key = (name, stream)
-                counts[key] = counts.get(key, 0) + 1
-
-    def _is_transient(self, err: BaseException, in_a_row: int) -> bool:
-        """A device error to log and ride out (the device answered with it)."""
-        return (
-            isinstance(err, ProtocolError)
-            and err.code is not None
-            and in_a_row < self.max_transient_errors
-        )
-
-    def _reader_loop(self, name: str, dev: Device) -> None:
-        backoff = 0.25
-        in_a_row = 0  # device-reported errors since the last good read
-        while not self._stop.is_set():
-            try:
-                frame = dev.read(timeout=0.1)
-                backoff = 0.25
-                in_a_row = 0
-            except (DeviceError, OSError) as err:
-                self._drain_corrupt(name, dev)
-                now = time.monotonic_ns()
-                if self._is_transient(err, in_a_row):
-                    in_a_row += 1
-                    self._transient[name] = self._transient.get(name, 0) + 1
-                    code = getattr(err, "code", None)
-                    self._put(
-                        (
-                            "l",
-                            name,
-                            now,
-                            3,
-                            f"device reported error {code} ({in_a_row} in a row; "
-                            f"polling goes on): {err}",
-                        )
-                    )
-                    continue
-                in_a_row = 0
-                self._put(("l", name, now, 4, f"device error: {err}"))
-                if not self.reconnect:
-                    break
-                if self._stop.wait(backoff):
-                    break
-                backoff = min(backoff * 2, 5.0)
-                try:
-                    before = dev.stats.outage_s
-                    dev.reconnect()
-                    gap = dev.stats.outage_s - before
-                    self._put(
-                        (
-                            "l",
-                            name,
-                            time.monotonic_ns(),
-                            2,
-                            f"reconnected after {gap:.3f} s without the device "
-                            "(its streams have a gap there: nothing is recorded "
-                            "for it)",
-                        )
-                    )
-                except (DeviceError, OSError) as err2:
-                    self._put(
-                        ("l", name, time.monotonic_ns(), 4, f"reconnect failed: {err2}")
-                    )
-                continue
-            except Exception as err:  # a driver bug must not kill the session
-                self._put(("l", name, time.monotonic_ns(), 5, f"driver raised {err!r}"))
-                if self._stop.wait(0.1):
-                    break
-                continue
-            if frame is not None:
-                self._record_frame(name, frame)
-            if dev.stats.corrupt != self._seen_corrupt.get(name, 0):
-                self._drain_corrupt(name, dev)
-        self._final_drain(name, dev)
-        self._drain_corrupt(name, dev)
-
-    def _final_drain(self, name: str, dev: Device) -> None:
-        """Record the frames a device already holds when the recording stops."""
-        deadline = time.monotonic() + _FINAL_DRAIN_S
-        while dev.is_open and time.monotonic() < deadline:
-            try:
-                frame = dev.read_nowait()
-            except Exception:  # logged by the loop already; the recording stops
-                return
-            if frame is None:
-                return
-            self._record_frame(name, frame)
 
     def _write_item(self, item: tuple[Any, ...]) -> None:
         w = self._writer
