@@ -77,8 +77,12 @@ class FoxgloveClient:
         if msg["op"] == "serverInfo":
             self.server_info = msg
         elif msg["op"] == "status" and "Unknown channel ID" in msg["message"]:
-            # under load the server can be asked for a channel it has just
-            # advertised before it can serve it: ask again a little later
+            # foxglove-sdk (0.30) sends a channel's advertise before it
+            # registers the channel for that client's subscriptions, so a
+            # quick client can subscribe too early. Only channels created
+            # while a client is connected are affected, and handtool makes
+            # channels at a stream's first sample (their schemas come from
+            # it): ask again a little later.
             cid = int(msg["message"].rsplit(":", 1)[1])
             tries = self._retries.get(cid, (0, 0.0))[0]
             if tries < 50:

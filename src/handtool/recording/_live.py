@@ -15,7 +15,6 @@ import ipaddress
 import threading
 import warnings
 from collections.abc import Mapping
-from types import TracebackType
 from typing import Any, Self
 
 __all__ = ["DEFAULT_LIVE_PORT", "LiveView", "is_loopback", "play_recording"]
@@ -197,12 +196,7 @@ class LiveView:
     def __enter__(self) -> Self:
         return self if self._server is not None else self.start()
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 
