@@ -139,6 +139,21 @@ def test_align_names_its_flags_and_refuses_to_overwrite(tmp_path, capsys):
     assert "--overwrite" in _flat_err(capsys) and out.read_bytes() == b"keep"
 
 
+def test_align_names_the_session_without_a_jaw_calibration(tmp_path, capsys):
+    from handtool.calibration import fit_jaw_calibration
+
+    jaw = fit_jaw_calibration([-20_000, 0, 20_000], [0.0, 15.0, 30.0])
+    first = write_session(
+        tmp_path / "a.mcap", make_streams(2.0), calibrations={"jaw": jaw}
+    )
+    second = write_session(tmp_path / "b.mcap", make_streams(2.0))
+    out = tmp_path / "d.npz"
+    assert main(["align", str(first), str(second), "-o", str(out)]) == 1
+    err = _flat_err(capsys)
+    assert f"'{second}' holds no jaw calibration" in err and "--jaw" in err
+    assert str(first) not in err and not out.exists()
+
+
 def test_record_refuses_first_and_a_failed_record_leaves_no_file(tmp_path, capsys):
     out = tmp_path / "s.mcap"
     argv = ["record", "--board", f"imu-board://{tmp_path / 'nosuch'}", "-o", str(out)]

@@ -74,7 +74,33 @@ def _rebuild_protocol_error(message, raw, code):
 
 
 class CalibrationError(HandtoolError, ValueError):
-    """A calibration cannot be computed or loaded from what was given."""
+    """A calibration cannot be computed or loaded from what was given.
+
+    Parameters
+    ----------
+    message : str
+        What was wrong.
+    missing : str or None, default=None
+        The calibration that is missing (``"jaw"``, ``"static_pose"``), when
+        the error is that none was given or stored: a caller (the command
+        line) can then say how to give one in its own terms.
+
+    Examples
+    --------
+    >>> CalibrationError("no jaw calibration", missing="jaw").missing
+    'jaw'
+    """
+
+    def __init__(self, message: str, *, missing: str | None = None):
+        super().__init__(message)
+        self.missing = missing
+
+    def __reduce__(self):
+        return (_rebuild_calibration_error, (str(self), self.missing))
+
+
+def _rebuild_calibration_error(message, missing):
+    return CalibrationError(message, missing=missing)
 
 
 class AlignmentError(HandtoolError, ValueError):

@@ -32,7 +32,8 @@ def _jaw_function(calibration: Any, where: str) -> Callable[[NDArray], NDArray]:
         raise CalibrationError(
             f"{where} has no jaw calibration, so HX711 counts cannot become jaw "
             "angles; pass jaw_calibration= (see handtool.calibration."
-            "fit_jaw_calibration) or record with calibrations={'jaw': ...}."
+            "fit_jaw_calibration) or record with calibrations={'jaw': ...}.",
+            missing="jaw",
         )
     if isinstance(calibration, Mapping):
         from ..calibration import JawCalibration

@@ -95,65 +95,69 @@ def _lag(text: str) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..alignment import align_session, to_dataset
+    from ..alignment import build_dataset
     from ..calibration import JawCalibration, StaticPose
-    from ..datasets import Dataset
     from ..exceptions import CalibrationError
-    from ..recording import read_session
     from ._common import progress, refuse_overwrite
 
     npz = args.output if args.output.endswith(".npz") else args.output + ".npz"
     refuse_overwrite("-o", npz, args.overwrite)  # Dataset.save adds .npz
     refuse_overwrite("--csv", args.csv, args.overwrite)
+    for path in args.sessions:
+        if not Path(path).exists():
+            raise FileNotFoundError(f"session file {path!r} does not exist.")
     jaw = JawCalibration.load(args.jaw) if args.jaw else None
     pose = StaticPose.load(args.pose) if args.pose else None
-    aligned, jaws, poses = [], [], []
-    for path in progress(args.sessions, desc="aligning", unit="session"):
-        p = Path(path)
-        if not p.exists():
-            raise FileNotFoundError(f"session file {path!r} does not exist.")
-        rec = read_session(p)
-        if jaw is None and _stored(rec, "jaw") is None:
-            raise CalibrationError(
-                f"{path!r} holds no jaw calibration, so its gauge counts cannot "
-                "become jaw angles; give one with --jaw jaw.json (from 'handtool "
-                "calibrate jaw --board URL -o jaw.json'), or record with "
-                "'handtool record --calibration jaw.json'."
-            )
+    bar = progress(total=len(args.sessions), desc="aligning", unit="session")
+    done: list[str] = []
+
+    def on_session(rec: Any, a: Any) -> None:
+        name = Path(args.sessions[len(done)]).name
+        done.append(name)
         if not rec.report.complete:
-            status(f"{p.name}: {rec.report}")
-        a = align_session(rec, rate=args.rate, lag=_lag(args.lag), name=p.stem)
+            status(f"{name}: {rec.report}")
         status(a.report())
-        aligned.append(a)
-        jaws.append(jaw if jaw is not None else _stored(rec, "jaw"))
-        stored_pose = pose if pose is not None else _stored(rec, "static_pose")
-        if stored_pose is None and args.representation == "angles":
+        if pose is None and _stored(rec, "static_pose") is None:
             status(
-                f"{p.name}: no static pose stored or given (--pose); joint angles assume every "
-                "IMU is aligned with its segment"
+                f"{name}: no static pose stored or given (--pose); "
+                + (
+                    "joint angles assume every IMU is aligned with its segment"
+                    if args.representation == "angles"
+                    else "'handtool train' and 'reproduce' refuse raw quaternions "
+                    "without their session's pose"
+                )
             )
-        elif stored_pose is None:
-            status(
-                f"{p.name}: no static pose stored or given (--pose); 'handtool train' and "
-                "'reproduce' refuse raw quaternions without their session's pose"
-            )
-        poses.append(stored_pose)
-    # to_dataset per session, so each gets its own jaw calibration and pose
-    parts = [
-        to_dataset(
-            a,
-            jaw_calibration=j,
+        bar.update()
+
+    try:
+        # each session with its own stored jaw calibration and static pose
+        # unless --jaw / --pose give one for all
+        data = build_dataset(
+            args.sessions,
             representation=args.representation,
-            static_pose=p,
+            jaw_calibration=jaw,
+            static_pose=pose,
+            names=[Path(p).stem for p in args.sessions],
+            rate=args.rate,
             skip_s=args.skip,
+            lag=_lag(args.lag),
+            on_session=on_session,
         )
-        for a, j, p in zip(aligned, jaws, poses, strict=True)
-    ]
-    data = Dataset.concatenate(parts) if len(parts) > 1 else parts[0]
-    data.meta["n_dropped"] = int(sum(p.meta["n_dropped"] for p in parts))
+    except CalibrationError as err:
+        if err.missing != "jaw":
+            raise
+        raise CalibrationError(
+            f"{args.sessions[len(done)]!r} holds no jaw calibration, so its gauge "
+            "counts cannot become jaw angles; give one with --jaw jaw.json (from "
+            "'handtool calibrate jaw --board URL -o jaw.json'), or record with "
+            "'handtool record --calibration jaw.json'."
+        ) from None
+    finally:
+        bar.close()
     out = data.save(args.output)
     status(
-        f"{len(data):,} rows, {data.X.shape[1]} features, {data.n_sessions} sessions; {data.meta.get('n_dropped', 0)} invalid rows dropped"
+        f"{len(data):,} rows, {data.X.shape[1]} features, {data.n_sessions} sessions; "
+        f"{data.meta.get('n_dropped', 0)} invalid rows dropped"
     )
     if args.csv:
         data.to_csv(args.csv)
