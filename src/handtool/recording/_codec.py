@@ -6,38 +6,11 @@ import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from .._json import json_default
 
 _dumps = json.JSONEncoder(
     ensure_ascii=True, allow_nan=False, separators=(",", ":"), check_circular=False
 ).encode
-
-
-def jsonable(value: Any) -> Any:
-    """A JSON-ready copy of a field value: arrays to lists, NaN/inf to None.
-
-    Examples
-    --------
-    >>> jsonable(np.array([1.0, np.nan]))
-    [1.0, None]
-    >>> jsonable(np.int64(3)), jsonable(np.array([[True, False]]))
-    (3, [[True, False]])
-    """
-    if isinstance(value, np.ndarray):
-        if value.dtype.kind == "f":
-            finite = np.isfinite(value)
-            if not finite.all():
-                obj = value.astype(object)
-                obj[~finite] = None
-                return obj.tolist()
-        return value.tolist()
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    if isinstance(value, list | tuple):
-        return jsonable(np.asarray(value))
-    return value
 
 
 def encode(obj: Any) -> bytes:
@@ -52,10 +25,11 @@ def foxglove_time(host_ns: int) -> dict[str, int]:
 
 
 def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
+    """:func:`~handtool._json.json_default`, and bytes, paths, ``to_dict()``, else repr."""
+    try:
+        return json_default(obj)
+    except TypeError:
+        pass
     if isinstance(obj, bytes):
         return obj.decode("latin-1")
     if isinstance(obj, Path):

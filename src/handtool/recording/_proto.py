@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-from ._codec import jsonable
+from .._json import jsonable
 
 __all__ = ["StreamCodec", "decode_message", "message_class", "to_dict"]
 
