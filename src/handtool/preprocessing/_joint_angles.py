@@ -168,12 +168,6 @@ class JointAngles(StepperTransformerMixin, TransformerMixin, BaseEstimator):
             return qcanonical(qmul(qconj(ref), axes))  # R_i * S_i == axes at rest
         return qcanonical(qmul(axes, qconj(ref)))  # C_i * R_i == axes at rest
 
-    def _calibrated(self, q: np.ndarray) -> np.ndarray:
-        corr = self.corrections_[None, :, :]
-        if self.offset == "mounting":
-            return qmul(q, corr)
-        return qmul(corr, q)
-
     def transform(self, X):
         """Joint angles of each row.
 
@@ -194,7 +188,7 @@ class JointAngles(StepperTransformerMixin, TransformerMixin, BaseEstimator):
         q = check_quaternion_blocks(
             X, block_names=model.sensor_names, norm_tolerance=self.norm_tolerance
         )
-        return model.joint_angles(self._calibrated(q))
+        return _JointAngleKernel(self)(q)
 
     def get_feature_names_out(self, input_features=None):
         """Joint names, in output order.
@@ -213,101 +207,100 @@ class JointAngles(StepperTransformerMixin, TransformerMixin, BaseEstimator):
         return np.asarray(self.hand_model_.joint_names, dtype=object)
 
 
+class _JointAngleKernel:
+    """Joint angles (degrees) of raw sensor quaternions: ``transform`` and the stepper.
+
+    A joint's rotation ``conj(q_p c_p) * (q_c c_c)`` (or with the calibration
+    on the left) is bilinear in the two raw sensor quaternions, and
+    rotation-matrix entries are quadratic in it: the angles are a few small
+    matrix products against constants made once from the fitted
+    calibration, and only the entry arcsin needs is normalised (atan2
+    ignores scale), so the quaternions may have any norm. A hand model
+    with a joint sequence that is not Tait-Bryan takes the hand model's
+    own kinematics instead.
+    """
+
+    def __init__(self, fitted: JointAngles) -> None:
+        model = fitted.hand_model_
+        self.n_joints = model.n_joints
+        self._model = model
+        self._corrections = fitted.corrections_
+        self._mounting = fitted.offset == "mounting"
+        self._groups: list[tuple[np.ndarray, ...]] | None = []
+        eye = np.eye(4)
+        for group in model.kinematic_plan.groups:
+            if not is_tait_bryan(group.seq):
+                self._groups = None
+                break
+            parents, children = group.parents, group.children
+            cp = self._corrections[parents][:, None, :]
+            cc = self._corrections[children][:, None, :]
+            # [edge, k, :] the parent's calibrated quaternion for q_p = e_k,
+            # [edge, j, :] the child's for q_c = e_j
+            qp = qmul(eye, cp) if self._mounting else qmul(cp, eye)
+            qc = qmul(eye, cc) if self._mounting else qmul(cc, eye)
+            full = qmul(qconj(qp)[:, :, None, :], qc[:, None, :, :])  # [e, k, j, i]
+            bilinear = full.transpose(0, 1, 3, 2).reshape(len(parents), 4, 16)
+            m, columns = euler_plan(group.seq)
+            src, dst = [], []
+            for e, edge_cols in enumerate(group.columns):
+                for k, col in enumerate(edge_cols):
+                    if col >= 0:
+                        src.append(3 * e + columns[k])
+                        dst.append(col)
+            self._groups.append(
+                (parents, children, bilinear, m, np.array(src), np.array(dst))
+            )
+
+    def __call__(self, q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Angles (n, n_joints) of quaternions (n, n_sensors, 4), into ``out`` if given."""
+        n = q.shape[0]
+        if out is None:
+            out = np.empty((n, self.n_joints))
+        if self._groups is None:
+            c = self._corrections[None]
+            out[:] = self._model.joint_angles(
+                qmul(q, c) if self._mounting else qmul(c, q)
+            )
+            return out
+        for parents, children, bilinear, m, src, dst in self._groups:
+            k = len(parents)
+            # edge-major, so each product is one matrix product per edge
+            qp = q[:, parents].transpose(1, 0, 2)  # (k, n, 4)
+            qc = q[:, children].transpose(1, 0, 2)
+            forms = (qp @ bilinear).reshape(k, n, 4, 4)
+            rel = np.einsum("knij,knj->kni", forms, qc)  # (k, n, 4)
+            e = np.einsum("knfi,kni->knf", (rel @ m).reshape(k, n, 5, 4), rel)
+            angles = np.empty((k, n, 3))
+            np.arctan2(e[..., :2], e[..., 2:4], out=angles[..., :2])
+            middle = e[..., 4] / np.einsum("kni,kni->kn", rel, rel)
+            np.arcsin(np.clip(middle, -1.0, 1.0), out=angles[..., 2])
+            out[:, dst] = angles.transpose(1, 0, 2).reshape(n, 3 * k)[:, src]
+        out *= _DEGREES
+        return out
+
+
 class _JointAnglesStepper(Stateless):
-    """Single-row JointAngles with a handful of numpy calls; same numbers as ``transform``."""
+    """Single-row JointAngles: the kernel of ``transform`` on one row."""
 
     def __init__(self, fitted: JointAngles):
         model = fitted.hand_model_
         self.n_in = 4 * model.n_sensors
         self.n_out = model.n_joints
-        self._model = model
-        # A joint's rotation conj(q_p c_p) * (q_c c_c) (or with the calibration on
-        # the left) is bilinear in the two raw sensor quaternions, and rotation-
-        # matrix entries are quadratic: the step is a few small matrix products
-        # against constants, and only the entry arcsin needs is normalised
-        # (atan2 ignores scale).
-        self._out = np.empty(model.n_joints)
-        self._groups = []
-        mounting = fitted.offset == "mounting"
-        corr = fitted.corrections_
-        eye = np.eye(4)
-        for group in model.kinematic_plan.groups:
-            seq, parents, children, cols = (
-                group.seq,
-                group.parents,
-                group.children,
-                group.columns,
-            )
-            if not is_tait_bryan(seq):
-                self._groups = None
-                break
-            bilinear = np.empty(
-                (len(parents), 4, 4, 4)
-            )  # [edge, k (parent), i (out), j (child)]
-            for e, (p, c) in enumerate(zip(parents, children, strict=True)):
-                for k in range(4):
-                    for j in range(4):
-                        if mounting:
-                            qp, qc = (
-                                qmul(eye[k], corr[p]),
-                                qmul(eye[j], corr[c]),
-                            )
-                        else:
-                            qp, qc = (
-                                qmul(corr[p], eye[k]),
-                                qmul(corr[c], eye[j]),
-                            )
-                        bilinear[e, k, :, j] = qmul(qconj(qp), qc)
-            m, columns = euler_plan(seq)
-            src, dst = [], []
-            for e, edge_cols in enumerate(cols):
-                for k, col in enumerate(edge_cols):
-                    if col >= 0:
-                        src.append(3 * e + columns[k])
-                        dst.append(col)
-            buf = np.empty((len(parents), 3))
-            self._groups.append(
-                (
-                    parents,
-                    children,
-                    bilinear.reshape(len(parents), 4, 16),
-                    m,
-                    buf,
-                    np.array(src),
-                    np.array(dst),
-                )
-            )
-        self._corrections = corr
-        self._mounting = mounting
+        self._kernel = _JointAngleKernel(fitted)
+        self._out = np.empty((1, model.n_joints))
         # |q|^2 within (1 +- tol)^2 of 1 <=> |q| within tol of 1
         self._norm2_tolerance = (1.0 + fitted.norm_tolerance) ** 2 - 1.0
 
     def step(self, row: np.ndarray) -> np.ndarray:
-        q = row.reshape(-1, 4)
+        q = row.reshape(1, -1, 4)
         # transform() refuses a zero or clearly non-unit quaternion; the step
         # answers NaN instead, which a control loop treats as sensor loss.
-        norms2 = np.einsum("ki,ki->k", q, q)
+        norms2 = np.einsum("nki,nki->k", q, q)
         if np.any(np.abs(norms2 - 1.0) > self._norm2_tolerance):
             self._out[:] = np.nan
-            return self._out
-        if self._groups is None:
-            q = q / np.sqrt(np.einsum("ki,ki->k", q, q))[:, None]
-            c = self._corrections
-            q = qmul(q, c) if self._mounting else qmul(c, q)
-            self._out[:] = self._model.joint_angles(q[None])[0]
-            return self._out
-        for parents, children, bilinear, m, buf, src, dst in self._groups:
-            n = len(parents)
-            rel = (
-                (q[parents, None, :] @ bilinear).reshape(n, 4, 4) @ q[children, :, None]
-            )[:, :, 0]
-            e = ((rel @ m).reshape(n, 5, 4) * rel[:, None, :]).sum(-1)
-            np.arctan2(e[:, :2], e[:, 2:4], out=buf[:, :2])
-            middle = e[:, 4] / np.einsum("ki,ki->k", rel, rel)
-            np.arcsin(np.minimum(np.maximum(middle, -1.0), 1.0), out=buf[:, 2])
-            self._out[dst] = buf.ravel()[src]
-        self._out *= _DEGREES
-        return self._out
+            return self._out[0]
+        return self._kernel(q, self._out)[0]
 
 
 _DEGREES = 180.0 / np.pi
