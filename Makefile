@@ -28,7 +28,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/handtool demo
+	$(BIN)/handtool demo --overwrite  # out/demo/ is the target's own folder
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks examples docs

@@ -154,6 +154,17 @@ def test_align_names_the_session_without_a_jaw_calibration(tmp_path, capsys):
     assert str(first) not in err and not out.exists()
 
 
+def test_demo_refuses_a_folder_in_use_before_any_work(tmp_path, capsys):
+    out = tmp_path / "demo"
+    out.mkdir()
+    (out / "report.md").write_text("keep")
+    assert main(["demo", "--quick", "-o", str(out)]) == 1
+    err = _flat_err(capsys)
+    assert "--overwrite" in err and f"-o '{out}'" in err
+    assert sorted(p.name for p in out.iterdir()) == ["report.md"]
+    assert (out / "report.md").read_text() == "keep"
+
+
 def test_record_refuses_first_and_a_failed_record_leaves_no_file(tmp_path, capsys):
     out = tmp_path / "s.mcap"
     argv = ["record", "--board", f"imu-board://{tmp_path / 'nosuch'}", "-o", str(out)]

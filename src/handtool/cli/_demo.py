@@ -78,6 +78,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="folder for the recordings, models and report (default out/demo/)",
     )
     p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace what an earlier demo wrote in the -o folder",
+    )
+    p.add_argument(
         "--quick",
         action="store_true",
         help="tiny sessions and models: a smoke test of the whole stack",
@@ -123,6 +128,20 @@ def _sizes(args: argparse.Namespace) -> dict[str, Any]:
             f"{sizes['sim_seconds']!r}: give zero or more sessions of more than 0 s."
         )
     return sizes
+
+
+def _refuse_a_used_folder(out: Path, overwrite: bool) -> None:
+    """The demo rewrites its folder: one that holds anything needs ``--overwrite``."""
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(
+            f"-o {str(out)!r} is a file; the demo writes a folder (recordings, "
+            "models, report): choose a folder name."
+        )
+    if not overwrite and out.is_dir() and any(out.iterdir()):
+        raise FileExistsError(
+            f"-o {str(out)!r} is not empty (an earlier demo?); pass --overwrite to "
+            "replace what the demo writes there, or choose another folder with -o."
+        )
 
 
 # ------------------------------------------------------------- recording
@@ -323,6 +342,7 @@ def run(args: argparse.Namespace) -> int:
             f"--sessions {sizes['sessions']}: on real devices the demo needs at least 3 sessions (train, choose, test)."
         )
     out = Path(args.output)
+    _refuse_a_used_folder(out, args.overwrite)
     rec_dir = out / "recordings"
     rec_dir.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
