@@ -434,3 +434,23 @@ def test_teleop_writes_only_what_is_asked(tmp_path, capsys, monkeypatch, data):
         assert existing.read_bytes() != b"keep"
     assert main([*base, "--sink", "mcap"]) == 1
     assert "--out FILE" in capsys.readouterr().err
+
+
+def test_teleop_that_fails_midway_leaves_no_partial_output(tmp_path, capsys, data):
+    import socket
+
+    X, y, _ = data
+    path = save_model(make_study_pipeline("linear").fit(X, y), tmp_path / "m.handtool")
+    out = tmp_path / "out"
+    out.mkdir()
+    # the live view's port is taken: teleop fails after its sink file was opened
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    with taken:
+        argv = ["teleop", str(path), "--simulate", "--max-frames", "3"]
+        argv += ["--sink", "mcap", "--out", str(out / "c.mcap")]
+        argv += ["--log", str(out / "log.json"), "--live", str(taken.getsockname()[1])]
+        assert main(argv) == 1
+    assert "--live" in capsys.readouterr().err
+    assert list(out.iterdir()) == []  # neither file, nor a temporary one

@@ -252,6 +252,33 @@ def test_stream_and_mcap_sinks(tmp_path):
     assert json.loads(message.data)["yaw"] == 3
 
 
+def test_mcap_sink_appears_whole_or_not_at_all(tmp_path):
+    path = tmp_path / "teleop.mcap"
+    cmd = ToolCommand(
+        seq=1,
+        frame_counter=2,
+        frame_host_ns=3,
+        sent_ns=4,
+        roll=0,
+        pitch=0,
+        yaw=0,
+        jaw=0,
+    )
+
+    def failing_session():
+        with MCAPSink(path) as sink:
+            sink.send(cmd)
+            assert not path.exists()  # under a temporary name until closed
+            raise RuntimeError("robot fault")
+
+    with pytest.raises(RuntimeError, match="robot fault"):
+        failing_session()
+    assert list(tmp_path.iterdir()) == []
+    with MCAPSink(path) as sink:
+        sink.send(cmd)
+    assert [p.name for p in tmp_path.iterdir()] == ["teleop.mcap"]
+
+
 def test_unwritable_mcap_path_is_a_clear_error(tmp_path):
     from handtool.exceptions import RecordingError
 

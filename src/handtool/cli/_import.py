@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
-import os
 from pathlib import Path
 from typing import Any
 
@@ -150,11 +148,8 @@ def _targets(files: list[Path], output: Path) -> list[Path]:
     return [output / f"{f.stem}.mcap" for f in files]
 
 
-def _partial(path: Path) -> Path:
-    return path.with_name(f".{path.name}.partial-{os.getpid()}{path.suffix}")
-
-
 def run(args: argparse.Namespace) -> int:
+    from .._files import commit_staged, discard_staged, staged_path
     from ..calibration import JawCalibration
     from ..recording import ImportOptions, import_recording
     from ._align import _lag
@@ -190,20 +185,21 @@ def run(args: argparse.Namespace) -> int:
     written: list[Path] = []
     try:
         if to_npz:
-            written.append(_write_dataset(imports, _partial(output), args, lag))
+            written.append(_write_dataset(imports, staged_path(output), args, lag))
         else:
             for imported, target in zip(imports, targets, strict=True):
                 target.parent.mkdir(parents=True, exist_ok=True)
                 written.append(
-                    imported.write(_partial(target), overwrite=True, notes=args.notes)
+                    imported.write(
+                        staged_path(target), overwrite=True, notes=args.notes
+                    )
                 )
         # all or nothing: the outputs appear only once every one is written
         for part, target in zip(written, targets, strict=True):
-            os.replace(part, target)
+            commit_staged(part, target)
     except BaseException:
-        for part in written:
-            with contextlib.suppress(OSError):
-                part.unlink()
+        for part, target in zip(written, targets, strict=False):
+            discard_staged(part, target)
         raise
     for target in targets:
         print(target)

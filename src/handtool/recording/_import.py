@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .._files import written_whole
 from ..hand import HandModel
 from ..timeseries import Stream
 from ._import_mapping import ImportOptions, build_streams
@@ -120,8 +119,7 @@ class ImportedSession:
                 f"{self.path.name}: no {' and no '.join(missing)} data found; a "
                 f"session needs the glove and the tracker. {self.report}"
             )
-        partial = out.with_name(f".{out.name}.partial-{os.getpid()}")
-        try:
+        with written_whole(out) as partial:
             write_session(
                 partial,
                 self.streams,
@@ -132,11 +130,6 @@ class ImportedSession:
                 overwrite=True,
                 fsync=False,
             )
-            os.replace(partial, out)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                partial.unlink()
-            raise
         return out
 
 

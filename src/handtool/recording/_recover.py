@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import contextlib
 import os
 from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
+from .._files import written_whole
 from ..exceptions import RecordingError
 from ._scan import RecoveryReport, scan_records
 from ._writer import INDEX_TYPES
@@ -93,16 +93,10 @@ def recover_recording(
             "--overwrite (overwrite=True) to replace it."
         )
     report = RecoveryReport(path=str(path), file_bytes=path.stat().st_size)
-    tmp = output.with_name(f".{output.name}.{os.getpid()}.partial")
-    try:
-        with open(tmp, "wb") as f:
-            _copy(path, f, report, _COMPRESSION[compression])
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, output)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+    with written_whole(output) as tmp, open(tmp, "wb") as f:
+        _copy(path, f, report, _COMPRESSION[compression])
+        f.flush()
+        os.fsync(f.fileno())
     return report
 
 

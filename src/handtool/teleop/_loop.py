@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .._files import written_whole
 from ._command import SafetyLimits, ToolCommand
 from ._sinks import CommandSink
 
@@ -190,7 +191,9 @@ class Teleoperator:
     features : callable, default=quaternion_features
         ``features(frame) -> (row, ok)``.
     log_path : str or Path or None, default=None
-        Where to write the session summary (JSON) when :meth:`run` returns.
+        Where to write the session summary (JSON) when :meth:`run` returns
+        (under a temporary name, then renamed); a run that raises writes
+        none.
 
     Examples
     --------
@@ -413,8 +416,9 @@ class Teleoperator:
                     next_status += status_every_s
         finally:
             update()
-            if self.log_path is not None:
-                self.log_path.write_text(
+        if self.log_path is not None:
+            with written_whole(self.log_path) as staged:
+                staged.write_text(
                     json.dumps(self.stats.as_dict(), indent=2) + "\n", encoding="utf-8"
                 )
         return self.stats

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import IO, Any, Self
 
+from .._files import commit_staged, discard_staged, staged_path
 from ..exceptions import DeviceError, RecordingError
 from ._command import ToolCommand
 
@@ -155,7 +156,9 @@ class MCAPSink(CommandSink):
     Parameters
     ----------
     path : str or Path
-        File to create.
+        File to create. It is written under a temporary name beside it and
+        takes its name at :meth:`close`; leaving a ``with`` block by an
+        exception (or :meth:`discard`) leaves no file.
     overwrite : bool, default=False
         Replace an existing file; without it an existing file is an error.
 
@@ -177,13 +180,14 @@ class MCAPSink(CommandSink):
         from mcap.writer import Writer
 
         self.path = Path(path)
-        try:
-            # closed in close()
-            self._file = open(self.path, "wb" if overwrite else "xb")  # noqa: SIM115
-        except FileExistsError:
+        if self.path.exists() and not overwrite:
             raise FileExistsError(
                 f"{str(self.path)!r} exists; pass overwrite=True to replace it."
-            ) from None
+            )
+        self._staged = staged_path(self.path)
+        try:
+            # closed in close()
+            self._file = open(self._staged, "wb")  # noqa: SIM115
         except OSError as err:
             raise RecordingError(
                 f"cannot write teleop commands to {str(self.path)!r} ({err})."
@@ -209,6 +213,24 @@ class MCAPSink(CommandSink):
         )
 
     def close(self) -> None:
-        if not self._file.closed:
+        """Finish the file and give it its name."""
+        if self._file.closed:
+            return
+        try:
             self._writer.finish()
             self._file.close()
+            commit_staged(self._staged, self.path)
+        except BaseException:
+            self.discard()
+            raise
+
+    def discard(self) -> None:
+        """Close and delete what was written: a failed session leaves no file."""
+        self._file.close()
+        discard_staged(self._staged, self.path)
+
+    def __exit__(self, *exc: object) -> None:
+        if exc[0] is None:
+            self.close()
+        else:
+            self.discard()
