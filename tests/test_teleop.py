@@ -226,19 +226,15 @@ def test_udp_sink_delivers_json_datagrams_and_counts_refusals():
     sink.close()
 
 
+def command(**fields):
+    """A ToolCommand with small made-up numbers, ``fields`` replaced."""
+    base = {"seq": 1, "frame_counter": 2, "frame_host_ns": 3, "sent_ns": 4}
+    return ToolCommand(**{**base, "roll": 1, "pitch": 2, "yaw": 3, "jaw": 4, **fields})
+
+
 def test_stream_and_mcap_sinks(tmp_path):
     buf = io.StringIO()
-    cmd = ToolCommand(
-        seq=1,
-        frame_counter=2,
-        frame_host_ns=3,
-        sent_ns=4,
-        roll=1,
-        pitch=2,
-        yaw=3,
-        jaw=4,
-        flags=("clamped",),
-    )
+    cmd = command(flags=("clamped",))
     StreamSink(buf).send(cmd)
     assert json.loads(buf.getvalue())["flags"] == ["clamped"]
     path = tmp_path / "teleop.mcap"
@@ -254,16 +250,7 @@ def test_stream_and_mcap_sinks(tmp_path):
 
 def test_mcap_sink_appears_whole_or_not_at_all(tmp_path):
     path = tmp_path / "teleop.mcap"
-    cmd = ToolCommand(
-        seq=1,
-        frame_counter=2,
-        frame_host_ns=3,
-        sent_ns=4,
-        roll=0,
-        pitch=0,
-        yaw=0,
-        jaw=0,
-    )
+    cmd = command()
 
     def failing_session():
         with MCAPSink(path) as sink:
