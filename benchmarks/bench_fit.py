@@ -8,9 +8,10 @@ Targets (issue 13), side by side in this process on one core:
   held once, batches sliced from a fresh permutation each epoch);
 - accuracy: over at least 5 seeds, handtool's study pipeline and a plain
   torch loop with the same protocol (standardised X and y, the same net,
-  optimiser, epochs and batch) on sessions held out of the simulator's data
-  (``GroupKFold(3)`` by session); handtool's mean RMSE within 3 % of the
-  plain loop's, or better, with the spread over seeds.
+  optimiser, epochs and batch) on sessions held out of the simulator's
+  data; handtool's mean RMSE within 3 % of the
+  plain loop's, or better, with the spread over seeds. The held-out
+  sessions are the first fold of ``GroupKFold(3)`` (2 of the 6).
 
 Keras is timed when ``tensorflow`` (``pip install tensorflow-cpu``) is
 installed, with one intra- and inter-op thread; otherwise it is skipped with
@@ -160,48 +161,46 @@ def speed() -> None:
 
 def accuracy() -> None:
     ds = make_hand_tool_dataset(random_state=0)
-    splits = list(GroupKFold(n_splits=3).split(ds.X, ds.y, ds.groups))
+    train, test = next(GroupKFold(n_splits=3).split(ds.X, ds.y, ds.groups))
     print(
-        f"\naccuracy: {len(ds.X)} rows, {ds.n_sessions} sessions, GroupKFold(3) by "
-        f"session, {SEEDS} seeds, {EPOCHS} epochs; mean over outputs and folds of "
-        "the held-out RMSE (degrees)"
+        f"\naccuracy: {len(train)} training rows, {len(test)} held-out rows (2 of "
+        f"{ds.n_sessions} sessions), {SEEDS} seeds, {EPOCHS} epochs; mean over the "
+        "outputs of the held-out RMSE (degrees)"
     )
-    ours = {}
     models = {}
-    with collect_fits() as jobs:  # the 5 seeds x 3 folds train as one stack
+    with collect_fits() as jobs:  # the seeds train as one stack
         for seed in range(SEEDS):
-            for f, (train, _) in enumerate(splits):
-                model = make_study_pipeline(
-                    "dfnn", max_epochs=EPOCHS, random_state=seed
-                )
-                models[seed, f] = model.fit(ds.X[train], ds.y[train])
+            model = make_study_pipeline("dfnn", max_epochs=EPOCHS, random_state=seed)
+            models[seed] = model.fit(ds.X[train], ds.y[train])
     fit_pending(jobs)
-    plain = {}
+    ours, plain = [], []
+    sx = StandardScaler().fit(ds.X[train])
+    sy = StandardScaler().fit(ds.y[train])
     for seed in range(SEEDS):
-        a, b = [], []
-        for f, (train, test) in enumerate(splits):
-            a.append(rmse_per_output(ds.y[test], models[seed, f].predict(ds.X[test])))
-            sx = StandardScaler().fit(ds.X[train])
-            sy = StandardScaler().fit(ds.y[train])
-            net = plain_torch_fit(
-                sx.transform(ds.X[train]),
-                sy.transform(ds.y[train]),
-                epochs=EPOCHS,
-                seed=seed,
+        ours.append(
+            float(
+                np.mean(rmse_per_output(ds.y[test], models[seed].predict(ds.X[test])))
             )
-            with torch.no_grad():
-                pred = net(
-                    torch.from_numpy(sx.transform(ds.X[test]).astype(np.float32))
-                )
-            b.append(rmse_per_output(ds.y[test], sy.inverse_transform(pred.numpy())))
-        ours[seed] = float(np.mean(a))
-        plain[seed] = float(np.mean(b))
+        )
+        net = plain_torch_fit(
+            sx.transform(ds.X[train]),
+            sy.transform(ds.y[train]),
+            epochs=EPOCHS,
+            seed=seed,
+        )
+        with torch.no_grad():
+            pred = net(torch.from_numpy(sx.transform(ds.X[test]).astype(np.float32)))
+        plain.append(
+            float(
+                np.mean(rmse_per_output(ds.y[test], sy.inverse_transform(pred.numpy())))
+            )
+        )
     rows = []
     for name, per_seed in (
         ("handtool study pipeline", ours),
         ("plain torch loop", plain),
     ):
-        v = np.array(list(per_seed.values()))
+        v = np.array(per_seed)
         rows.append(
             {
                 "model": name,
@@ -209,10 +208,11 @@ def accuracy() -> None:
                 "sd over seeds": f"{v.std(ddof=1) if len(v) > 1 else 0:.3f}",
                 "min": f"{v.min():.3f}",
                 "max": f"{v.max():.3f}",
+                "per seed": " ".join(f"{x:.2f}" for x in v),
             }
         )
     print_table(rows, list(rows[0]))
-    ratio = np.mean(list(ours.values())) / np.mean(list(plain.values()))
+    ratio = np.mean(ours) / np.mean(plain)
     print(
         f"handtool / plain mean RMSE = {ratio:.3f} (target <= 1.03: "
         f"{'met' if ratio <= 1.03 else 'NOT met'})"

@@ -6,7 +6,9 @@ start with ``bench_``). Run it on a machine with CUDA::
     python benchmarks/check_cuda.py
 
 It fits a DFNN and an LSTM on ``cuda``, checks that predictions, the
-stepper and a weights-only reload agree, pickles the fitted Pipelines and
+stepper and a weights-only reload agree, trains stacks of DFNNs and LSTMs
+with the engine (``collect_fits`` / ``fit_pending``) on ``cuda`` and checks
+each network against its CPU fit, pickles the fitted Pipelines and
 the weights, and loads both in a fresh process that cannot see the GPU
 (``CUDA_VISIBLE_DEVICES=""``), where predictions must match the GPU run.
 Exits non-zero with a message on the first failure; prints ``OK`` at the end.
@@ -50,6 +52,45 @@ for kind in ("dfnn", "lstm"):
     np.testing.assert_allclose(raw, data[f"raw_{kind}"], rtol=1e-5, atol=1e-5, err_msg=f"{kind} weights")
     print(f"  cpu child: {kind} pickle, stepper and weights-only load agree with the GPU run")
 """
+
+
+def _check_engine() -> None:
+    """fit_pending on cuda: a stack of K networks agrees with their CPU fits."""
+    from handtool.datasets import make_hand_tool_dataset
+    from handtool.estimators import collect_fits, fit_pending, make_study_pipeline
+
+    ds = make_hand_tool_dataset(n_sessions=3, duration_s=20.0, random_state=0)
+    X, y, groups = ds.X, ds.y, ds.groups
+    for kind in ("dfnn", "lstm"):
+        fit_kw = {"model__groups": groups} if kind == "lstm" else {}
+        kw = {"groups": groups} if kind == "lstm" else {}
+        params = [
+            {"n_units": units, "random_state": seed}
+            for units in (10, 20)
+            for seed in (0, 1)
+        ]
+        gpu = [
+            make_study_pipeline(kind, max_epochs=3, device="cuda", **p) for p in params
+        ]
+        start = time.perf_counter()
+        with collect_fits() as jobs:
+            for pipe in gpu:
+                pipe.fit(X, y, **fit_kw)
+        fit_pending(jobs)
+        took = time.perf_counter() - start
+        for pipe, p in zip(gpu, params, strict=True):
+            cpu = make_study_pipeline(kind, max_epochs=3, **p).fit(X, y, **fit_kw)
+            np.testing.assert_allclose(
+                pipe.predict(X, **kw),
+                cpu.predict(X, **kw),
+                rtol=1e-3,
+                atol=1e-3,
+                err_msg=f"{kind} engine on cuda vs cpu ({p})",
+            )
+        print(
+            f"  gpu: engine, {len(jobs)} {kind} networks as one stack in {took:.1f} s; "
+            "each agrees with its CPU fit"
+        )
 
 
 def main() -> int:
@@ -111,6 +152,7 @@ def main() -> int:
         print(
             f"  gpu: {kind} fit {fit_s:.1f} s on {device}; predict, stepper, save, reload agree"
         )
+    _check_engine()
     np.savez(folder / "data.npz", **saved)
     env = {**os.environ, "CUDA_VISIBLE_DEVICES": ""}
     done = subprocess.run(

@@ -19,7 +19,8 @@ from handtool.estimators import (
     fit_pending,
     make_study_pipeline,
 )
-from handtool.estimators._modules import MLP
+from handtool.estimators._modules import MLP, LSTMNet, MaskedMSELoss
+from handtool.estimators._stacked import _Numpy, _Torch, _train
 
 torch.set_num_threads(1)
 
@@ -237,15 +238,20 @@ def test_a_stack_ends_each_network_as_its_own_fit(data):
 
 
 def test_dropout_in_a_stack_is_each_network_s_own(data):
+    """Its own masks: drawn at its own width, also where its rows run out first."""
     X, y, _ = data
-    params = [{**FAST["dfnn"], "dropout": 0.3, "random_state": s} for s in (0, 1)]
+    params = [
+        {**FAST["dfnn"], "dropout": 0.3, "random_state": s, "n_units": u}
+        for s, u in ((0, 8), (1, 5))
+    ]
+    rows = (120, 90)
     stacked = [DFNNRegressor(**p) for p in params]
     with collect_fits() as jobs:
-        for model in stacked:
-            model.fit(X, y)
+        for model, n in zip(stacked, rows, strict=True):
+            model.fit(X[:n], y[:n])
     fit_pending(jobs)
-    for model, p in zip(stacked, params, strict=True):
-        alone = DFNNRegressor(**p).fit(X, y)
+    for model, p, n in zip(stacked, params, rows, strict=True):
+        alone = DFNNRegressor(**p).fit(X[:n], y[:n])
         np.testing.assert_allclose(model.predict(X), alone.predict(X), atol=1e-6)
     assert not np.allclose(stacked[0].predict(X), stacked[1].predict(X))
 
@@ -256,3 +262,114 @@ def test_verbose_prints_the_epoch_table(data, capsys):
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].split() == ["epoch", "train_loss", "valid_loss", "dur"]
     assert len(lines) == 2 + FAST["dfnn"]["max_epochs"]
+
+
+@pytest.mark.parametrize("n_layers", [1, 2])
+def test_the_lstm_kernel_trains_as_torch_autograd_and_adam_do(n_layers, data):
+    """Manual back-propagation through time against torch's nn.LSTM."""
+    X, y, groups = data
+    model = LSTMRegressor(**{**FAST["lstm"], "max_epochs": 2}, n_layers=n_layers)
+    with collect_fits() as jobs:
+        model.fit(X, y, groups=groups)
+    (job,) = jobs
+    spec = model._net_spec(job)
+    net = LSTMNet(3, 2, n_layers, FAST["lstm"]["n_units"])
+    net.load_state_dict({k: torch.as_tensor(v) for k, v in spec.init.items()})
+    opt = torch.optim.Adam(net.parameters(), lr=FAST["lstm"]["lr"])
+    loss = MaskedMSELoss()
+    Xt, yt = torch.as_tensor(spec.X), torch.as_tensor(spec.y)
+    order = np.random.default_rng(spec.order_seed)
+    for _ in range(2):
+        perm = torch.as_tensor(order.permutation(len(Xt)))
+        for start in range(0, len(perm), 16):
+            idx = perm[start : start + 16]
+            opt.zero_grad()
+            loss(net(Xt[idx]), yt[idx]).backward()
+            opt.step()
+    fit_pending(jobs)
+    for key, value in net.state_dict().items():
+        np.testing.assert_allclose(
+            model.net_.module_.state_dict()[key].numpy(), value.numpy(), atol=1e-5
+        )
+
+
+def test_an_lstm_stack_ends_each_network_as_its_own_fit(data):
+    X, y, groups = data
+    cases = [
+        ({"n_units": 6, "random_state": 0, "dropout": 0.2}, 120),
+        ({"n_units": 4, "random_state": 1, "dropout": 0.2}, 80),
+        ({"n_units": 6, "random_state": 2, "dropout": 0.2, "lr": 3e-2}, 100),
+    ]
+    common = {
+        **FAST["lstm"],
+        "n_layers": 2,
+        "max_epochs": 8,
+        "validation": 0.3,
+        "early_stopping": True,
+        "patience": 2,
+    }
+    stacked = [LSTMRegressor(**{**common, **p}) for p, _ in cases]
+    with collect_fits() as jobs:
+        for model, (_, rows) in zip(stacked, cases, strict=True):
+            model.fit(X[:rows], y[:rows], groups=groups[:rows])
+    fit_pending(jobs)
+    for model, (p, rows) in zip(stacked, cases, strict=True):
+        alone = LSTMRegressor(**{**common, **p}).fit(
+            X[:rows], y[:rows], groups=groups[:rows]
+        )
+        np.testing.assert_allclose(
+            model.predict(X, groups=groups), alone.predict(X, groups=groups), atol=1e-6
+        )
+        assert model.n_epochs_ == alone.n_epochs_
+        assert model.validation_loss_curve_ == pytest.approx(
+            alone.validation_loss_curve_, rel=1e-6
+        )
+
+
+def test_the_torch_backend_trains_as_the_numpy_one(data):
+    """The backend a CUDA device gets, run on the CPU here (no GPU needed)."""
+    X, y, groups = data
+    dfnns = [
+        DFNNRegressor(
+            **{**FAST["dfnn"], "n_units": u, "random_state": s},
+            validation=0.2,
+            early_stopping=True,
+            dropout=0.1,
+        )
+        for u, s in ((8, 0), (5, 1))
+    ]
+    lstms = [
+        LSTMRegressor(
+            **{**FAST["lstm"], "n_units": u, "random_state": s},
+            n_layers=2,
+            validation=0.3,
+            dropout=0.2,
+        )
+        for u, s in ((6, 0), (4, 1))
+    ]
+    with collect_fits() as jobs:
+        for i, model in enumerate(dfnns):
+            model.fit(X[: 120 - 7 * i], y[: 120 - 7 * i])
+        for model in lstms:
+            model.fit(X, y, groups=groups)
+    for group in (jobs[:2], jobs[2:]):
+        specs = [job.estimator._net_spec(job) for job in group]
+        on_numpy = _train(specs, _Numpy())
+        on_torch = _train(specs, _Torch("cpu"))
+        for a, b in zip(on_numpy, on_torch, strict=True):
+            for key, value in a.weights.items():
+                np.testing.assert_allclose(b.weights[key], value, atol=1e-6)
+            np.testing.assert_allclose(b.train_loss, a.train_loss, rtol=1e-5)
+            np.testing.assert_allclose(b.valid_loss, a.valid_loss, rtol=1e-5)
+
+
+def test_stacks_train_in_worker_processes(data):
+    X, y, _ = data
+    models = [DFNNRegressor(**FAST["dfnn"], n_layers=n) for n in (1, 2, 3)]
+    with collect_fits() as jobs:
+        for model in models:
+            model.fit(X, y)
+    fit_pending(jobs, n_jobs=2)
+    for model in models:
+        alone = DFNNRegressor(**FAST["dfnn"], n_layers=model.n_layers).fit(X, y)
+        np.testing.assert_array_equal(model.predict(X), alone.predict(X))

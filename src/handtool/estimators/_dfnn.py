@@ -9,9 +9,8 @@ from sklearn.utils.validation import validate_data
 
 from ._engine import FitJob
 from ._modules import ACTIVATIONS, MLP
-from ._stacked import NetSpec
 from ._steppers import MLPStepper
-from ._torch import _MAX_SEED, TorchRegressorBase, one_torch_thread
+from ._torch import TorchRegressorBase, one_torch_thread
 
 __all__ = ["DFNNRegressor"]
 
@@ -104,6 +103,8 @@ class DFNNRegressor(TorchRegressorBase):
     >>> bool(model.score(X, y) > 0.8)
     True
     """
+
+    _kernel = "mlp"
 
     _parameter_constraints: dict = {
         **TorchRegressorBase._parameter_constraints,
@@ -221,32 +222,6 @@ class DFNNRegressor(TorchRegressorBase):
             order_seed=self._order_seed(seed, warm),
             max_epochs=1 if incremental else self.max_epochs,
             warm=warm,
-        )
-
-    def _net_spec(self, job):
-        X, y = job.fit_data
-        Xv, yv = job.valid_data if job.valid_data is not None else (None, None)
-        return NetSpec(
-            n_in=self.n_features_in_,
-            n_out=self.n_outputs_,
-            n_layers=self.n_layers,
-            n_units=self.n_units,
-            activation=self.activation,
-            dropout=float(self.dropout),
-            lr=float(self.lr),
-            batch_size=int(self.batch_size),
-            max_epochs=job.max_epochs,
-            early_stopping=bool(self.early_stopping),
-            patience=int(self.patience),
-            X=X,
-            y=y,
-            X_valid=Xv,
-            y_valid=yv,
-            init=self._init_weights(job),
-            order_seed=job.order_seed,
-            dropout_seed=(job.seed + 2) % _MAX_SEED,
-            owner=type(self).__name__,
-            on_epoch=self._epoch_hook(job),
         )
 
     def _module_spec(self, n_in, n_out):

@@ -108,16 +108,18 @@ def collect_fits() -> Iterator[list[FitJob]]:
         _COLLECTING.reset(token)
 
 
-def fit_pending(jobs: Iterable[FitJob], *, errors: str = "raise") -> None:
+def fit_pending(
+    jobs: Iterable[FitJob], *, errors: str = "raise", n_jobs: int | None = None
+) -> None:
     """Train the jobs recorded by :func:`collect_fits`, many networks at once.
 
-    The DFNN jobs that share depth, input and output widths, activation,
-    dropout, batch size, device and whether they validate are trained
-    together as one stacked model (:mod:`handtool.estimators._stacked`),
-    widths within a factor of two of each other padded to the widest; each
-    network keeps its own data, order, validation set, early stopping and
-    learning rate, and ends as its own fit would have ended it. Jobs the
-    kernel does not take (the LSTM, for now) train one after the other.
+    Jobs of one kind (DFNN or LSTM) that share depth, input and output
+    widths, activation, dropout, batch size, window length, device and
+    whether they validate are trained together as one stacked model
+    (:mod:`handtool.estimators._stacked`), widths within a factor of two of
+    each other padded to the widest; each network keeps its own data, order,
+    validation set, early stopping and learning rate, and ends as its own
+    fit would have ended it.
 
     Afterwards each job's estimator is exactly as if its own ``fit`` had run
     (weights, ``loss_curve_``, ``validation_loss_curve_``, ``n_epochs_``),
@@ -132,49 +134,67 @@ def fit_pending(jobs: Iterable[FitJob], *, errors: str = "raise") -> None:
     errors : {"raise", "record"}, default="raise"
         ``"raise"``: the first failed job's exception propagates once the
         stack it was trained in is done (the other networks of that stack
-        are fitted; later stacks stay pending). ``"record"``: a failed job
-        keeps its exception in ``job.error``, its estimator is left
+        are fitted; later stacks may stay pending). ``"record"``: a failed
+        job keeps its exception in ``job.error``, its estimator is left
         unfitted, and every other job trains.
+    n_jobs : int or None, default=None
+        Stacks trained at once in joblib's worker processes (each on one
+        thread); None or 1 trains them one after the other here. Callbacks
+        of :func:`~handtool.estimators.fit_progress` and ``verbose`` output
+        only come from stacks trained here.
     """
-    from ._stacked import stack_key, train_stack
+    from ._stacked import stack_key
 
     if errors not in ("raise", "record"):
         raise ValueError(f"errors={errors!r}: use 'raise' or 'record'.")
     groups: dict[tuple, list[tuple[FitJob, Any]]] = {}
-    alone: list[FitJob] = []
-    failed: list[BaseException] = []
-
-    def fail(job: FitJob, err: BaseException) -> None:
-        job.error = err
-        if errors == "raise":
-            raise err
-
     for job in list(jobs):
         if job.done:
             continue
         spec = job.estimator._net_spec(job)
-        if spec is None:
-            alone.append(job)
-        else:
-            device = str(job.estimator._torch_device())
-            groups.setdefault(stack_key(spec, device), []).append((job, spec))
-    for key, members in groups.items():
-        for chunk in _chunks(members):
-            with _one_blas_thread():
-                results = train_stack([spec for _, spec in chunk], key[-1])
-            for (job, _), result in zip(chunk, results, strict=True):
-                try:
-                    job.estimator._install(job, result)
-                except Exception as err:
-                    job.error = err
-                    failed.append(err)
-            if failed and errors == "raise":
-                raise failed[0]
-    for job in alone:
-        try:
-            job.estimator._train_alone(job)
-        except Exception as err:
-            fail(job, err)
+        device = str(job.estimator._torch_device())
+        groups.setdefault(stack_key(spec, device), []).append((job, spec))
+    stacks = [
+        (key[-1], chunk)
+        for key, members in groups.items()
+        for chunk in _chunks(members)
+    ]
+    failed: list[BaseException] = []
+
+    def install(chunk: list, results: list) -> None:
+        for (job, _), result in zip(chunk, results, strict=True):
+            try:
+                job.estimator._install(job, result)
+            except Exception as err:
+                job.error = err
+                failed.append(err)
+        if failed and errors == "raise":
+            raise failed[0]
+
+    if n_jobs is None or n_jobs == 1 or len(stacks) < 2:
+        for device, chunk in stacks:
+            install(chunk, _train_stack(device, [spec for _, spec in chunk]))
+        return
+    from joblib import Parallel, delayed
+
+    for chunk in (c for _, c in stacks):
+        for _, spec in chunk:
+            spec.on_epoch = None  # callbacks do not travel to the workers
+    # Largest stacks first, so that the last one to finish is a small one.
+    stacks.sort(key=lambda s: -sum(sp.max_epochs * len(sp.X) for _, sp in s[1]))
+    out = Parallel(n_jobs=n_jobs)(
+        delayed(_train_stack)(device, [spec for _, spec in chunk])
+        for device, chunk in stacks
+    )
+    for (_, chunk), results in zip(stacks, out, strict=True):
+        install(chunk, results)
+
+
+def _train_stack(device: str, specs: list) -> list:
+    from ._stacked import train_stack
+
+    with _one_blas_thread():
+        return train_stack(specs, device)
 
 
 _CONTROLLER: list[Any] = []

@@ -116,6 +116,8 @@ class LSTMRegressor(TorchRegressorBase):
     (300,)
     """
 
+    _kernel = "lstm"
+
     _parameter_constraints: dict = {
         **TorchRegressorBase._parameter_constraints,
         "sequence_length": [Interval(Integral, 1, None, closed="left")],

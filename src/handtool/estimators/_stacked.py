@@ -73,6 +73,7 @@ class NetSpec:
     order_seed: int
     dropout_seed: int
     owner: str = "DFNNRegressor"
+    kind: str = "mlp"
     on_epoch: Callable[[int, float, float | None, float], None] | None = field(
         default=None, repr=False, compare=False
     )
@@ -92,6 +93,8 @@ class NetResult:
 def stack_key(spec: NetSpec, device: str) -> tuple:
     """Networks with equal keys can share a stack (widths may differ)."""
     return (
+        spec.kind,
+        spec.X.shape[1:],
         spec.n_in,
         spec.n_out,
         spec.n_layers,
@@ -136,6 +139,50 @@ class _Numpy:
     def mul(self, a: Any, b: Any, out: Any) -> None:
         np.multiply(a, b, out=out)
 
+    def tanh(self, a: Any, out: Any) -> None:
+        np.tanh(a, out=out)
+
+    def time_major(self, a: Any) -> Any:
+        """(K, N, T, ...) -> contiguous (T, K, N, ...)."""
+        return np.ascontiguousarray(np.moveaxis(a, 2, 0))
+
+    def k_major(self, a: Any) -> Any:
+        """(T, K, B, c) -> contiguous (K, T * B, c), for sums over time and batch."""
+        T, K, B, c = a.shape
+        return np.ascontiguousarray(a.transpose(1, 0, 2, 3)).reshape(K, T * B, c)
+
+    def gates_major(self, a: Any, T: int, B: int) -> Any:
+        """(K, T * B, 4H) -> contiguous (T, 4, K, B, H)."""
+        K = a.shape[0]
+        return np.ascontiguousarray(a.reshape(K, T, B, 4, -1).transpose(1, 3, 0, 2, 4))
+
+    def split_gates(self, a: Any) -> Any:
+        """(K, B, 4H) -> a (4, K, B, H) view."""
+        K, B = a.shape[:2]
+        return a.reshape(K, B, 4, -1).transpose(2, 0, 1, 3)
+
+    def join_gates(self, a: Any) -> Any:
+        """(4, K, B, H) -> contiguous (K, B, 4H)."""
+        G, K, B, H = a.shape
+        return np.ascontiguousarray(a.transpose(1, 2, 0, 3)).reshape(K, B, G * H)
+
+    def k_major_gates(self, a: Any) -> Any:
+        """(T, 4, K, B, H) -> contiguous (K, T * B, 4H)."""
+        T, G, K, B, H = a.shape
+        return np.ascontiguousarray(a.transpose(2, 0, 3, 1, 4)).reshape(K, T * B, G * H)
+
+    def time_major_rows(self, a: Any, T: int, B: int) -> Any:
+        """(K, T * B, c) -> contiguous (T, K, B, c)."""
+        K = a.shape[0]
+        return np.ascontiguousarray(a.reshape(K, T, B, -1).transpose(1, 0, 2, 3))
+
+    def per_network_sum(self, a: Any) -> Any:
+        """Sum over every axis but the second (time-major arrays)."""
+        return a.sum(axis=(0, 2, 3))
+
+    def per_network_sumsq(self, a: Any) -> Any:
+        return np.einsum("tkbo,tkbo->k", a, a)
+
     def div(self, a: Any, b: Any, out: Any) -> None:
         np.divide(a, b, out=out)
 
@@ -172,6 +219,8 @@ class _Torch:
         return self.torch.zeros(shape, dtype=self.torch.float32, device=self.device)
 
     def numpy(self, a: Any) -> np.ndarray:
+        if isinstance(a, np.ndarray):
+            return a
         return a.detach().cpu().numpy()
 
     def index(self, idx: np.ndarray) -> Any:
@@ -195,6 +244,42 @@ class _Torch:
 
     def mul(self, a: Any, b: Any, out: Any) -> None:
         self.torch.mul(a, b, out=out)
+
+    def tanh(self, a: Any, out: Any) -> None:
+        self.torch.tanh(a, out=out)
+
+    def time_major(self, a: Any) -> Any:
+        return self.torch.movedim(a, 2, 0).contiguous()
+
+    def k_major(self, a: Any) -> Any:
+        T, K, B, c = a.shape
+        return a.transpose(0, 1).reshape(K, T * B, c)
+
+    def gates_major(self, a: Any, T: int, B: int) -> Any:
+        K = a.shape[0]
+        return a.reshape(K, T, B, 4, -1).permute(1, 3, 0, 2, 4).contiguous()
+
+    def split_gates(self, a: Any) -> Any:
+        K, B = a.shape[:2]
+        return a.reshape(K, B, 4, -1).permute(2, 0, 1, 3)
+
+    def join_gates(self, a: Any) -> Any:
+        G, K, B, H = a.shape
+        return a.permute(1, 2, 0, 3).reshape(K, B, G * H)
+
+    def k_major_gates(self, a: Any) -> Any:
+        T, G, K, B, H = a.shape
+        return a.permute(2, 0, 3, 1, 4).reshape(K, T * B, G * H)
+
+    def time_major_rows(self, a: Any, T: int, B: int) -> Any:
+        K = a.shape[0]
+        return a.reshape(K, T, B, -1).permute(1, 0, 2, 3).contiguous()
+
+    def per_network_sum(self, a: Any) -> Any:
+        return a.sum(dim=(0, 2, 3))
+
+    def per_network_sumsq(self, a: Any) -> Any:
+        return a.square().sum(dim=(0, 2, 3))
 
     def div(self, a: Any, b: Any, out: Any) -> None:
         self.torch.div(a, b, out=out)
@@ -224,7 +309,104 @@ def backend(device: str) -> _Numpy | _Torch:
 # -- the stack ----------------------------------------------------------------
 
 
-class _Stack:
+class FlatStack:
+    """K networks' parameters as rows of one flat ``(K, P)`` buffer, and their Adam.
+
+    Subclasses lay their layers out on the rows (``_views``), load and
+    unload torch state dicts, and compute one step's gradients into
+    ``grad``; this class holds the buffers, drops finished networks and
+    steps Adam for all of them at once.
+    """
+
+    P: int
+    xp: Any
+
+    def _allocate(self, flat: np.ndarray, mask: np.ndarray, same: bool) -> None:
+        xp = self.xp
+        K = flat.shape[0]
+        self.flat = xp.asarray(flat)
+        self.grad = xp.zeros((K, self.P))
+        self.m = xp.zeros((K, self.P))
+        self.v = xp.zeros((K, self.P))
+        self.tmp = xp.zeros((K, self.P))
+        self.tmp2 = xp.zeros((K, self.P))
+        self.gmask = None if same else xp.asarray(mask)
+        self._bind()
+
+    def _bind(self) -> None:
+        raise NotImplementedError
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only the networks ``rows`` (the others have finished)."""
+        self.specs = [self.specs[i] for i in rows]
+        idx = self.xp.index(rows)
+        for name in ("flat", "grad", "m", "v", "tmp", "tmp2", "gmask"):
+            value = getattr(self, name)
+            if value is not None:
+                setattr(self, name, value[idx])
+        self._bind()
+
+    def adam(self, a1: Any, c1: Any, a2: Any, c2: Any, e: Any, s: Any) -> None:
+        """One masked Adam step: per-network coefficients, shape (K, 1) or scalars.
+
+        torch's ``p -= lr / bc1 * m / (sqrt(v) / sqrt(bc2) + eps)`` as
+        ``p -= s * m / (sqrt(v) + e)`` with ``s = lr sqrt(bc2) / bc1`` and
+        ``e = eps sqrt(bc2)``: two array operations fewer. For a network
+        that does not step, a1 = a2 = 1 and c1 = c2 = s = 0, so its
+        weights, moments and step count stay as they are.
+        """
+        xp = self.xp
+        g, m, v, t, t2 = self.grad, self.m, self.v, self.tmp, self.tmp2
+        if self.gmask is not None:
+            g *= self.gmask
+        m *= a1
+        xp.mul(g, c1, out=t2)
+        m += t2
+        v *= a2
+        xp.mul(g, g, out=t2)
+        t2 *= c2
+        v += t2
+        xp.sqrt(v, out=t)
+        t += e
+        xp.div(m, t, out=t2)
+        t2 *= s
+        self.flat -= t2
+
+    def arrange(self, permuted: tuple) -> tuple:
+        """An epoch's permuted data, laid out for :meth:`batch` (as they are)."""
+        return permuted
+
+    def batch(self, arranged: tuple, lo: int, size: int) -> tuple:
+        """Rows ``lo:lo + size`` of every network."""
+        return tuple(a[:, lo : lo + size] for a in arranged)
+
+    def _masks(
+        self, rngs: list, active: np.ndarray, bs: int, n: int, inner: tuple
+    ) -> np.ndarray:
+        """Dropout's keep masks (K, n, *inner, width), each network's its own.
+
+        A network draws from its own generator at its own width, ``bs`` rows
+        even for a short last batch and nothing on a step it sits out, so
+        it draws in a stack exactly what it draws alone.
+        """
+        p = self.dropout
+        width = max(s.n_units for s in self.specs)
+        out = np.zeros((len(rngs), n, *inner, width), dtype=np.float32)
+        for k, (rng, spec) in enumerate(zip(rngs, self.specs, strict=True)):
+            if active[k]:
+                w = spec.n_units
+                out[k, ..., :w] = (rng.random((bs, *inner, w))[:n] >= p) / (1 - p)
+        return out
+
+    # What the training loop asks of a stack (see _MLPStack):
+    # data(Xs, ys, n) -> tuple of (K, n, ...) arrays, permuted together per epoch;
+    # step(batch, counts, keeps) -> per-network "batch loss x batch size" (K,);
+    # evaluate(data, counts) -> per-network loss (numpy);
+    # keeps(n, rngs, active, bs) -> dropout masks or None;
+    # weights(row, flat=None) -> the torch state dict of one network.
+
+
+class _MLPStack(FlatStack):
     """K networks of one depth as stacked, padded weights on one flat buffer.
 
     Layer l is one ``(K, a + 1, b)`` block: the weights (input x output) and
@@ -265,15 +447,7 @@ class _Stack:
                 block[0, -1, :b] = bias
                 mblock[0, :a, :b] = 1
                 mblock[0, -1, :b] = 1
-        same = all(s.n_units == self.width for s in specs)
-        self.flat = xp.asarray(flat)
-        self.grad = xp.zeros((K, self.P))
-        self.m = xp.zeros((K, self.P))
-        self.v = xp.zeros((K, self.P))
-        self.tmp = xp.zeros((K, self.P))
-        self.tmp2 = xp.zeros((K, self.P))
-        self.gmask = None if same else xp.asarray(mask)
-        self._bind()
+        self._allocate(flat, mask, all(s.n_units == self.width for s in specs))
 
     def _names(self) -> list[tuple[str, str]]:
         # MLP's Sequential: Linear, activation[, Dropout] per hidden layer, then the head.
@@ -295,16 +469,6 @@ class _Stack:
         self.W = self._views(self.flat)
         self.G = self._views(self.grad)
         self._buffers: dict[int, list] = {}
-
-    def keep(self, rows: np.ndarray) -> None:
-        """Keep only the networks ``rows`` (the others have finished)."""
-        self.specs = [self.specs[i] for i in rows]
-        idx = self.xp.index(rows)
-        for name in ("flat", "grad", "m", "v", "tmp", "tmp2", "gmask"):
-            value = getattr(self, name)
-            if value is not None:
-                setattr(self, name, value[idx])
-        self._bind()
 
     def weights(self, k: int, flat: Any = None) -> dict[str, np.ndarray]:
         """Network k's weights, unpadded, named and shaped as the torch MLP's."""
@@ -379,44 +543,61 @@ class _Stack:
             elif name == "sigmoid":
                 g *= h * (1 - h)
 
-    def adam(self, a1: Any, c1: Any, a2: Any, c2: Any, e: Any, s: Any) -> None:
-        """One masked Adam step: per-network coefficients, shape (K, 1) or scalars.
+    # -- what the training loop asks ------------------------------------------
 
-        torch's ``p -= lr / bc1 * m / (sqrt(v) / sqrt(bc2) + eps)`` as
-        ``p -= s * m / (sqrt(v) + e)`` with ``s = lr sqrt(bc2) / bc1`` and
-        ``e = eps sqrt(bc2)``: two array operations fewer. For a network
-        that does not step, a1 = a2 = 1 and c1 = c2 = s = 0, so its
-        weights, moments and step count stay as they are.
-        """
+    def data(self, Xs: list, ys: list, n: int) -> tuple:
+        return (
+            self.xp.asarray(_padded(Xs, n, ones=1)),
+            self.xp.asarray(_padded(ys, n)),
+        )
+
+    def keeps(self, n: int, rngs: list, active: np.ndarray, bs: int) -> list | None:
+        if self.dropout <= 0:
+            return None
+        return [
+            self.xp.dropout_mask(self._masks(rngs, active, bs, n, ()))
+            for _ in range(self.depth)
+        ]
+
+    def step(self, batch: tuple, counts: np.ndarray | None, keeps: list | None):
         xp = self.xp
-        g, m, v, t, t2 = self.grad, self.m, self.v, self.tmp, self.tmp2
-        if self.gmask is not None:
-            g *= self.gmask
-        m *= a1
-        xp.mul(g, c1, out=t2)
-        m += t2
-        v *= a2
-        xp.mul(g, g, out=t2)
-        t2 *= c2
-        v += t2
-        xp.sqrt(v, out=t)
-        t += e
-        xp.div(m, t, out=t2)
-        t2 *= s
-        self.flat -= t2
+        xb, yb = batch
+        n_out = yb.shape[2]
+        hs, acts = self.forward(xb, keeps)
+        g = hs[-1]  # a fresh array: the residual, then the output gradient
+        g -= yb
+        if counts is None:
+            contrib = xp.sumsq(g)
+            g *= 2.0 / (xb.shape[1] * n_out)
+        else:
+            g *= xp.row_mask(counts, xb.shape[1])
+            contrib = xp.sumsq(g)
+            scale = np.where(counts > 0, 2.0 / (np.maximum(counts, 1) * n_out), 0.0)
+            g *= xp.asarray(scale[:, None, None])
+        self.backward(hs, acts, g, keeps)
+        return contrib / n_out  # batch mean loss x rows, summed over the epoch
+
+    def evaluate(self, data: tuple, counts: np.ndarray) -> np.ndarray:
+        xp = self.xp
+        X, Y = data
+        hs, _ = self.forward(X)
+        d = hs[-1] - Y
+        d *= xp.row_mask(counts, X.shape[1])
+        return xp.numpy(xp.sumsq(d)) / (counts * Y.shape[2])
 
 
 # -- training -----------------------------------------------------------------
 
 
-def _padded(arrays: list[np.ndarray], n: int, ones: bool = False) -> np.ndarray:
-    """Stack row arrays, padded with zero rows to ``n``; a ones column if asked."""
-    width = arrays[0].shape[1]
-    out = np.zeros((len(arrays), n, width + ones), dtype=np.float32)
+def _padded(arrays: list[np.ndarray], n: int, ones: int = 0) -> np.ndarray:
+    """Stack arrays along a new first axis, padded with zeros to ``n`` along
+    their first; ``ones`` columns of ones appended to their last axis."""
+    shape = arrays[0].shape
+    out = np.zeros((len(arrays), n, *shape[1:-1], shape[-1] + ones), dtype=np.float32)
     for k, a in enumerate(arrays):
-        out[k, : len(a), :width] = a
+        out[k, : len(a), ..., : shape[-1]] = a
     if ones:
-        out[:, :, width] = 1
+        out[..., shape[-1] :] = 1
     return out
 
 
@@ -433,24 +614,26 @@ def train_stack(specs: Sequence[NetSpec], device: str = "cpu") -> list[NetResult
 
 def _train(specs: list[NetSpec], xp: _Numpy | _Torch) -> list[NetResult]:
     K = len(specs)
-    stack = _Stack(specs, xp)
-    bs = stack.batch_size
-    n_out = specs[0].n_out
+    if specs[0].kind == "lstm":
+        from ._stacked_lstm import LSTMStack
+
+        stack: Any = LSTMStack(specs, xp)
+    else:
+        stack = _MLPStack(specs, xp)
+    bs = specs[0].batch_size
     n = np.array([len(s.X) for s in specs])
     n_max = int(n.max())
-    X = xp.asarray(_padded([s.X for s in specs], n_max, ones=True))
-    Y = xp.asarray(_padded([s.y for s in specs], n_max))
+    data = stack.data([s.X for s in specs], [s.y for s in specs], n_max)
     has_valid = specs[0].X_valid is not None
     if has_valid:
         nv = np.array([len(s.X_valid) for s in specs])
-        Xv = xp.asarray(_padded([s.X_valid for s in specs], int(nv.max()), True))
-        Yv = xp.asarray(_padded([s.y_valid for s in specs], int(nv.max())))
-        vmask = xp.row_mask(nv, int(nv.max()))
+        vdata = stack.data(
+            [s.X_valid for s in specs], [s.y_valid for s in specs], int(nv.max())
+        )
     lr = np.array([s.lr for s in specs], dtype=np.float64)
     max_epochs = np.array([s.max_epochs for s in specs])
     order_rngs = [np.random.default_rng(s.order_seed) for s in specs]
     drop_rngs = [np.random.default_rng(s.dropout_seed) for s in specs]
-    p_drop = stack.dropout
     steps_done = np.zeros(K, dtype=np.int64)
     results = [NetResult(None, [], [] if has_valid else None, []) for _ in specs]
     best = [math.inf] * K
@@ -467,8 +650,7 @@ def _train(specs: list[NetSpec], xp: _Numpy | _Torch) -> list[NetResult]:
             order[row, : n[k]] = order_rngs[k].permutation(n[k])
         rows = xp.index(np.arange(len(live))[:, None])
         idx = xp.index(order)
-        Xl, Yl = (X, Y) if len(live) == K else (X[xp.index(live)], Y[xp.index(live)])
-        Xp, Yp = Xl[rows, idx], Yl[rows, idx]
+        permuted = stack.arrange(tuple(a[rows, idx] for a in data))
         n_steps = math.ceil(nl.max() / bs)
         full_steps = int(nl.min() // bs)
         # Per-step, per-network Adam coefficients for the whole epoch at once.
@@ -486,51 +668,19 @@ def _train(specs: list[NetSpec], xp: _Numpy | _Torch) -> list[NetResult]:
             np.where(active, lr[live][None, :] * np.sqrt(bc2) / bc1, 0.0),
         ]
         coef_x = [xp.asarray(c[:, :, None]) for c in coef]
-        sumsq = []
-        full_scale = 2.0 / (bs * n_out)
-        keeps: list[Any] | None = None
+        rngs = [drop_rngs[k] for k in live]
+        contribs = []
         for s in range(n_steps):
             lo = s * bs
-            xb, yb = Xp[:, lo : lo + bs], Yp[:, lo : lo + bs]
-            if p_drop > 0:
-                keeps = [
-                    xp.dropout_mask(
-                        np.stack(
-                            [
-                                (
-                                    drop_rngs[k].random((xb.shape[1], stack.width))
-                                    >= p_drop
-                                )
-                                / np.float32(1 - p_drop)
-                                for k in live
-                            ]
-                        ).astype(np.float32)
-                    )
-                    for _ in range(stack.depth)
-                ]
-            hs, acts = stack.forward(xb, keeps)
-            g = hs[-1]  # a fresh array: the residual, then the output gradient
-            g -= yb
-            if s < full_steps:
-                sumsq.append(xp.sumsq(g))
-                g *= full_scale
-            else:
-                c = counts[s]
-                g *= xp.row_mask(c, xb.shape[1])
-                sumsq.append(xp.sumsq(g))
-                scale = np.where(c > 0, 2.0 / (np.maximum(c, 1) * n_out), 0.0)
-                g *= xp.asarray(scale[:, None, None])
-            stack.backward(hs, acts, g, keeps)
+            batch = stack.batch(permuted, lo, bs)
+            keeps = stack.keeps(min(bs, n_max - lo), rngs, active[s], bs)
+            step_counts = None if s < full_steps else counts[s]
+            contribs.append(stack.step(batch, step_counts, keeps))
             stack.adam(*(cx[s] for cx in coef_x))
         steps_done[live] += active.sum(axis=0)
-        train_loss = sum(xp.numpy(v) for v in sumsq) / (nl * n_out)
+        train_loss = sum(xp.numpy(v) for v in contribs) / nl
         if has_valid:
-            Xvl = Xv if len(live) == K else Xv[xp.index(live)]
-            Yvl = Yv if len(live) == K else Yv[xp.index(live)]
-            vm = vmask if len(live) == K else vmask[xp.index(live)]
-            hs, _ = stack.forward(Xvl)
-            d = (hs[-1] - Yvl) * vm
-            valid_loss = xp.numpy(xp.sumsq(d)) / (nv[live] * n_out)
+            valid_loss = stack.evaluate(vdata, nv[live])
         duration = time.perf_counter() - t0
         done = np.zeros(len(live), dtype=bool)
         for row, k in enumerate(live):
@@ -572,4 +722,8 @@ def _train(specs: list[NetSpec], xp: _Numpy | _Torch) -> list[NetResult]:
             live = live[keep]
             if len(live):
                 stack.keep(keep)
+                data = tuple(a[xp.index(keep)] for a in data)
+                if has_valid:
+                    vdata = tuple(a[xp.index(keep)] for a in vdata)
+                K = len(live)
     return results

@@ -330,6 +330,8 @@ def _adam_kwargs(device: torch.device) -> dict[str, Any]:
 class TorchRegressorBase(RegressorMixin, BaseEstimator):
     """Shared machinery of DFNNRegressor and LSTMRegressor (not public)."""
 
+    _kernel: str  # which stacked kernel trains it: "mlp" or "lstm"
+
     _parameter_constraints: dict = {
         "n_layers": [Interval(Integral, 1, None, closed="left")],
         "n_units": [Interval(Integral, 1, None, closed="left")],
@@ -437,39 +439,33 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
 
         fit_pending([job])
 
-    def _net_spec(self, job: FitJob) -> NetSpec | None:
-        """The job as the stacked kernel's spec; None: train it with ``_train_alone``."""
-        return None
-
-    def _train_alone(self, job: FitJob) -> None:
-        """Train a job the kernel does not take, with skorch's loop."""
-        try:
-            module, module_kwargs, criterion = self._module_spec(
-                self.n_features_in_, self.n_outputs_
-            )
-            device = self._torch_device()
-            with self._seeded(job.seed, device):
-                net = self._make_net(
-                    module,
-                    module_kwargs,
-                    criterion,
-                    seed=job.order_seed,
-                    device=device,
-                    valid=job.valid_data,
-                    max_epochs=job.max_epochs,
-                )
-                net.initialize()
-                if job.warm is not None:
-                    net.module_.load_state_dict(
-                        {k: torch.as_tensor(v) for k, v in job.warm.weights.items()}
-                    )
-                net.partial_fit(*job.fit_data)
-            self._finish_net(net, job.warm)
-            del self._pending_fit_
-            self.net_ = net
-        except BaseException:
-            self._clear_fitted()
-            raise
+    def _net_spec(self, job: FitJob) -> NetSpec:
+        """The job as the stacked kernel's spec (:mod:`._stacked`)."""
+        X, y = job.fit_data
+        Xv, yv = job.valid_data if job.valid_data is not None else (None, None)
+        return NetSpec(
+            n_in=self.n_features_in_,
+            n_out=self.n_outputs_,
+            n_layers=self.n_layers,
+            n_units=self.n_units,
+            activation=getattr(self, "activation", "lstm"),
+            dropout=float(self.dropout),
+            lr=float(self.lr),
+            batch_size=int(self.batch_size),
+            max_epochs=job.max_epochs,
+            early_stopping=bool(self.early_stopping),
+            patience=int(self.patience),
+            X=X,
+            y=y,
+            X_valid=Xv,
+            y_valid=yv,
+            init=self._init_weights(job),
+            order_seed=job.order_seed,
+            dropout_seed=(job.seed + 2) % _MAX_SEED,
+            owner=type(self).__name__,
+            kind=self._kernel,
+            on_epoch=self._epoch_hook(job),
+        )
 
     def _init_weights(self, job: FitJob) -> dict[str, np.ndarray]:
         """The weights a job starts from: warm ones, or the seeded torch init."""
@@ -663,33 +659,6 @@ class TorchRegressorBase(RegressorMixin, BaseEstimator):
             verbose=self.verbose,
             **params,
         )
-
-    def _finish_net(self, net: _Net, warm: WarmStart | None = None) -> None:
-        """Record the learning curves and drop what a fitted model does not need.
-
-        A continued fit (``warm``) appends to the curves it continues.
-        """
-        history = net.history
-        loss = [float(v) for v in history[:, "train_loss"]]
-        if self.validation is not None:
-            valid = [float(v) for v in history[:, "valid_loss"]]
-        else:
-            valid = None
-        n_epochs = len(history)
-        if warm is not None:
-            loss = warm.loss_curve + loss
-            if valid is not None:
-                before = warm.validation_loss_curve
-                valid = (before or [math.nan] * warm.n_epochs) + valid
-            n_epochs += warm.n_epochs
-        self.loss_curve_ = loss
-        self.validation_loss_curve_ = valid
-        self.n_epochs_ = n_epochs
-        for row in history:
-            row["batches"] = []  # per-batch records: megabytes in every pickle
-        net.train_split = None  # the validation arrays are not part of the model
-        net.module_.eval()
-        self._predict_module_ = predict_module(net.module_)
 
     # -- persistence ------------------------------------------------------------
 

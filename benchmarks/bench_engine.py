@@ -1,0 +1,158 @@
+"""The training engine: K networks trained at once against K single fits, and a full grid.
+
+Targets (issue 13), on one core unless said:
+
+- K DFNNs (2 x 20, batch 32, 8,000 rows, different seeds) trained as one
+  stack by :func:`~handtool.estimators.fit_pending`, against K separate
+  ``fit`` calls: the time per network, and how close each stacked network
+  ends to its own single fit (max |prediction difference|, same seed);
+- the study's protocol at full size: a 5 x 5 grid (n_layers 1-5 x n_units
+  10, 20, 40, 60, 80) x DFNN and LSTM x ``GroupKFold(5)`` x 200 epochs on
+  the simulator's ~10,000 rows, in under 10 minutes on 2 cores. The jobs
+  are collected with :func:`~handtool.estimators.collect_fits` through the
+  study pipeline and trained with one ``fit_pending(jobs, n_jobs=2)`` call
+  (stacks in two worker processes, one per core).
+
+``HANDTOOL_BENCH_EPOCHS`` (default 200) sets the grid's epochs,
+``HANDTOOL_BENCH_STACK_EPOCHS`` (default 20) the stacking comparison's;
+``HANDTOOL_BENCH_GRID`` = ``dfnn``, ``lstm`` or ``both`` (default) picks the
+grid's models.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+from sklearn.model_selection import GroupKFold
+from sklearn.preprocessing import StandardScaler
+
+from benchmarks._util import pin_one_core, print_table
+from handtool.datasets import make_hand_tool_dataset
+from handtool.estimators import (
+    DFNNRegressor,
+    collect_fits,
+    fit_pending,
+    make_study_pipeline,
+)
+
+EPOCHS = int(os.environ.get("HANDTOOL_BENCH_EPOCHS", "200"))
+STACK_EPOCHS = int(os.environ.get("HANDTOOL_BENCH_STACK_EPOCHS", "20"))
+GRID = os.environ.get("HANDTOOL_BENCH_GRID", "both")
+LAYERS = (1, 2, 3, 4, 5)
+UNITS = (10, 20, 40, 60, 80)
+
+
+def stacking() -> None:
+    ds = make_hand_tool_dataset(random_state=0)
+    X = StandardScaler().fit_transform(ds.X[:8000])
+    y = StandardScaler().fit_transform(ds.y[:8000])
+    print(
+        f"K DFNNs (2 x 20, batch 32, {STACK_EPOCHS} epochs, {len(X)} rows, seeds "
+        "0..K-1) as one stack vs K single fits, one core"
+    )
+    DFNNRegressor(max_epochs=1, random_state=0).fit(X[:256], y[:256])  # warm-up
+    singles = {}
+    t_single = []
+    for seed in range(3):
+        start = time.process_time()
+        singles[seed] = DFNNRegressor(max_epochs=STACK_EPOCHS, random_state=seed).fit(
+            X, y
+        )
+        t_single.append(time.process_time() - start)
+    single = float(np.median(t_single))
+    rows = [
+        {
+            "K": 1,
+            "CPU s": f"{single:.2f}",
+            "s per network": f"{single:.2f}",
+            "x single fits": "1.00",
+            "max |pred diff| vs single fit": "0",
+        }
+    ]
+    for K in (10, 50):
+        models = [
+            DFNNRegressor(max_epochs=STACK_EPOCHS, random_state=seed)
+            for seed in range(K)
+        ]
+        start = time.process_time()
+        with collect_fits() as jobs:
+            for model in models:
+                model.fit(X, y)
+        fit_pending(jobs)
+        took = time.process_time() - start
+        diff = max(
+            float(np.abs(models[s].predict(X) - singles[s].predict(X)).max())
+            for s in singles
+        )
+        rows.append(
+            {
+                "K": K,
+                "CPU s": f"{took:.2f}",
+                "s per network": f"{took / K:.3f}",
+                "x single fits": f"{single * K / took:.2f}",
+                "max |pred diff| vs single fit": f"{diff:.2g}",
+            }
+        )
+    print_table(rows, list(rows[0]))
+
+
+def grid() -> None:
+    ds = make_hand_tool_dataset(random_state=0)
+    splits = list(GroupKFold(n_splits=5).split(ds.X, ds.y, ds.groups))
+    kinds = ("dfnn", "lstm") if GRID == "both" else (GRID,)
+    print(
+        f"\nfull grid: n_layers {LAYERS} x n_units {UNITS} x {kinds} x GroupKFold(5) x "
+        f"{EPOCHS} epochs, {len(ds.X)} rows, one fit_pending(n_jobs=2) call per "
+        "model, two cores"
+    )
+    rows = []
+    for kind in kinds:
+        start = time.perf_counter()
+        models = []
+        with collect_fits() as jobs:
+            for layers in LAYERS:
+                for units in UNITS:
+                    for train, _ in splits:
+                        model = make_study_pipeline(
+                            kind,
+                            n_layers=layers,
+                            n_units=units,
+                            max_epochs=EPOCHS,
+                            random_state=0,
+                        )
+                        kwargs = (
+                            {"model__groups": ds.groups[train]}
+                            if kind == "lstm"
+                            else {}
+                        )
+                        models.append(model.fit(ds.X[train], ds.y[train], **kwargs))
+        collected = time.perf_counter() - start
+        fit_pending(jobs, n_jobs=2)
+        took = time.perf_counter() - start
+        rows.append(
+            {
+                "model": kind,
+                "networks": len(jobs),
+                "collect s": f"{collected:.1f}",
+                "total wall s": f"{took:.1f}",
+                "s per network": f"{took / len(jobs):.2f}",
+            }
+        )
+        print_table(rows[-1:], list(rows[-1]))
+    total = sum(float(r["total wall s"]) for r in rows)
+    print(
+        f"grid total {total:.0f} s = {total / 60:.1f} min (target < 10 min on 2 cores: "
+        f"{'met' if total < 600 else 'NOT met'})"
+    )
+
+
+def main() -> None:
+    grid()  # first: it uses both cores, and pinning is for good
+    pin_one_core()
+    stacking()
+
+
+if __name__ == "__main__":
+    main()
