@@ -6,6 +6,9 @@ Targets (issue 13), on one core unless said:
   stack by :func:`~handtool.estimators.fit_pending`, against K separate
   ``fit`` calls: the time per network, and how close each stacked network
   ends to its own single fit (max |prediction difference|, same seed);
+- the same for K LSTMs (2 x 20, window 64, batch 16), with a plain torch
+  loop over the same windows (``nn.LSTM``, autograd, fused Adam) as the
+  single-fit peer;
 - the study's protocol at full size: a 5 x 5 grid (n_layers 1-5 x n_units
   10, 20, 40, 60, 80) x DFNN and LSTM x ``GroupKFold(5)`` x 200 epochs on
   the simulator's ~10,000 rows, in under 10 minutes on 2 cores. The jobs
@@ -98,6 +101,81 @@ def stacking() -> None:
     print_table(rows, list(rows[0]))
 
 
+def _plain_torch_lstm_epochs(model, X, y, groups, epochs: int) -> float:
+    """CPU s per epoch of a plain torch loop over the windows ``model`` trains on."""
+    import torch
+
+    from handtool.estimators._modules import LSTMNet, MaskedMSELoss
+
+    with collect_fits() as jobs:
+        model.fit(X, y, groups=groups)
+    Xw, yw = (torch.as_tensor(a) for a in jobs[0].fit_data)
+    torch.manual_seed(0)
+    net = LSTMNet(X.shape[1], y.shape[1], model.n_layers, model.n_units)
+    opt = torch.optim.Adam(net.parameters(), lr=model.lr, fused=True)
+    loss_fn = MaskedMSELoss()
+    start = time.process_time()
+    for _ in range(epochs):
+        order = torch.randperm(len(Xw))
+        for lo in range(0, len(Xw), model.batch_size):
+            idx = order[lo : lo + model.batch_size]
+            opt.zero_grad()
+            loss_fn(net(Xw[idx]), yw[idx]).backward()
+            opt.step()
+    return (time.process_time() - start) / epochs
+
+
+def lstm_stacking(epochs: int = 3) -> None:
+    from handtool.estimators import LSTMRegressor
+
+    ds = make_hand_tool_dataset(random_state=0)
+    keep = np.isin(ds.groups, np.unique(ds.groups)[:5])
+    X = StandardScaler().fit_transform(ds.X[keep])
+    y = StandardScaler().fit_transform(ds.y[keep])
+    groups = ds.groups[keep]
+    print(
+        f"\nK LSTMs (2 x 20, window 64, batch 16, {epochs} epochs, {len(X)} rows in "
+        f"{len(np.unique(groups))} sessions) as one stack vs single fits, one core"
+    )
+    LSTMRegressor(max_epochs=1, random_state=0).fit(X[:500], y[:500])  # warm-up
+    plain = _plain_torch_lstm_epochs(LSTMRegressor(), X, y, groups, epochs)
+    start = time.process_time()
+    single = LSTMRegressor(max_epochs=epochs, random_state=0).fit(X, y, groups=groups)
+    one = (time.process_time() - start) / epochs
+    rows = [
+        {
+            "peer": "plain torch loop (nn.LSTM, autograd, fused Adam)",
+            "CPU s per network-epoch": f"{plain:.3f}",
+            "cost / handtool single fit": f"{plain / one:.2f}",
+        },
+        {
+            "peer": "handtool, one fit",
+            "CPU s per network-epoch": f"{one:.3f}",
+            "cost / handtool single fit": "1.00",
+        },
+    ]
+    for K in (5, 25):
+        models = [LSTMRegressor(max_epochs=epochs, random_state=s) for s in range(K)]
+        start = time.process_time()
+        with collect_fits() as jobs:
+            for model in models:
+                model.fit(X, y, groups=groups)
+        fit_pending(jobs)
+        per = (time.process_time() - start) / epochs / K
+        diff = np.abs(
+            models[0].predict(X, groups=groups) - single.predict(X, groups=groups)
+        ).max()
+        rows.append(
+            {
+                "peer": f"handtool, K = {K} as one stack (max |pred diff| vs single "
+                f"fit {diff:.2g})",
+                "CPU s per network-epoch": f"{per:.3f}",
+                "cost / handtool single fit": f"{per / one:.2f}",
+            }
+        )
+    print_table(rows, list(rows[0]))
+
+
 def grid() -> None:
     ds = make_hand_tool_dataset(random_state=0)
     splits = list(GroupKFold(n_splits=5).split(ds.X, ds.y, ds.groups))
@@ -152,6 +230,7 @@ def main() -> None:
     grid()  # first: it uses both cores, and pinning is for good
     pin_one_core()
     stacking()
+    lstm_stacking()
 
 
 if __name__ == "__main__":
