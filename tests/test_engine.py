@@ -19,8 +19,9 @@ from handtool.estimators import (
     fit_pending,
     make_study_pipeline,
 )
+from handtool.estimators._backends import Numpy, Torch
 from handtool.estimators._modules import MLP, LSTMNet, MaskedMSELoss
-from handtool.estimators._stacked import _Numpy, _Torch, _train
+from handtool.estimators._stacked import _train
 
 torch.set_num_threads(1)
 
@@ -354,8 +355,8 @@ def test_the_torch_backend_trains_as_the_numpy_one(data):
             model.fit(X, y, groups=groups)
     for group in (jobs[:2], jobs[2:]):
         specs = [job.estimator._net_spec(job) for job in group]
-        on_numpy = _train(specs, _Numpy())
-        on_torch = _train(specs, _Torch("cpu"))
+        on_numpy = _train(specs, Numpy())
+        on_torch = _train(specs, Torch("cpu"))
         for a, b in zip(on_numpy, on_torch, strict=True):
             for key, value in a.weights.items():
                 np.testing.assert_allclose(b.weights[key], value, atol=1e-6)

@@ -71,7 +71,7 @@ class LSTMRegressor(TorchRegressorBase):
     device : str, default="cpu"
         Torch device to train on (``"cuda"`` for a GPU).
     verbose : int, default=0
-        Print skorch's per-epoch table when > 0.
+        Print the per-epoch table (losses, seconds) when > 0.
     warm_start : bool, default=False
         When True, :meth:`fit` on a fitted model continues from its weights
         (``max_epochs`` more epochs, a fresh Adam) instead of a new

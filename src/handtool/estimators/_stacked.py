@@ -13,8 +13,8 @@ Measured on a 2-core machine, one thread, DFNN 15-20-20-4, batch 32, per
 optimizer step: eager torch with autograd and fused Adam ~1200 us; the same
 step written by hand in torch under ``no_grad`` with foreach Adam ~600 us;
 this kernel on numpy ~230 us. So on a CPU the kernel runs on numpy (the
-:class:`_Numpy` backend); on a CUDA device on torch tensors
-(:class:`_Torch`), where the launch of a few dozen kernels per step for all
+:class:`~._backends.Numpy` backend); on a CUDA device on torch tensors
+(:class:`~._backends.Torch`), where the launch of a few dozen kernels per step for all
 K networks at once is what counts.
 
 Each network trains exactly as it would alone: its own rows, its own
@@ -37,7 +37,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.special import expit
+
+from ._backends import Numpy, Torch, backend
 
 __all__ = ["NetResult", "NetSpec", "stack_key", "train_stack"]
 
@@ -104,206 +105,6 @@ def stack_key(spec: NetSpec, device: str) -> tuple:
         spec.X_valid is None,
         device,
     )
-
-
-# -- array backends -----------------------------------------------------------
-
-
-class _Numpy:
-    """float32 numpy arrays on the CPU."""
-
-    def asarray(self, a: Any) -> Any:
-        return np.ascontiguousarray(a, dtype=np.float32)
-
-    def zeros(self, shape: tuple[int, ...]) -> Any:
-        return np.zeros(shape, dtype=np.float32)
-
-    def numpy(self, a: Any) -> np.ndarray:
-        return np.asarray(a)
-
-    def index(self, idx: np.ndarray) -> Any:
-        return idx
-
-    def mm(self, a: Any, b: Any, out: Any = None) -> Any:
-        return np.matmul(a, b, out=out)
-
-    def rowsum(self, g: Any, out: Any) -> None:
-        np.sum(g, axis=1, keepdims=True, out=out)
-
-    def sumsq(self, d: Any) -> np.ndarray:
-        return np.einsum("kbo,kbo->k", d, d)
-
-    def sqrt(self, v: Any, out: Any) -> None:
-        np.sqrt(v, out=out)
-
-    def mul(self, a: Any, b: Any, out: Any) -> None:
-        np.multiply(a, b, out=out)
-
-    def tanh(self, a: Any, out: Any) -> None:
-        np.tanh(a, out=out)
-
-    def time_major(self, a: Any) -> Any:
-        """(K, N, T, ...) -> contiguous (T, K, N, ...)."""
-        return np.ascontiguousarray(np.moveaxis(a, 2, 0))
-
-    def k_major(self, a: Any) -> Any:
-        """(T, K, B, c) -> contiguous (K, T * B, c), for sums over time and batch."""
-        T, K, B, c = a.shape
-        return np.ascontiguousarray(a.transpose(1, 0, 2, 3)).reshape(K, T * B, c)
-
-    def gates_major(self, a: Any, T: int, B: int) -> Any:
-        """(K, T * B, 4H) -> contiguous (T, 4, K, B, H)."""
-        K = a.shape[0]
-        return np.ascontiguousarray(a.reshape(K, T, B, 4, -1).transpose(1, 3, 0, 2, 4))
-
-    def split_gates(self, a: Any) -> Any:
-        """(K, B, 4H) -> a (4, K, B, H) view."""
-        K, B = a.shape[:2]
-        return a.reshape(K, B, 4, -1).transpose(2, 0, 1, 3)
-
-    def join_gates(self, a: Any) -> Any:
-        """(4, K, B, H) -> contiguous (K, B, 4H)."""
-        G, K, B, H = a.shape
-        return np.ascontiguousarray(a.transpose(1, 2, 0, 3)).reshape(K, B, G * H)
-
-    def k_major_gates(self, a: Any) -> Any:
-        """(T, 4, K, B, H) -> contiguous (K, T * B, 4H)."""
-        T, G, K, B, H = a.shape
-        return np.ascontiguousarray(a.transpose(2, 0, 3, 1, 4)).reshape(K, T * B, G * H)
-
-    def time_major_rows(self, a: Any, T: int, B: int) -> Any:
-        """(K, T * B, c) -> contiguous (T, K, B, c)."""
-        K = a.shape[0]
-        return np.ascontiguousarray(a.reshape(K, T, B, -1).transpose(1, 0, 2, 3))
-
-    def per_network_sum(self, a: Any) -> Any:
-        """Sum over every axis but the second (time-major arrays)."""
-        return a.sum(axis=(0, 2, 3))
-
-    def per_network_sumsq(self, a: Any) -> Any:
-        return np.einsum("tkbo,tkbo->k", a, a)
-
-    def div(self, a: Any, b: Any, out: Any) -> None:
-        np.divide(a, b, out=out)
-
-    def activate(self, name: str, z: Any) -> None:
-        if name == "relu":
-            np.maximum(z, 0, out=z)
-        elif name == "tanh":
-            np.tanh(z, out=z)
-        elif name == "sigmoid":
-            expit(z, out=z)
-
-    def row_mask(self, counts: np.ndarray, n: int) -> Any:
-        return (np.arange(n)[None, :] < counts[:, None])[:, :, None].astype(np.float32)
-
-    def dropout_mask(self, keep: np.ndarray) -> Any:
-        return keep
-
-
-class _Torch:
-    """float32 torch tensors on one device (a CUDA GPU)."""
-
-    def __init__(self, device: str) -> None:
-        import torch
-
-        self.torch = torch
-        self.device = torch.device(device)
-
-    def asarray(self, a: Any) -> Any:
-        return self.torch.as_tensor(
-            np.ascontiguousarray(a, dtype=np.float32), device=self.device
-        )
-
-    def zeros(self, shape: tuple[int, ...]) -> Any:
-        return self.torch.zeros(shape, dtype=self.torch.float32, device=self.device)
-
-    def numpy(self, a: Any) -> np.ndarray:
-        if isinstance(a, np.ndarray):
-            return a
-        return a.detach().cpu().numpy()
-
-    def index(self, idx: np.ndarray) -> Any:
-        return self.torch.as_tensor(idx, device=self.device)
-
-    def mm(self, a: Any, b: Any, out: Any = None) -> Any:
-        r = self.torch.matmul(a, b)
-        if out is None:
-            return r
-        out.copy_(r)
-        return out
-
-    def rowsum(self, g: Any, out: Any) -> None:
-        out.copy_(g.sum(dim=1, keepdim=True))
-
-    def sumsq(self, d: Any) -> np.ndarray:
-        return d.square().sum(dim=(1, 2))
-
-    def sqrt(self, v: Any, out: Any) -> None:
-        self.torch.sqrt(v, out=out)
-
-    def mul(self, a: Any, b: Any, out: Any) -> None:
-        self.torch.mul(a, b, out=out)
-
-    def tanh(self, a: Any, out: Any) -> None:
-        self.torch.tanh(a, out=out)
-
-    def time_major(self, a: Any) -> Any:
-        return self.torch.movedim(a, 2, 0).contiguous()
-
-    def k_major(self, a: Any) -> Any:
-        T, K, B, c = a.shape
-        return a.transpose(0, 1).reshape(K, T * B, c)
-
-    def gates_major(self, a: Any, T: int, B: int) -> Any:
-        K = a.shape[0]
-        return a.reshape(K, T, B, 4, -1).permute(1, 3, 0, 2, 4).contiguous()
-
-    def split_gates(self, a: Any) -> Any:
-        K, B = a.shape[:2]
-        return a.reshape(K, B, 4, -1).permute(2, 0, 1, 3)
-
-    def join_gates(self, a: Any) -> Any:
-        G, K, B, H = a.shape
-        return a.permute(1, 2, 0, 3).reshape(K, B, G * H)
-
-    def k_major_gates(self, a: Any) -> Any:
-        T, G, K, B, H = a.shape
-        return a.permute(2, 0, 3, 1, 4).reshape(K, T * B, G * H)
-
-    def time_major_rows(self, a: Any, T: int, B: int) -> Any:
-        K = a.shape[0]
-        return a.reshape(K, T, B, -1).permute(1, 0, 2, 3).contiguous()
-
-    def per_network_sum(self, a: Any) -> Any:
-        return a.sum(dim=(0, 2, 3))
-
-    def per_network_sumsq(self, a: Any) -> Any:
-        return a.square().sum(dim=(0, 2, 3))
-
-    def div(self, a: Any, b: Any, out: Any) -> None:
-        self.torch.div(a, b, out=out)
-
-    def activate(self, name: str, z: Any) -> None:
-        if name == "relu":
-            z.clamp_min_(0)
-        elif name == "tanh":
-            z.tanh_()
-        elif name == "sigmoid":
-            z.sigmoid_()
-
-    def row_mask(self, counts: np.ndarray, n: int) -> Any:
-        return self.asarray(
-            (np.arange(n)[None, :] < counts[:, None])[:, :, None].astype(np.float32)
-        )
-
-    def dropout_mask(self, keep: np.ndarray) -> Any:
-        return self.asarray(keep)
-
-
-def backend(device: str) -> _Numpy | _Torch:
-    """numpy on the CPU, torch tensors on any other device."""
-    return _Numpy() if device == "cpu" else _Torch(device)
 
 
 # -- the stack ----------------------------------------------------------------
@@ -415,7 +216,7 @@ class _MLPStack(FlatStack):
     (weights and bias together).
     """
 
-    def __init__(self, specs: Sequence[NetSpec], xp: _Numpy | _Torch) -> None:
+    def __init__(self, specs: Sequence[NetSpec], xp: Numpy | Torch) -> None:
         self.specs = list(specs)
         self.xp = xp
         first = specs[0]
@@ -612,7 +413,7 @@ def train_stack(specs: Sequence[NetSpec], device: str = "cpu") -> list[NetResult
         return _train(list(specs), backend(device))
 
 
-def _train(specs: list[NetSpec], xp: _Numpy | _Torch) -> list[NetResult]:
+def _train(specs: list[NetSpec], xp: Numpy | Torch) -> list[NetResult]:
     K = len(specs)
     if specs[0].kind == "lstm":
         from ._stacked_lstm import LSTMStack

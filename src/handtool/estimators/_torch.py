@@ -1,24 +1,23 @@
-"""What the torch estimators share: the skorch net, its data loader, seeding.
+"""What the torch estimators share: fit/partial_fit/deferred fits, the net, seeding.
 
-The estimators are composition over skorch: plain hyperparameters on our
-class, a :class:`skorch.NeuralNetRegressor` built inside ``fit`` as ``net_``.
-This module holds the pieces that make that net fast and reproducible and
-avoid skorch's traps:
+The estimators keep plain hyperparameters on our class. ``fit`` validates
+and prepares a :class:`~._engine.FitJob`, which the stacked engine
+(:mod:`._engine`, :mod:`._stacked`) trains, alone or with many others;
+the result is installed as a :class:`skorch.NeuralNetRegressor` holding the
+trained module and the epoch history (``net_``) and a float64 predict
+module. This module holds what that shares:
 
-- :class:`BatchIterator` replaces torch's ``DataLoader``: it holds the data
-  as two tensors, once, and slices mini-batches from a seeded permutation
-  (a ``DataLoader`` over skorch's ``Dataset`` indexes and collates row by
-  row, which costs more than the training step of a small net).
-- the validation split is ours, seeded and shuffled, passed with
-  ``predefined_split`` (skorch's default holds out the first 20 % of rows
-  unshuffled); ``validation=None`` trains on everything.
-- float32 copies of X and y are made here (skorch raises on float64); the
-  estimators return float64.
-- training and prediction run with one torch thread (two threads make
-  small nets slower) and restore the caller's setting afterwards.
+- the validation split is ours, seeded and shuffled (skorch's default holds
+  out the first 20 % of rows unshuffled); ``validation=None`` trains on
+  everything.
+- float32 copies of X and y are made here; the estimators return float64.
+- training and prediction run with one thread (two threads make small
+  nets slower) and restore the caller's setting afterwards.
 - the seed drives init (``torch.manual_seed`` inside ``fork_rng``, so the
-  caller's global torch generator is left as it was), the loader's
-  permutation, and the validation split.
+  caller's global torch generator is left as it was), the batch order, the
+  dropout masks and the validation split.
+- :class:`BatchIterator` and the trimmed :class:`_Net` keep ``net_`` a
+  working skorch net (``net_.partial_fit`` trains with skorch's loop).
 """
 
 from __future__ import annotations
