@@ -155,6 +155,25 @@ def test_a_retried_tstart_whose_first_reply_was_lost_is_taken_as_done():
         assert dev.read() is not None
 
 
+@pytest.mark.parametrize("kind", ["drop", "corrupt", "truncate"])
+def test_a_retried_phrq_leaves_no_spare_port_handle(kind):
+    """A PHRQ whose reply is lost did allocate a handle: it is freed again."""
+    commands = setup_messages()
+    first_phrq = next(i for i, c in enumerate(commands) if c.startswith("PHRQ"))
+    emu = polaris_emulator()
+    emu.faults.pass_next(first_phrq)
+    getattr(emu.faults, f"{kind}_next")()
+    with (
+        emu.serve_pyserial() as address,
+        Polaris(
+            f"polaris+pyserial://{address}", tools=TOOLS, reply_timeout=0.15, **FAST
+        ) as dev,
+    ):
+        assert dev.read(timeout=2) is not None
+        assert emu.faults.counts[kind] == 1
+        assert sorted(emu.handles) == sorted(dev.handles.values())
+
+
 # ---------------------------------------------------------- Polaris tracking
 def open_tracker(emu, address, **kw):
     kw = {"reply_timeout": 0.5, **FAST, **kw}

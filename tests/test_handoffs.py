@@ -165,6 +165,35 @@ def test_demo_refuses_a_folder_in_use_before_any_work(tmp_path, capsys):
     assert (out / "report.md").read_text() == "keep"
 
 
+@pytest.mark.parametrize(
+    ("argv", "flag", "keyword"),
+    [
+        (["align", "missing.mcap", "--rate", "0", "-o", "d"], "--rate 0.0", "rate="),
+        (
+            ["calibrate", "pose", "--simulate", "--max-spread", "-1", "-o", "p.json"],
+            "--max-spread -1.0",
+            "max_spread_deg",
+        ),
+        (
+            [
+                *("teleop", "m.handtool", "--simulate"),
+                *("--low", "10,0,0,0", "--high", "0,90,90,30"),
+            ],
+            "--low 10,0,0,0 exceeds --high",
+            "low=",
+        ),
+    ],
+)
+def test_errors_name_the_flags_not_python_keywords(
+    argv, flag, keyword, tmp_path, monkeypatch, capsys
+):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 1
+    err = _flat_err(capsys)
+    assert flag in err and keyword not in err
+    assert list(tmp_path.iterdir()) == []  # refused before any work
+
+
 def test_record_refuses_first_and_a_failed_record_leaves_no_file(tmp_path, capsys):
     out = tmp_path / "s.mcap"
     argv = ["record", "--board", f"imu-board://{tmp_path / 'nosuch'}", "-o", str(out)]

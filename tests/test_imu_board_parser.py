@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -287,3 +289,33 @@ def test_salvage_keeps_the_complete_sensors_of_a_cut_legacy_line():
     assert (frame.counter, after.counter, p.corrupt) == (0, 1, 1)
     # v1 lines are never salvaged: without the checksum nothing is trusted.
     assert BoardParser(salvage_truncated=True).feed(v1(0)[:200] + b"\n") == []
+
+
+@given(
+    st.integers(1, 16).filter(lambda k: k != N),
+    st.integers(0, 40),
+    st.integers(1, 600),
+)
+def test_a_v1_board_with_another_sensor_count_keeps_its_frames(k, start, chunk):
+    """The emulator's bytes of a k-sensor board, read by a 12-sensor parser."""
+    from handtool.devices.imu_board import BoardEmulator, demo_streams
+
+    imu, hx = demo_streams(60, n_sensors=k)
+    emu = BoardEmulator(imu=imu, hx711=hx, dialect="v1")
+    lines = [emu.frame_line(i) for i in range(start, start + 8)]
+    data = b"".join(lines)
+    p = BoardParser(n_sensors=N)
+    frames = []
+    for i in range(0, len(data), chunk):
+        frames += p.feed(data[i : i + chunk])
+    # every line is a frame: its number, clock and HX711 sample are kept,
+    # none of its sensors (which one is which is unknown)
+    assert len(frames) == len(lines) and p.corrupt == 0 and p.dropped == 0
+    first = frames[0].counter
+    assert [f.counter for f in frames] == list(range(first, first + len(lines)))
+    assert not any(f.valid.any() for f in frames)
+    sent = [json.loads(line.rsplit(b"*", 1)[0])["hx"] for line in lines]
+    assert [f.hx711_counts for f in frames if f.hx711_new] == [
+        s[1] for s, prev in zip(sent, [None, *sent], strict=False) if s != prev
+    ]
+    assert p.partial == len(lines) and (p.bad_entries == len(lines)).all()

@@ -275,7 +275,7 @@ def test_unwritable_paths_fail_at_start(tmp_path):
     with pytest.raises(RecordingError, match="overwrite=True"):
         SessionWriter(existing).open()
     assert existing.read_bytes() == b"precious"
-    with pytest.raises(RecordingError, match="min_free_bytes"):
+    with pytest.raises(RecordingError, match="MiB a recording keeps free"):
         SessionWriter(tmp_path / "f.mcap", min_free_bytes=2**62).open()
     with pytest.raises(ValueError, match="compression='gzip'"):
         SessionWriter(tmp_path / "g.mcap", compression="gzip")

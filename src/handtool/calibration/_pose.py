@@ -209,8 +209,8 @@ def fit_static_pose(
         rows = q[ok[:, i], i]
         if len(rows) < min_frames:
             raise CalibrationError(
-                f"sensor {name!r} has {len(rows)} valid frames of {len(q)}, fewer than "
-                f"min_frames={min_frames}; is it connected and reading?"
+                f"sensor {name!r} has {len(rows)} valid frames of {len(q)}, fewer "
+                f"than the {min_frames} needed; is it connected and reading?"
             )
         rot = Rotation.from_quat(
             rows / np.linalg.norm(rows, axis=1, keepdims=True), scalar_first=True
@@ -220,7 +220,7 @@ def fit_static_pose(
         if spread > max_spread_deg:
             raise CalibrationError(
                 f"sensor {name!r} moved {spread:.1f} deg (95th percentile) during the "
-                f"capture, more than max_spread_deg={max_spread_deg!r}. Hold the hand "
+                f"capture, more than the {max_spread_deg:g} deg allowed. Hold the hand "
                 "still (flat, fingers extended and together, wrist neutral) and "
                 "capture again."
             )

@@ -98,11 +98,12 @@ def run(args: argparse.Namespace) -> int:
     from ..alignment import build_dataset
     from ..calibration import JawCalibration, StaticPose
     from ..exceptions import CalibrationError
-    from ._common import progress, refuse_overwrite
+    from ._common import positive, progress, refuse_overwrite
 
     npz = args.output if args.output.endswith(".npz") else args.output + ".npz"
     refuse_overwrite("-o", npz, args.overwrite)  # Dataset.save adds .npz
     refuse_overwrite("--csv", args.csv, args.overwrite)
+    positive("--rate", args.rate, "Hz")
     for path in args.sessions:
         if not Path(path).exists():
             raise FileNotFoundError(f"session file {path!r} does not exist.")

@@ -14,6 +14,7 @@ from ._common import (
     at_least,
     make_device,
     operator_prompt,
+    positive,
     refuse_overwrite,
     status,
 )
@@ -182,8 +183,8 @@ def _hands_free(args: argparse.Namespace) -> bool:
 def run(args: argparse.Namespace) -> int:
     at_least("--samples", getattr(args, "samples", None), 1)
     at_least("--frames", getattr(args, "frames", None), 1)
-    if getattr(args, "hold", 1.0) <= 0:
-        raise ValueError(f"--hold {args.hold!r} must be a positive number of seconds.")
+    positive("--hold", getattr(args, "hold", None), "seconds")
+    positive("--max-spread", getattr(args, "max_spread", None), "degrees")
     refuse_overwrite("-o", args.output, args.overwrite)  # before the operator works
     if args.what == "jaw":
         cal = _jaw(args)

@@ -101,6 +101,26 @@ def at_least(flag: str, value: Any, low: float, what: str = "") -> Any:
     return value
 
 
+def positive(flag: str, value: Any, what: str = "") -> Any:
+    """Check that a numeric option is > 0 before any work starts; ``None`` passes.
+
+    Examples
+    --------
+    >>> positive("--rate", 30.0, "Hz")
+    30.0
+    >>> positive("--hold", 0, "seconds")
+    Traceback (most recent call last):
+    ...
+    ValueError: --hold 0 must be a positive number of seconds.
+    """
+    if value is not None and not value > 0:
+        raise ValueError(
+            f"{flag} {value!r} must be a positive number"
+            + (f" of {what}." if what else ".")
+        )
+    return value
+
+
 def progress(
     iterable: Any = None,
     *,

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from ..devices import add_transport_arguments, transport_options
-from ._common import add_command, refuse_overwrite, status
+from ._common import add_command, positive, refuse_overwrite, status
 
 EXAMPLE = """\
 handtool emulate rig                        # prints the board's and the tracker's URLs
@@ -241,8 +241,7 @@ def _run_rig(args: argparse.Namespace) -> int:
             "--poses and --write-roms are for 'emulate polaris'; the rig plays its "
             "own session and its URL names its tools (?tools=emulated)."
         )
-    if args.hold <= 0:
-        raise ValueError(f"--hold {args.hold!r} must be a positive number of seconds.")
+    positive("--hold", args.hold, "seconds")
     seconds = 300.0 if args.seconds is None else args.seconds
     if seconds < 10:
         raise ValueError(f"--seconds {seconds!r}: the rig needs at least 10 s.")

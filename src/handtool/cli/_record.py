@@ -8,7 +8,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ._common import add_command, make_device, progress, refuse_overwrite, status
+from ._common import (
+    add_command,
+    make_device,
+    positive,
+    progress,
+    refuse_overwrite,
+    status,
+)
 from ._view import add_live_arguments, start_live
 
 EXAMPLE = """\
@@ -155,10 +162,7 @@ def record_session(recorder: Any, duration_s: float, *, desc: str = "recording")
 def run(args: argparse.Namespace) -> int:
     from ..recording import Recorder
 
-    if args.duration <= 0:
-        raise ValueError(
-            f"--duration {args.duration!r} must be a positive number of seconds."
-        )
+    positive("--duration", args.duration, "seconds")
     refuse_overwrite("-o", args.output, args.overwrite)
     calibrations = load_calibrations(args.calibration)
     metadata = _meta(args.meta)

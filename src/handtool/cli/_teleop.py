@@ -18,6 +18,7 @@ from ._common import (
     load_model,
     make_device,
     model_arguments,
+    positive,
     refuse_overwrite,
     status,
 )
@@ -266,12 +267,8 @@ def run(args: argparse.Namespace) -> int:
     from ..hand import default_hand_model
     from ..teleop import SafetyLimits, Teleoperator, quaternion_features
 
-    for flag, value in (
-        ("--duration", args.duration),
-        ("--stale-after", args.stale_after),
-    ):
-        if value is not None and not value > 0:
-            raise ValueError(f"{flag} {value!r} must be > 0 seconds.")
+    positive("--duration", args.duration, "seconds")
+    positive("--stale-after", args.stale_after, "seconds")
     at_least("--max-frames", args.max_frames, 1)
     at_least("--port", args.port, 1)
     if args.sink == "mcap" and not args.out:
@@ -282,9 +279,15 @@ def run(args: argparse.Namespace) -> int:
     args.log = args.log or None
     refuse_overwrite("--log", args.log, args.overwrite)
     start = _four("start", args.start) if args.start else None
+    low, high = _four("low", args.low), _four("high", args.high)
+    if any(lo > hi for lo, hi in zip(low, high, strict=True)):
+        raise ValueError(
+            f"--low {args.low} exceeds --high {args.high} in some of roll, pitch, "
+            "yaw, jaw; give each lower limit at most its upper one."
+        )
     limits = SafetyLimits(
-        low=_four("low", args.low),
-        high=_four("high", args.high),
+        low=low,
+        high=high,
         max_rate=_four("max-rate", args.max_rate),
         stale_after_s=args.stale_after,
     )

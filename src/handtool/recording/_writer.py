@@ -224,8 +224,8 @@ class SessionWriter(Emitter):
             if free < self.min_free_bytes:
                 raise RecordingError(
                     f"only {free / 2**20:.1f} MiB free on the file system of "
-                    f"{str(parent)!r}, below min_free_bytes={self.min_free_bytes!r} "
-                    f"({self.min_free_bytes / 2**20:.0f} MiB); free some space or "
+                    f"{str(parent)!r}, below the {self.min_free_bytes / 2**20:.0f} "
+                    "MiB a recording keeps free to start; free some space or "
                     "record to another disk."
                 )
         try:

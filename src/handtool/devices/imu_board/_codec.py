@@ -345,15 +345,23 @@ def _decode_v1(line: bytes, n_sensors: int | None) -> DecodedLine:
     if type(cal) is not list:
         raise ProtocolError("v1 'cal' must be a list of integers", raw=line)
     n = len(cal) if n_sensors is None else n_sensors
-    _ints(cal, n, "v1 'cal'", 0, 255, line)
-    _ints(q, 4 * n, "v1 'q'", -(1 << 63), (1 << 63) - 1, line)
-    # A sensor with a component outside int16 is lost alone (the line's CRC
-    # says the board sent it so).
-    bad = [
-        i
-        for i in range(n)
-        if min(q[4 * i : 4 * i + 4]) < -32768 or max(q[4 * i : 4 * i + 4]) > 32767
-    ]
+    if type(q) is list and (len(cal) != n or len(q) != 4 * n):
+        # A board of another sensor count (its CRC says it sent this): which
+        # sensor is which is unknown, so none is kept; the frame's number,
+        # clock and HX711 sample still are.
+        _ints(cal, len(cal), "v1 'cal'", 0, 255, line)
+        _ints(q, len(q), "v1 'q'", -(1 << 63), (1 << 63) - 1, line)
+        q, cal, bad = [0] * (4 * n), [0] * n, list(range(n))
+    else:
+        _ints(cal, n, "v1 'cal'", 0, 255, line)
+        _ints(q, 4 * n, "v1 'q'", -(1 << 63), (1 << 63) - 1, line)
+        # A sensor with a component outside int16 is lost alone (the line's
+        # CRC says the board sent it so).
+        bad = [
+            i
+            for i in range(n)
+            if min(q[4 * i : 4 * i + 4]) < -32768 or max(q[4 * i : 4 * i + 4]) > 32767
+        ]
     if bad:
         q = list(q)
         for i in bad:

@@ -14,6 +14,9 @@ from ...timeseries import Stream
 from .._emulation import Emulator
 from ._codec import (
     COMM_CODES,
+    ENABLED,
+    INITIALISED,
+    OCCUPIED,
     OPT_OUT_OF_VOLUME,
     OPT_PASSIVE_STRAYS,
     OPT_TRANSFORMS,
@@ -31,7 +34,6 @@ __all__ = ["PolarisEmulator", "default_poses"]
 #: COMM baud digit -> bits per second.
 _BAUD_OF_CODE = {code: baud for baud, code in COMM_CODES.items()}
 #: Port status bits.
-OCCUPIED, INITIALISED, ENABLED = 0x01, 0x10, 0x20
 _PRE_INIT = {"INIT", "VER", "COMM", "RESET", "BEEP", "APIREV"}
 _SETUP_ONLY = {"PHRQ", "PVWR", "PINIT", "PENA", "PDIS", "PHF", "COMM"}
 _MAX_LINE = 1024

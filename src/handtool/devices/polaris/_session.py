@@ -13,6 +13,7 @@ from ...exceptions import DeviceError, ProtocolError
 from .._transport import PORT_CHECKLIST
 from ._codec import (
     COMM_CODES,
+    OCCUPIED,
     Reply,
     check_options,
     encode_command,
@@ -74,12 +75,16 @@ class SetupSession:
         for handle, _ in parse_phsr(self._command("PHSR", "01").payload):
             self._command("PHF", f"{handle:02X}")
         self.handles = {}
+        retried = False
         for name, rom in self._roms.items():
             reply = self._command("PHRQ", "*********1****").payload
+            retried |= self._command_tries > 1
             handle = int(reply[:2], 16)  # the shape was checked
             self.handles[name] = handle
             for address, data in hex_chunks(rom):
                 self._command("PVWR", f"{handle:02X}{address:04X}{data}")
+        if retried:
+            self._free_spare_handles()
         for handle in self.handles.values():
             self._command("PINIT", f"{handle:02X}")
         for handle in self.handles.values():
@@ -101,6 +106,17 @@ class SetupSession:
         self._reader.expect = (
             _tx_shape(self.reply_options) if tx else _ERROR_OR_WARNING.fullmatch
         )
+
+    def _free_spare_handles(self) -> None:
+        """Free what a retried PHRQ left: its lost first try got a handle too.
+
+        Such a handle holds no tool definition (not occupied), unlike ours
+        and a wired tool's.
+        """
+        ours = set(self.handles.values())
+        for handle, status in parse_phsr(self._command("PHSR", "00").payload):
+            if handle not in ours and not status & OCCUPIED:
+                self._command("PHF", f"{handle:02X}")
 
     def _init(self) -> None:
         """INIT, where the device may be: at 9600 baud (powered up, or after a
@@ -263,6 +279,7 @@ class SetupSession:
         outcomes: list[str] = []
         last_error: ProtocolError | None = None
         for attempt in range(tries):
+            self._command_tries = attempt + 1  # how many the reply took
             if attempt:
                 # Re-synchronise: let a late or partial reply arrive, then
                 # settle and log it, so the next reply is this try's.
