@@ -208,10 +208,13 @@ def run(args: argparse.Namespace) -> int:
 def rig_emulator(
     *, seconds: float = 300.0, seed: int = 0, angles: Any = None, hold_s: float = 3.0
 ) -> Any:
-    """The :class:`RigEmulator` of ``handtool emulate rig``: one surgeon, one gauge."""
+    """The :class:`EmulatedRig` of ``handtool emulate rig``: one surgeon, one gauge.
+
+    The board on a pty, the session looping, the bench routine on.
+    """
     from ..datasets import simulate_session
     from ._calibrate import parse_angles
-    from ._rig import RigEmulator, instrument_gauge, surgeon_pool
+    from ._rig import EmulatedRig, instrument_gauge, surgeon_pool
 
     session = simulate_session(
         surgeon=surgeon_pool(1, seed)[0],
@@ -220,8 +223,11 @@ def rig_emulator(
         jaw_gauge=instrument_gauge(seed),
         random_state=seed,
     )
-    return RigEmulator(
+    return EmulatedRig(
         session,
+        board_transport="pty",
+        loop=True,
+        bench=True,
         angles=parse_angles(angles or "0,10,20,30"),
         hold_s=hold_s,
         seed=seed,

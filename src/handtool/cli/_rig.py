@@ -1,8 +1,9 @@
 """The emulated rig: simulated sessions on the wire, read by the real drivers.
 
 A :class:`EmulatedRig` plays one :func:`handtool.datasets.simulate_session`
-through the glove board's and the Polaris's emulators, on a real byte stream
-(pyserial URL, pty or TCP); the production drivers read it. Everything the
+through the glove board's and the Polaris's emulators, on one clock and a
+real byte stream (pyserial URL, pty or TCP); the production drivers read it,
+in this process or in another (``handtool emulate rig``). Everything the
 commands do with hardware they can do here without any.
 """
 
@@ -50,32 +51,66 @@ def instrument_gauge(seed: int) -> Any:
     )
 
 
-def _serve(emulator: Any, transport: str) -> Any:
+def _serve(emulator: Any, transport: str, **options: Any) -> Any:
     if transport not in TRANSPORTS:
         raise ValueError(
             f"--transport {transport!r}: choose one of {list(TRANSPORTS)!r}."
         )
-    return emulator.serve(transport)
+    return emulator.serve(transport, **options)
 
 
 class EmulatedRig:
-    """A simulated session played by the board and Polaris emulators.
+    """One simulated surgeon's session on the glove board's and the Polaris's emulators.
 
-    :meth:`open` serves both emulators, opens the real
-    :class:`~handtool.devices.polaris.Polaris` driver (the tracker's
-    playback starts at its TSTART), restarts the board emulator's playback
-    at once and opens the real :class:`~handtool.devices.imu_board.IMUBoard`,
-    so both streams start together, as in a real session.
+    Both emulators play the same :func:`~handtool.datasets.simulate_session`
+    on one clock, the board's frame count (the tracker reports the pose due
+    at that moment whenever it is polled), so whatever reads them, in this
+    process or another, gets glove and tracker in step. :meth:`serve` puts
+    them on byte streams and returns their device URLs (what ``handtool
+    emulate rig`` prints); :meth:`open` also opens the production
+    :class:`~handtool.devices.imu_board.IMUBoard` and
+    :class:`~handtool.devices.polaris.Polaris` drivers on them (``record
+    --simulate``, ``teleop --simulate``, ``calibrate --simulate``, the
+    demo), the board's playback starting again when the tracker starts
+    tracking, as a session starts on a real rig.
+
+    With ``bench=True`` the emulated operator follows a lab's routine:
+    calibrate first, then operate. Until the tracker first tracks, the
+    operator is at the bench: whenever a program opens the glove board, the
+    gloved hand lies flat and still (the static pose) while the other hand
+    sets the needle holder's jaw to each gauge-block angle in turn, holding
+    each ``hold_s`` seconds. That is what a hands-free ``handtool calibrate
+    jaw`` or ``calibrate pose`` waits for, and it is all the rig knows of
+    them: it sees a client open the board, nothing else. At the end of the
+    routine the surgeon picks the instrument up and the session plays on.
+    Once the tracker tracks (``handtool record`` starts it), the surgeon
+    operates: the session plays, on every later connection too.
 
     Parameters
     ----------
     session : SimulatedSession
-        What the emulators play (its ``imu``, ``hx711`` and ``polaris`` streams).
+        What the emulators play (its ``imu``, ``hx711`` and ``polaris``
+        streams; with ``bench``, a static pose at its start).
     transport : {"pyserial", "pty", "tcp"}, default="pyserial"
+        The byte stream of the tracker, and of the board unless
+        ``board_transport`` says otherwise.
+    board_transport : {"pyserial", "pty", "tcp"}, optional
     tracker : bool, default=True
         Also emulate the Polaris (``False``: the glove board alone).
     loop : bool, default=False
         Play the session again at its end.
+    bench : bool, default=False
+        Play the bench routine whenever a client opens the board, until
+        the tracker first tracks.
+    angles : sequence of float, default=(0, 10, 20, 30)
+        The operator's gauge blocks, in the order a calibration asks for them.
+    hold_s : float, default=3.0
+        How long the operator holds each angle (a calibration waits 2 s).
+    flat_s : float, default=4.0
+        How long the hand lies flat, jaw at ``angles[0]``, before the first
+        change of angle.
+    seed : int, default=0
+        Seed of the gauge noise during the routine.
     """
 
     def __init__(
@@ -83,46 +118,137 @@ class EmulatedRig:
         session: Any,
         *,
         transport: str = "pyserial",
+        board_transport: str | None = None,
         tracker: bool = True,
         loop: bool = False,
+        bench: bool = False,
+        angles: Sequence[float] = (0.0, 10.0, 20.0, 30.0),
+        hold_s: float = 3.0,
+        flat_s: float = 4.0,
+        seed: int = 0,
     ) -> None:
+        from ..devices.imu_board import BoardEmulator
+        from ..devices.polaris import PolarisEmulator
+
+        streams = session.streams
+        imu = streams["imu"]
         self.session = session
         self.transport = transport
-        self.tracker = tracker
+        self.board_transport = board_transport or transport
         self.loop = loop
+        self.board_emulator = BoardEmulator(
+            imu=imu,
+            hx711=streams.get("hx711"),
+            loop=loop,
+            overlay=self._bench if bench else None,
+        )
+        self._n = len(imu)
+        self._rate = self.board_emulator.rate_hz
+        self.polaris_emulator = (
+            PolarisEmulator.from_session(session, loop=loop, clock=self.session_time)
+            if tracker
+            else None
+        )
+        if bench:
+            q = np.asarray(imu["quaternion"], dtype=np.float64)
+            still = imu.t < session.truth.static_pose_s - 0.1
+            still &= np.asarray(imu["valid"], dtype=bool).all(axis=1)
+            if still.sum() < 10:
+                raise ValueError(
+                    "the session has no static pose to lie flat in; simulate it "
+                    "with static_pose_s of a second or more."
+                )
+            self._flat = q[still]
+            self._gauge = session.truth.jaw_gauge
+            self._routine = _bench_routine(angles, hold_s=hold_s, flat_s=flat_s)
+            self._noise = np.random.default_rng([seed, 13]).normal(
+                0.0, max(float(self._gauge.noise_counts), 1.0), 4096
+            )
+        self._connects = 0
+        self._operating = False
+        self._bench_from: int | None = None
+        self.bench_routines = 0
+        #: The production drivers, once :meth:`open` opened them.
         self.board: Any = None
         self.polaris: Any = None
-        self._servers: list[Any] = []
+        self._urls: tuple[str, str | None] | None = None
         self._stack = contextlib.ExitStack()
+
+    def session_time(self) -> float:
+        """Seconds into the session now (the board's frame count)."""
+        sent = self.board_emulator.sent
+        i = sent % self._n if self.loop else min(sent, self._n - 1)
+        return i / self._rate
+
+    def _bench(self, i: int) -> tuple[Any, float] | None:
+        """The board's overlay: the bench routine after a client opens the board."""
+        self._operating |= self.polaris_emulator is not None and (
+            self.polaris_emulator.tracking
+        )
+        connects = self.board_emulator.counters["connects"]
+        if connects != self._connects:
+            self._connects = connects
+            if not self._operating:
+                self._bench_from = i
+                self.bench_routines += 1
+        if self._bench_from is None:
+            return None
+        t = (i - self._bench_from) / self._rate
+        times, angles = self._routine
+        if self._operating or t > times[-1]:
+            self._bench_from = None  # the surgeon picks the instrument up
+            return None
+        angle = float(np.interp(t, times, angles))
+        k = i - self._bench_from
+        flat = self._flat[k % len(self._flat)]
+        counts = float(self._gauge.counts(angle)) + self._noise[k % len(self._noise)]
+        return flat, counts
+
+    def serve(
+        self, transport: str | None = None, **options: Any
+    ) -> tuple[str, str | None]:
+        """Serve the emulators; returns the two device URLs, ``(board, tracker)``.
+
+        ``transport`` (default: the rig's) and ``options`` (a TCP ``port``...)
+        are the tracker's. Its URL names its tool definitions
+        (``?tools=emulated``); ``None`` without a tracker.
+        """
+        if self._urls is not None:
+            return self._urls
+        try:
+            board = _serve(self.board_emulator, self.board_transport)
+            self._stack.enter_context(board)
+            tracker_url = None
+            if self.polaris_emulator is not None:
+                tracker = _serve(
+                    self.polaris_emulator, transport or self.transport, **options
+                )
+                self._stack.enter_context(tracker)
+                tracker_url = tracker.device_url("polaris") + "?tools=emulated"
+        except BaseException:
+            self.close()
+            raise
+        self._urls = (board.device_url("imu-board"), tracker_url)
+        return self._urls
 
     def open(self) -> tuple[Any, Any]:
         """Serve the emulators and open the drivers; returns ``(board, polaris)``.
 
         ``polaris`` is ``None`` without a tracker.
         """
-        from ..devices.imu_board import BoardEmulator, IMUBoard
-        from ..devices.polaris import Polaris, PolarisEmulator, emulated_tools
+        from ..devices.imu_board import IMUBoard
+        from ..devices.polaris import Polaris, emulated_tools
 
         try:
-            streams = self.session.streams
-            emu_b = BoardEmulator(
-                imu=streams["imu"], hx711=streams.get("hx711"), loop=self.loop
-            )
-            board_server = _serve(emu_b, self.transport)
-            self._stack.enter_context(board_server)
-            if self.tracker:
-                emu = PolarisEmulator.from_session(self.session, loop=self.loop)
-                server = _serve(emu, self.transport)
-                self._stack.enter_context(server)
-                self.polaris = Polaris(
-                    server.device_url("polaris"),
-                    tools=emulated_tools(),
-                    init_delay=0.0,
-                )
+            board_url, tracker_url = self.serve()
+            if tracker_url is not None:
+                # the served URL itself: a pyserial URL keeps a query as its own
+                url = tracker_url.removesuffix("?tools=emulated")
+                self.polaris = Polaris(url, tools=emulated_tools(), init_delay=0.0)
                 self._stack.callback(self.polaris.close)
-                self.polaris.open()  # the tracker's playback starts at TSTART
-                emu_b.restart()  # and the board's now, from the session's start
-            self.board = IMUBoard(board_server.device_url("imu-board"))
+                self.polaris.open()  # the tracker tracks from its TSTART
+                self.board_emulator.restart()  # and the session plays from its start
+            self.board = IMUBoard(board_url)
             self._stack.callback(self.board.close)
             self.board.open()
         except BaseException:
@@ -141,8 +267,9 @@ class EmulatedRig:
         return out
 
     def close(self) -> None:
-        """Close the drivers and stop the emulators."""
+        """Close the drivers and stop the emulators. Safe to call twice."""
         self._stack.close()
+        self._urls = None
 
     def __enter__(self) -> Self:
         self.open()
@@ -222,137 +349,6 @@ def emulated_jaw_calibration(
         IMUBoard(emu.server.device_url("imu-board")) as board,
     ):
         return calibrate_jaw(board, angles, n_samples=n_samples, prompt=operator)
-
-
-# ------------------------------------------------- the rig as its own process
-class RigEmulator:
-    """One simulated surgeon on the glove board and the Polaris at once.
-
-    What ``handtool emulate rig`` serves: both emulators play the same
-    :func:`~handtool.datasets.simulate_session` on one clock (the board's
-    frame count; the tracker reports the pose due at that moment whenever a
-    client tracks), so a recording made by any client, in this process or
-    another, has glove and tracker in step.
-
-    The emulated operator follows a lab's routine: calibrate first, then
-    operate. Until the tracker first tracks, the operator is at the bench:
-    whenever a program opens the glove board, the gloved hand lies flat and
-    still (the static pose) while the other hand sets the needle holder's
-    jaw to each gauge-block angle in turn, holding each ``hold_s`` seconds.
-    That is what a hands-free ``handtool calibrate jaw`` or ``calibrate
-    pose`` waits for, and it is all the rig knows of them: it sees a client
-    open the board, nothing else. At the end of the routine the surgeon
-    picks the instrument up and the session plays on. Once the tracker
-    tracks (``handtool record`` starts it), the surgeon operates: the
-    session plays, on every later connection too (``handtool teleop``).
-
-    Parameters
-    ----------
-    session : SimulatedSession
-        One surgeon's session (with a static pose at its start); it loops.
-    angles : sequence of float, default=(0, 10, 20, 30)
-        The operator's gauge blocks, in the order a calibration asks for them.
-    hold_s : float, default=3.0
-        How long the operator holds each angle (a calibration waits 2 s).
-    flat_s : float, default=4.0
-        How long the hand lies flat, jaw at ``angles[0]``, before the first
-        change of angle.
-    seed : int, default=0
-        Seed of the gauge noise during the routine.
-    """
-
-    def __init__(
-        self,
-        session: Any,
-        *,
-        angles: Sequence[float] = (0.0, 10.0, 20.0, 30.0),
-        hold_s: float = 3.0,
-        flat_s: float = 4.0,
-        seed: int = 0,
-    ) -> None:
-        from ..devices.imu_board import BoardEmulator
-        from ..devices.polaris import PolarisEmulator
-
-        streams = session.streams
-        imu = streams["imu"]
-        self.session = session
-        self.board = BoardEmulator(
-            imu=imu, hx711=streams["hx711"], loop=True, overlay=self._bench
-        )
-        self._n = len(imu)
-        self._rate = self.board.rate_hz
-        self.polaris = PolarisEmulator.from_session(
-            session, loop=True, clock=self.session_time
-        )
-        q = np.asarray(imu["quaternion"], dtype=np.float64)
-        still = imu.t < session.truth.static_pose_s - 0.1
-        still &= np.asarray(imu["valid"], dtype=bool).all(axis=1)
-        if still.sum() < 10:
-            raise ValueError(
-                "the session has no static pose to lie flat in; simulate it with "
-                "static_pose_s of a second or more."
-            )
-        self._flat = q[still]
-        self._gauge = session.truth.jaw_gauge
-        self._routine = _bench_routine(angles, hold_s=hold_s, flat_s=flat_s)
-        self._noise = np.random.default_rng([seed, 13]).normal(
-            0.0, max(float(self._gauge.noise_counts), 1.0), 4096
-        )
-        self._connects = 0
-        self._operating = False
-        self._bench_from: int | None = None
-        self.bench_routines = 0
-        self._servers: list[Any] = []
-
-    def session_time(self) -> float:
-        """Seconds into the session now (the board's frame count; it loops)."""
-        return (self.board.sent % self._n) / self._rate
-
-    def _bench(self, i: int) -> tuple[Any, float] | None:
-        """The board's overlay: the bench routine after a client opens the board."""
-        self._operating |= self.polaris.tracking
-        connects = self.board.counters["connects"]
-        if connects != self._connects:
-            self._connects = connects
-            if not self._operating:
-                self._bench_from = i
-                self.bench_routines += 1
-        if self._bench_from is None:
-            return None
-        t = (i - self._bench_from) / self._rate
-        times, angles = self._routine
-        if self._operating or t > times[-1]:
-            self._bench_from = None  # the surgeon picks the instrument up
-            return None
-        angle = float(np.interp(t, times, angles))
-        k = i - self._bench_from
-        flat = self._flat[k % len(self._flat)]
-        counts = float(self._gauge.counts(angle)) + self._noise[k % len(self._noise)]
-        return flat, counts
-
-    def serve(self, transport: str = "pty", **options: Any) -> tuple[str, str]:
-        """Serve the board on a pty and the tracker on ``transport``.
-
-        Returns the two device URLs, ``(board, tracker)``; the tracker's
-        names its tool definitions (``?tools=emulated``).
-        """
-        try:
-            board = self.board.serve("pty")
-            self._servers.append(board)
-            tracker = self.polaris.serve(transport, **options)
-            self._servers.append(tracker)
-        except BaseException:
-            self.close()
-            raise
-        return (
-            board.device_url("imu-board"),
-            tracker.device_url("polaris") + "?tools=emulated",
-        )
-
-    def close(self) -> None:
-        """Stop both emulators."""
-        while self._servers:
-            self._servers.pop().stop()
 
 
 def _bench_routine(
