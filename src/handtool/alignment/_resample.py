@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._checks import check_number
 from .._quaternion import qexp, qmul, qslerp
 from ..exceptions import AlignmentError
 
@@ -35,8 +36,7 @@ def make_grid(start_ns: int, stop_ns: int, rate: float) -> NDArray[np.int64]:
     >>> make_grid(0, 100_000_000, 30.0).tolist()
     [0, 33333333, 66666667, 100000000]
     """
-    if not rate > 0:
-        raise ValueError(f"rate={rate!r} must be a positive number of Hz.")
+    check_number("rate", rate)
     if stop_ns < start_ns:
         raise AlignmentError(
             f"the streams do not overlap in time (start {start_ns} ns after stop "

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .._checks import check_number
 from ..exceptions import CalibrationError
 from ..hand import HandModel, default_hand_model
 from ._jaw import JawCalibration, fit_jaw_calibration
@@ -47,8 +48,7 @@ def capture_frames(board: Any, n_frames: int, *, timeout: float = 5.0) -> list[A
     DeviceError
         When the device is lost (from the driver).
     """
-    if not isinstance(n_frames, int) or n_frames < 1:
-        raise ValueError(f"n_frames={n_frames!r} must be a positive integer.")
+    check_number("n_frames", n_frames, low=1, inclusive=True, integer=True)
     frames = []
     while len(frames) < n_frames:
         frame = board.read(timeout=timeout)
@@ -92,8 +92,7 @@ def capture_hx711(
     -------
     counts : ndarray of int64, shape (n_samples,)
     """
-    if not isinstance(n_samples, int) or n_samples < 1:
-        raise ValueError(f"n_samples={n_samples!r} must be a positive integer.")
+    check_number("n_samples", n_samples, low=1, inclusive=True, integer=True)
     if discard_buffered:
         _discard_buffered(board)
     out: list[int] = []
@@ -174,8 +173,7 @@ def capture_held_counts(
     eight from the line; the noise is estimated from successive
     differences, so it needs no prior knowledge of the gauge.
     """
-    if not hold_s > 0:
-        raise ValueError(f"hold_s={hold_s!r} must be a positive number of seconds.")
+    check_number("hold_s", hold_s)
     _discard_buffered(board)
     window: deque[tuple[int, int]] = deque()  # (host_ns, counts) of new samples
     start = last = time.monotonic()
@@ -420,8 +418,7 @@ def wait_for_still_frames(
     CalibrationError
         When the hand does not hold still within ``timeout``.
     """
-    if not isinstance(n_frames, int) or n_frames < 2:
-        raise ValueError(f"n_frames={n_frames!r} must be an integer of 2 or more.")
+    check_number("n_frames", n_frames, low=2, inclusive=True, integer=True)
     window: deque[Any] = deque(maxlen=n_frames)
     start = time.monotonic()
     since_check = 0

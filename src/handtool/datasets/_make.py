@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from numbers import Integral, Real
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .._checks import check_number
 from .._quaternion import qcanonical, qconj, qexp, qmul
 from ..dataset import TARGET_NAMES, TOOL_EULER_SEQ, Dataset
 from ..hand import HandModel, default_hand_model
@@ -114,22 +114,15 @@ def make_hand_tool_dataset(
     >>> q.X.shape
     (600, 48)
     """
-    if (
-        not isinstance(n_sessions, Integral)
-        or isinstance(n_sessions, bool)
-        or n_sessions < 1
-    ):
-        raise ValueError(f"n_sessions must be an int >= 1, got {n_sessions!r}.")
-    for name, value in (("duration_s", duration_s), ("rate", rate)):
-        if not (isinstance(value, Real) and np.isfinite(value) and value > 0):
-            raise ValueError(f"{name} must be a finite number > 0, got {value!r}.")
+    check_number("n_sessions", n_sessions, low=1, inclusive=True, integer=True)
+    check_number("duration_s", duration_s)
+    check_number("rate", rate)
     for name, value in (
         ("imu_noise_deg", imu_noise_deg),
         ("polaris_rotation_noise_deg", polaris_rotation_noise_deg),
         ("mounting_deg", mounting_deg),
     ):
-        if not (isinstance(value, Real) and np.isfinite(value) and value >= 0):
-            raise ValueError(f"{name} must be a finite number >= 0, got {value!r}.")
+        check_number(name, value, inclusive=True)
     if representation not in ("angles", "quaternions"):
         raise ValueError(
             f"representation must be 'angles' or 'quaternions', got {representation!r}."
@@ -141,12 +134,7 @@ def make_hand_tool_dataset(
     rng = as_generator(random_state)
     r_surgeons, r_sessions = rng.spawn(2)
     if surgeons is None:
-        if (
-            not isinstance(n_surgeons, Integral)
-            or isinstance(n_surgeons, bool)
-            or n_surgeons < 1
-        ):
-            raise ValueError(f"n_surgeons must be an int >= 1, got {n_surgeons!r}.")
+        check_number("n_surgeons", n_surgeons, low=1, inclusive=True, integer=True)
         pool = [
             Surgeon.random(g, name=f"surgeon{k}")
             for k, g in enumerate(r_surgeons.spawn(int(n_surgeons)))

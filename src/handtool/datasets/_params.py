@@ -14,15 +14,6 @@ from ._surgeon import TASKS
 CLOCKS = ("board", "hx711", "polaris")
 
 
-def _check_positive(name: str, value: Any, *, allow_zero: bool = False) -> float:
-    ok = isinstance(value, Real) and not isinstance(value, bool) and np.isfinite(value)
-    ok = ok and (value >= 0 if allow_zero else value > 0)
-    if not ok:
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{name} must be a finite number {bound}, got {value!r}.")
-    return float(value)
-
-
 def _check_tasks(tasks: Any) -> tuple[str, ...]:
     if isinstance(tasks, str):
         tasks = (tasks,)

@@ -9,13 +9,13 @@ from typing import Any
 
 import numpy as np
 
+from .._checks import check_number
 from ..dataset import TOOL_EULER_SEQ
 from ..hand import HandModel, default_hand_model
 from ..timeseries import Stream
 from ._hardware import JawGauge
 from ._model import SessionModel
 from ._params import (
-    _check_positive,
     _check_tasks,
     _clock_overrides,
     _draw_clocks,
@@ -191,10 +191,10 @@ def simulate_session(
     >>> bool(np.all((session.truth.jaw >= 0) & (session.truth.jaw <= 30)))
     True
     """
-    duration = _check_positive("duration_s", duration_s)
-    board_rate = _check_positive("board_rate", board_rate)
-    polaris_rate = _check_positive("polaris_rate", polaris_rate)
-    truth_rate = _check_positive("truth_rate", truth_rate)
+    duration = check_number("duration_s", duration_s)
+    board_rate = check_number("board_rate", board_rate)
+    polaris_rate = check_number("polaris_rate", polaris_rate)
+    truth_rate = check_number("truth_rate", truth_rate)
     if hx711_rate not in (10, 80):
         raise ValueError(
             f"hx711_rate must be 10 or 80 (the HX711's two rates), got {hx711_rate!r}."
@@ -202,7 +202,7 @@ def simulate_session(
     if imu_mode not in ("ndof", "imu"):
         raise ValueError(f"imu_mode must be 'ndof' or 'imu', got {imu_mode!r}.")
     tasks = _check_tasks(tasks)
-    static_pose_s = _check_positive("static_pose_s", static_pose_s, allow_zero=True)
+    static_pose_s = check_number("static_pose_s", static_pose_s, inclusive=True)
     if static_pose_s + 1.0 >= duration and static_pose_s > 0:
         raise ValueError(
             f"static_pose_s={static_pose_s!r} plus the 1 s pick-up leaves nothing of "
@@ -216,7 +216,7 @@ def simulate_session(
         ("polaris_translation_noise_mm", polaris_translation_noise_mm),
         ("polaris_rotation_noise_deg", polaris_rotation_noise_deg),
     ):
-        _check_positive(name, value, allow_zero=True)
+        check_number(name, value, inclusive=True)
     occ = (
         (occlusion_per_min, occlusion_per_min)
         if isinstance(occlusion_per_min, Real)
@@ -228,7 +228,7 @@ def simulate_session(
         raise ValueError(
             f"occlusion_per_min must be a rate >= 0 or a (wrist, tool) pair of them, got {occlusion_per_min!r}."
         )
-    occlusion_median_s = _check_positive("occlusion_median_s", occlusion_median_s)
+    occlusion_median_s = check_number("occlusion_median_s", occlusion_median_s)
     if surgeon is not None and not isinstance(surgeon, Surgeon):
         raise ValueError(f"surgeon must be a Surgeon or None, got {surgeon!r}.")
     hand_model = default_hand_model() if hand_model is None else hand_model

@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from .._checks import check_number
 from ..hand import HandModel, default_hand_model
 from ..timeseries import Stream
 from ._import_quality import ChannelQuality, ImportReport, sample_mask
@@ -227,8 +228,7 @@ class ImportOptions:
                 f"pose_orientation={self.pose_orientation!r} is not one of "
                 f"{POSE_ORIENTATIONS!r}."
             )
-        if not self.max_jump_s > 0:
-            raise ValueError(f"max_jump_s={self.max_jump_s!r} must be > 0.")
+        check_number("max_jump_s", self.max_jump_s)
         self.names = dict(self.names)
         if self.jaw_calibration is not None and isinstance(
             self.jaw_calibration, Mapping

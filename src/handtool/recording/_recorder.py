@@ -10,6 +10,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Self
 
+from .._checks import check_number
 from ..devices import Device
 from ..exceptions import RecordingError
 from ..hand import HandModel
@@ -153,11 +154,9 @@ class Recorder:
         status_interval: float = 1.0,
     ) -> None:
         self.devices = self._name_devices(devices)
-        if not isinstance(max_transient_errors, int) or max_transient_errors < 0:
-            raise ValueError(
-                f"max_transient_errors={max_transient_errors!r} must be an int >= 0 "
-                "(0: every device error counts as a failure)."
-            )
+        check_number(
+            "max_transient_errors", max_transient_errors, inclusive=True, integer=True
+        )
         self.max_transient_errors = max_transient_errors
         self.path = Path(path)
         self.notes = notes

@@ -14,6 +14,7 @@ from typing import IO, Any
 
 from mcap.writer import CompressionType, IndexType, Writer
 
+from .._checks import check_number
 from ..exceptions import RecordingError
 from ..hand import HandModel
 from ._codec import encode, foxglove_time, to_json_text
@@ -136,11 +137,7 @@ class SessionWriter(Emitter):
                 f"compression={compression!r} is not supported; use one of "
                 f"{sorted(_COMPRESSION)!r}."
             )
-        if not flush_interval > 0:
-            raise ValueError(
-                f"flush_interval={flush_interval!r} must be a positive number "
-                "of seconds."
-            )
+        check_number("flush_interval", flush_interval)
         self.path = Path(path)
         self.overwrite = overwrite
         self.flush_interval = float(flush_interval)

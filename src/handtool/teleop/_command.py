@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .._checks import check_number
 from ..rotations import angle_difference, wrap_degrees
 
 __all__ = ["SafetyLimits", "ToolCommand"]
@@ -122,8 +123,7 @@ class SafetyLimits:
             raise ValueError(f"low={self.low!r} must not exceed high={self.high!r}.")
         if np.any(arrays["max_rate"] <= 0):
             raise ValueError(f"max_rate={self.max_rate!r} must be positive.")
-        if not self.stale_after_s > 0:
-            raise ValueError(f"stale_after_s={self.stale_after_s!r} must be positive.")
+        check_number("stale_after_s", self.stale_after_s)
         # Only an axis whose limits span the full circle may move across +-180.
         arrays["wraps"] = np.array(
             [*(arrays["high"][:3] - arrays["low"][:3] >= 360.0), False]
