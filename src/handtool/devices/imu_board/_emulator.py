@@ -349,6 +349,11 @@ class BoardEmulator(Emulator):
 
     def on_tick(self, now_ns: int) -> None:
         if self._t0_ns is None:
+            server = self.server
+            if server is not None and not server.connected:
+                # Powered up with the port: a banner printed to no one would
+                # be lost, as the first frames of a board booted unwatched.
+                return
             self._t0_ns = now_ns
             for line in self.banner:
                 self.send(line.encode("ascii") + b"\r\n")
