@@ -140,6 +140,7 @@ class EmulatedRig:
             imu=imu,
             hx711=streams.get("hx711"),
             loop=loop,
+            boot_on_connect=False,  # the rig's clock runs from when it is served
             overlay=self._bench if bench else None,
         )
         self._n = len(imu)

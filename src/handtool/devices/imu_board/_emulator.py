@@ -168,6 +168,10 @@ class BoardEmulator(Emulator):
         none for v1 (whose board announces itself with its info line).
     seed : int or None, default=None
         Seed of the fault generator and of garbage bytes.
+    boot_on_connect : bool, default=True
+        Boot (banner, then frame 0) when the first client connects, as a
+        board powered by its USB port; False: at the first tick once
+        served, whether anyone reads or not (an emulated rig's clock).
     overlay : callable, optional
         Called with each frame's index before it is sent; returns ``None``
         to send the stream's frame, or ``(quaternion, counts)`` to send
@@ -217,9 +221,11 @@ class BoardEmulator(Emulator):
         legacy_buffer: int | None = None,
         banner: Iterable[str] | None = None,
         seed: int | None = None,
+        boot_on_connect: bool = True,
         overlay: Callable[[int], tuple[Any, float | None] | None] | None = None,
     ) -> None:
         super().__init__(seed=seed)
+        self.boot_on_connect = bool(boot_on_connect)
         if overlay is not None and not callable(overlay):
             raise ValueError(f"overlay must be a callable or None, got {overlay!r}.")
         self.overlay = overlay
@@ -350,7 +356,7 @@ class BoardEmulator(Emulator):
     def on_tick(self, now_ns: int) -> None:
         if self._t0_ns is None:
             server = self.server
-            if server is not None and not server.connected:
+            if self.boot_on_connect and server is not None and not server.connected:
                 # Powered up with the port: a banner printed to no one would
                 # be lost, as the first frames of a board booted unwatched.
                 return
