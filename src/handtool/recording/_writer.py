@@ -14,6 +14,7 @@ from typing import IO, Any
 
 from mcap.writer import CompressionType, IndexType, Writer
 
+from .._checks import check_number
 from ..exceptions import RecordingError
 from ..hand import HandModel
 from ._codec import encode, foxglove_time, to_json_text
@@ -136,11 +137,7 @@ class SessionWriter(Emitter):
                 f"compression={compression!r} is not supported; use one of "
                 f"{sorted(_COMPRESSION)!r}."
             )
-        if not flush_interval > 0:
-            raise ValueError(
-                f"flush_interval={flush_interval!r} must be a positive number "
-                "of seconds."
-            )
+        check_number("flush_interval", flush_interval)
         self.path = Path(path)
         self.overwrite = overwrite
         self.flush_interval = float(flush_interval)
@@ -224,8 +221,8 @@ class SessionWriter(Emitter):
             if free < self.min_free_bytes:
                 raise RecordingError(
                     f"only {free / 2**20:.1f} MiB free on the file system of "
-                    f"{str(parent)!r}, below min_free_bytes={self.min_free_bytes!r} "
-                    f"({self.min_free_bytes / 2**20:.0f} MiB); free some space or "
+                    f"{str(parent)!r}, below the {self.min_free_bytes / 2**20:.0f} "
+                    "MiB a recording keeps free to start; free some space or "
                     "record to another disk."
                 )
         try:
