@@ -2,7 +2,13 @@
 
 What is borrowed: the parameter constraints (``sklearn.utils._param_validation``:
 Interval, StrOptions, HasMethods), ``BaseEstimator._validate_params``,
-``sklearn.base._fit_context`` and ``sklearn.model_selection._search.BaseSearchCV``.
+``sklearn.base._fit_context`` and ``sklearn.model_selection._search.BaseSearchCV``;
+for :class:`handtool.model_selection.ArchitectureSearchCV`, BaseSearchCV's
+private methods (``_get_scorers``, ``_get_routed_params_for_fit``,
+``_format_results``, ``_select_best_index``, ``_check_refit_for_multimetric``)
+and the pieces of ``_fit_and_score`` it runs in its own order (``_score``,
+``_safe_split``, ``_check_method_params``, ``_warn_or_raise_about_fit_failures``,
+``_insert_error_scores``, ``_MultimetricScorer._scorers``).
 
 pyproject.toml bounds scikit-learn from above because of these; a new
 version is allowed once this file passes on it. (skorch and torch are used
@@ -75,3 +81,46 @@ def test_the_installed_version_is_within_the_bound():
     ]
     assert any(s.operator == "<" for s in spec.specifier), spec
     assert spec.specifier.contains(sklearn.__version__), (spec, sklearn.__version__)
+
+
+def test_the_search_pieces_architecturesearchcv_borrows():
+    from inspect import signature
+
+    from sklearn.metrics._scorer import _MultimetricScorer
+    from sklearn.model_selection._validation import (
+        _insert_error_scores,
+        _score,
+        _warn_or_raise_about_fit_failures,
+    )
+    from sklearn.utils.metaestimators import _safe_split
+    from sklearn.utils.validation import _check_method_params
+
+    expected = {
+        BaseSearchCV._get_scorers: ["self"],
+        BaseSearchCV._get_routed_params_for_fit: ["self", "params"],
+        BaseSearchCV._format_results: [
+            "self",
+            "candidate_params",
+            "n_splits",
+            "out",
+            "more_results",
+        ],
+        BaseSearchCV._select_best_index: ["refit", "refit_metric", "results"],
+        BaseSearchCV._check_refit_for_multimetric: ["self", "scores"],
+        _score: [
+            "estimator",
+            "X_test",
+            "y_test",
+            "scorer",
+            "score_params",
+            "error_score",
+        ],
+        _safe_split: ["estimator", "X", "y", "indices", "train_indices"],
+        _check_method_params: ["X", "params", "indices"],
+        _warn_or_raise_about_fit_failures: ["results", "error_score"],
+        _insert_error_scores: ["results", "error_score"],
+    }
+    for func, names in expected.items():
+        assert list(signature(func).parameters) == names, func
+    scorer = _MultimetricScorer(scorers={"a": len}, raise_exc=True)
+    assert scorer._scorers == {"a": len}

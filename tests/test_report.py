@@ -58,10 +58,16 @@ def test_sweep_grids_and_best_architecture(results):
         nmse = np.asarray(s["nmse"])
         assert nmse.shape == (2, 1) and np.isfinite(nmse).all() and (nmse > 0).all()
         assert (np.asarray(s["step_us"]) > 0).all()
-        # the best cell is the lowest validation error
+        # the best cell is the lowest mean over the folds, one fold per session
         i = s["layers"].index(s["best"][0])
         assert nmse[i, 0] == nmse.min()
-    assert results.data["validation_sessions"] == [results.data["train_sessions"][-1]]
+        folds = np.asarray(s["nmse_folds"])
+        assert s["folds"] == 3 and folds.shape == (2, 1, 3)
+        np.testing.assert_allclose(folds.mean(axis=2), nmse, rtol=1e-9)
+        np.testing.assert_allclose(folds.std(axis=2), s["nmse_std"], rtol=1e-9)
+        assert (folds.std(axis=2) > 0).all()
+    # 4 sessions, 1 held out: GroupKFold over the other 3, one fold per session
+    assert results.data["cv_folds"] == 3 and len(results.data["train_sessions"]) == 3
     assert not set(results.data["test_sessions"]) & set(results.data["train_sessions"])
 
 
@@ -295,7 +301,7 @@ def test_aligned_quaternions_train_as_the_teleop_serves():
 
 def test_bad_inputs_say_what_to_do(data):
     few = data.select(data.groups < 2)
-    with pytest.raises(ValueError, match="at least 3: 1 to test, one to choose"):
+    with pytest.raises(ValueError, match="at least 3: 1 to test and two to train on"):
         run_study(few, config=TINY, progress=False)
     with pytest.raises(ValueError, match="'nope' is not in the data set"):
         run_study(data, config=TINY, test_sessions=["nope"], progress=False)

@@ -5,11 +5,18 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ._common import add_command, load_dataset, progress, refuse_overwrite, status
+from ._common import (
+    add_command,
+    at_least,
+    load_dataset,
+    progress,
+    refuse_overwrite,
+    status,
+)
 
 EXAMPLE = """\
-handtool reproduce --quick -o report/          # a first look, under a minute
-handtool reproduce -o report/ --n-jobs -1      # the full study on the simulator
+handtool reproduce --quick -o report/          # a first look, seconds
+handtool reproduce -o report/                  # the study's full protocol on the simulator
 handtool reproduce --data data.npz -o report/  # on recorded sessions ('handtool align')
 """
 
@@ -29,9 +36,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "predicted against measured over a held-out stretch; and the study's "
             "random 80/20 split against session-held-out scores. On the simulator by "
             "default (six 56 s sessions, about 10,000 rows, as in the study), or on a "
-            "data set file. The full run trains about 50 networks, most of them in "
-            "the 4 x 4 sweep, and takes 5 to 10 minutes on a two-core laptop (less "
-            "with --n-jobs -1 or a dask cluster); --quick takes well under a minute."
+            "data set file. By default the study's full protocol: every network trained "
+            "for 200 epochs, the architecture chosen by grouped cross-validation over "
+            "the training sessions (GroupKFold, 5 folds or one per training session), "
+            "the 4 x 4 sweep's candidates and folds trained together in one batch; "
+            "--quick is a small version for a first look."
         ),
         example=EXAMPLE,
     )
@@ -48,7 +57,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="a small study: 2 x 2 grid, 4 epochs, small data",
+        help="a small study: 2 x 2 grid, 4 epochs, small data (seconds)",
     )
     p.add_argument(
         "--layers",
@@ -65,7 +74,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--epochs",
         type=int,
-        help="training epochs of every network (default 60; --quick 4)",
+        help="training epochs of every network (default 200; --quick 4)",
+    )
+    p.add_argument(
+        "--cv",
+        type=int,
+        help=(
+            "GroupKFold folds over the training sessions that choose the "
+            "architecture (default 5; at most one per training session)"
+        ),
     )
     p.add_argument(
         "--test-sessions",
@@ -73,10 +90,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="held-out sessions, by name or index (default two spread over the order: the 2nd and 6th of six)",
     )
     p.add_argument(
-        "--n-jobs", type=int, help="parallel fits in the sweep (-1: every core)"
+        "--n-jobs",
+        type=int,
+        help="chunks of the sweep's batch trained at once (-1: every core or dask worker thread)",
     )
     p.add_argument(
-        "--scheduler", metavar="ADDRESS", help="run the sweep's fits on a dask cluster"
+        "--scheduler",
+        metavar="ADDRESS",
+        help="send the sweep's chunks to a dask cluster, e.g. tcp://10.0.0.5:8786 ('local': a local one)",
     )
     p.add_argument(
         "--no-figures", action="store_true", help="write the Markdown and JSON only"
@@ -92,7 +113,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..estimators import one_torch_thread
-    from ..report import StudyConfig, reproduce
+    from ..report import FIGURES, StudyConfig, reproduce
     from ._train import dask_backend
 
     changes = {"random_state": args.seed}
@@ -100,13 +121,19 @@ def run(args: argparse.Namespace) -> int:
         ("layers", "layers"),
         ("units", "units"),
         ("epochs", "max_epochs"),
+        ("cv", "cv_folds"),
         ("n_jobs", "n_jobs"),
     ):
         value = getattr(args, flag)
         if value is not None:
             changes[key] = value
+    if args.cv is not None:
+        at_least("--cv", args.cv, 2, "GroupKFold needs at least two folds")
+    if args.scheduler and args.n_jobs is None:
+        changes["n_jobs"] = -1  # one chunk per worker thread
     config = StudyConfig.quick(**changes) if args.quick else StudyConfig(**changes)
-    for name in ("report.md", "results.json"):  # checked before the study runs
+    outputs = ("report.md", "results.json", *(() if args.no_figures else FIGURES))
+    for name in outputs:  # checked before the study runs
         refuse_overwrite("-o", Path(args.output) / name, args.overwrite)
     data = load_dataset(args.data) if args.data else None
     tests = None

@@ -157,9 +157,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="the l x n architecture grid of the DFNN and LSTM, on sessions",
         description=(
             "Train the networks for every hidden-layer count l and unit count n, "
-            "score each on held-out sessions (GroupKFold), and report the normalised "
-            "MSE and prediction time per sample (batch and real-time step) per cell. "
-            "--n-jobs runs fits in parallel; --scheduler runs them on a dask cluster."
+            "cross-validated over the sessions (GroupKFold), every candidate and fold "
+            "in one batch, and report the normalised MSE (mean and standard deviation "
+            "over the folds) and the prediction time per sample (batch and real-time "
+            "step) per cell. --n-jobs cuts the batch into chunks trained at once; "
+            "--scheduler sends the chunks to a dask cluster's workers."
         ),
         example=SWEEP_EXAMPLE,
     )
@@ -186,19 +188,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="units n (default 10 20 40 80)",
     )
     s.add_argument(
-        "--epochs", type=int, default=60, help="training epochs (default 60)"
+        "--epochs", type=int, default=200, help="training epochs (default 200)"
     )
     s.add_argument(
         "--cv",
         type=int,
-        default=3,
-        help="GroupKFold folds over the sessions (default 3)",
+        default=5,
+        help="GroupKFold folds over the sessions (default 5)",
     )
     s.add_argument(
         "--n-jobs",
         type=int,
         default=None,
-        help="parallel fits (-1: every core / worker)",
+        help="chunks of the batch trained at once (-1: every core / dask worker thread; default: one, or -1 with --scheduler)",
     )
     s.add_argument(
         "--scheduler",
@@ -603,11 +605,12 @@ def run_sweep(args: argparse.Namespace) -> int:
     at_least("--cv", args.cv, 2, "GroupKFold needs at least two folds")
     refuse_overwrite("-o", args.output, args.overwrite)
     refuse_overwrite("--figure", args.figure, args.overwrite)
+    n_jobs = -1 if args.scheduler and args.n_jobs is None else args.n_jobs
     config = StudyConfig(
         layers=args.layers,
         units=args.units,
         max_epochs=args.epochs,
-        n_jobs=args.n_jobs,
+        n_jobs=n_jobs,
         random_state=args.seed,
     )  # checks the sizes, before any work
     data = get_data(args)
@@ -617,9 +620,7 @@ def run_sweep(args: argparse.Namespace) -> int:
         "cv": args.cv,
         "epochs": args.epochs,
     }
-    bar = progress(
-        total=len(args.models) * len(config.layers), desc="sweep", unit="grid row"
-    )
+    bar = progress(total=len(args.models), desc="sweep", unit="grid")
     try:
         with dask_backend(args.scheduler), one_torch_thread():
             for name in args.models:
@@ -636,13 +637,16 @@ def run_sweep(args: argparse.Namespace) -> int:
         bar.close()
     for name in args.models:
         s = results[name]
-        print(f"{name}: normalised MSE (rows l, columns n) / step time per sample")
-        print("  l\\n " + "".join(f"{u:>18}" for u in s["units"]))
+        print(
+            f"{name}: normalised MSE ± sd over {s['folds']} folds (rows l, columns n) "
+            "/ step time per sample"
+        )
+        print("  l\\n " + "".join(f"{u:>26}" for u in s["units"]))
         for i, layers in enumerate(s["layers"]):
             print(
                 f"  {layers:<4}"
                 + "".join(
-                    f"{s['nmse'][i][j]:>9.3f} /{s['step_us'][i][j]:>5.1f}us"
+                    f"{s['nmse'][i][j]:>9.3f} ±{s['nmse_std'][i][j]:>6.3f} /{s['step_us'][i][j]:>5.1f}us"
                     for j in range(len(s["units"]))
                 )
             )

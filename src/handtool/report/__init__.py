@@ -26,7 +26,7 @@ and the cividis colour map); every number is also in ``results.json``.
 
 from ._arrays import study_arrays
 from ._config import BASELINES, StudyConfig
-from ._figures import PALETTE, sweep_figure
+from ._figures import FIGURES, PALETTE, sweep_figure
 from ._models import fit_model, predict_model, score, step_time_us, timed_predict
 from ._reproduce import reproduce, study_dataset
 from ._study import StudyResults, run_study
@@ -35,6 +35,7 @@ from ._write import write_report
 
 __all__ = [
     "BASELINES",
+    "FIGURES",
     "PALETTE",
     "StudyConfig",
     "StudyResults",

@@ -41,8 +41,8 @@ class StudyConfig:
         Hidden layers ``l`` of the architecture sweep.
     units : sequence of int, default=(10, 20, 40, 80)
         Units per layer ``n`` of the sweep.
-    max_epochs : int, default=60
-        Training epochs of every network (DFNN, LSTM).
+    max_epochs : int, default=200
+        Training epochs of every network (DFNN, LSTM), as in the study.
     dfnn_params, lstm_params : dict, default={}
         Other constructor parameters of the networks (``lr``,
         ``batch_size``, ``sequence_length``...), for every fit.
@@ -60,8 +60,11 @@ class StudyConfig:
         the 2nd and the 6th), so that a test session's surgeon usually has
         other sessions in training; name ``test_sessions`` to hold out a
         whole surgeon.
-    n_validation_sessions : int, default=1
-        Training sessions held out to choose the architecture in the sweep.
+    cv_folds : int, default=5
+        Folds of the grouped cross-validation (GroupKFold over the training
+        sessions) that chooses the architecture in the sweep; with fewer
+        training sessions than that, one fold per training session (the
+        report says how many were used).
     n_select : int, default=5
         Joints kept for the reduced-input networks (the study's five).
     n_components : int, default=5
@@ -75,8 +78,9 @@ class StudyConfig:
     random_state : int, default=0
         Seeds every model and split.
     n_jobs : int or None, default=None
-        Parallel fits in the sweep (joblib; ``-1``: every core). Under
-        ``joblib.parallel_config(backend="dask")`` they run on a dask cluster.
+        Chunks of the sweep's batch trained at once (joblib; ``-1``: every
+        core). Under ``joblib.parallel_config(backend="dask")`` the chunks go
+        to the dask cluster's workers.
 
     Examples
     --------
@@ -92,14 +96,14 @@ class StudyConfig:
 
     layers: tuple[int, ...] = (1, 2, 3, 4)
     units: tuple[int, ...] = (10, 20, 40, 80)
-    max_epochs: int = 60
+    max_epochs: int = 200
     dfnn_params: dict[str, Any] = field(default_factory=dict)
     lstm_params: dict[str, Any] = field(default_factory=dict)
     baselines: tuple[str, ...] = BASELINES
     baseline_params: dict[str, dict[str, Any]] = field(default_factory=dict)
     svr_max_rows: int | None = 4000
     n_test_sessions: int = 2
-    n_validation_sessions: int = 1
+    cv_folds: int = 5
     n_select: int = 5
     n_components: int = 5
     importance_repeats: int = 5
@@ -114,7 +118,7 @@ class StudyConfig:
         for name in (
             "max_epochs",
             "n_test_sessions",
-            "n_validation_sessions",
+            "cv_folds",
             "n_select",
             "n_components",
             "importance_repeats",
@@ -122,6 +126,10 @@ class StudyConfig:
             value = getattr(self, name)
             if not isinstance(value, Integral) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {value!r}.")
+        if self.cv_folds < 2:
+            raise ValueError(
+                f"cv_folds must be >= 2 (GroupKFold needs two folds), got {self.cv_folds!r}."
+            )
         if self.svr_max_rows is not None and not (
             isinstance(self.svr_max_rows, Integral) and self.svr_max_rows >= 10
         ):

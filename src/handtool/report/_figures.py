@@ -7,7 +7,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["PALETTE", "sweep_figure", "write_figures"]
+__all__ = ["FIGURES", "PALETTE", "sweep_figure", "write_figures"]
+
+#: The PNG files :func:`write_figures` writes.
+FIGURES = ("sweep.png", "importance.png", "reduced.png", "stretch.png", "splits.png")
 
 #: Okabe & Ito's colour-blind-safe palette (blue, orange, bluish green,
 #: vermillion, reddish purple, sky blue, yellow, black).
@@ -53,7 +56,12 @@ def _save(fig: Any, path: Path) -> Path:
 
 
 def sweep_figure(sweep: dict[str, Any], path: Path) -> Path:
-    """Validation error and prediction time against l and n, for DFNN and LSTM."""
+    """Cross-validated error and prediction time against l and n, for DFNN and LSTM.
+
+    The error's points are the means over the folds, its bars one standard
+    deviation over the folds (``nmse_std``), the points staggered along n
+    so the bars of different l stay apart.
+    """
     fig = _figure(figsize=(10, 7))
     axes = fig.subplots(2, 2, sharex=True, squeeze=False)
     for col, (key, label) in enumerate((("dfnn", "DFNN"), ("lstm", "LSTM"))):
@@ -61,25 +69,39 @@ def sweep_figure(sweep: dict[str, Any], path: Path) -> Path:
         units = np.asarray(s["units"], dtype=float)
         for row, (metric, ylabel) in enumerate(
             (
-                ("nmse", "normalised MSE (validation)"),
+                ("nmse", "normalised MSE (cross-validated, ± sd over folds)"),
                 ("step_us", "prediction time per sample (µs, one-row step)"),
             )
         ):
             ax = axes[row][col]
             grid = np.asarray(s[metric], dtype=float)
+            spread = s.get("nmse_std") if metric == "nmse" else None
+            n_l = len(s["layers"])
             for i, layers in enumerate(s["layers"]):
-                ax.plot(
-                    units,
-                    grid[i],
-                    color=PALETTE[i % len(PALETTE)],
-                    marker=_MARKERS[i % len(_MARKERS)],
-                    linestyle=_STYLES[i % len(_STYLES)],
-                    label=f"l = {layers}",
-                )
+                style = {
+                    "color": PALETTE[i % len(PALETTE)],
+                    "marker": _MARKERS[i % len(_MARKERS)],
+                    "linestyle": _STYLES[i % len(_STYLES)],
+                    "label": f"l = {layers}",
+                }
+                if spread is None:
+                    ax.plot(units, grid[i], **style)
+                else:
+                    x = units * 2.0 ** (0.06 * (i - (n_l - 1) / 2))
+                    ax.errorbar(
+                        x,
+                        grid[i],
+                        yerr=np.asarray(spread, float)[i],
+                        capsize=3,
+                        **style,
+                    )
             if metric == "nmse":
                 best_l, best_n = s["best"]
                 i, j = s["layers"].index(best_l), s["units"].index(best_n)
-                ax.plot([units[j]], [grid[i, j]], "o", ms=14, mfc="none", mec="black")
+                x_best = units[j] * (
+                    2.0 ** (0.06 * (i - (n_l - 1) / 2)) if spread is not None else 1.0
+                )
+                ax.plot([x_best], [grid[i, j]], "o", ms=14, mfc="none", mec="black")
                 ax.set_title(f"{label}: best l = {best_l}, n = {best_n}")
             ax.set_xscale("log", base=2)
             ax.set_xticks(units, [f"{u:g}" for u in units])

@@ -45,9 +45,11 @@ class StudyResults:
         Rows, sessions, which sessions trained / validated / tested, source.
     sweep : dict
         Per network (``"dfnn"``, ``"lstm"``): ``layers``, ``units`` and
-        (layers x units) grids ``nmse`` (validation), ``predict_us``
-        (batch prediction per row), ``step_us`` (real-time step) and
-        ``fit_s``; ``best`` is the (l, n) of the lowest validation error.
+        (layers x units) grids ``nmse`` (mean over the folds), ``nmse_std``
+        (its standard deviation over the folds), ``nmse_folds`` (per fold),
+        ``predict_us`` (batch prediction per row), ``step_us`` (real-time
+        step) and ``fit_s``; ``best`` is the (l, n) of the lowest mean
+        cross-validated error.
     table : dict
         Table 1: per model, per-output ``rmse`` and ``r2_test``, ``r2_train``,
         ``nmse``, ``predict_us``, ``step_us``, ``fit_s`` (held-out sessions).
@@ -123,8 +125,8 @@ def _pick_sessions(
         if len(present) < n_test + 2:
             raise ValueError(
                 f"the data set has {len(present)} session(s); the study needs at least "
-                f"{n_test + 2}: {n_test} to test, one to choose the architecture on, "
-                "and one to train on. Record or simulate more sessions, or lower "
+                f"{n_test + 2}: {n_test} to test and two to train on (the architecture "
+                "is chosen by cross-validation over the training sessions). Record or simulate more sessions, or lower "
                 "n_test_sessions."
             )
         # Spread over the session order rather than the last n: with a few
@@ -151,8 +153,8 @@ def _pick_sessions(
     if len(present) - len(chosen_arr) < 2:
         raise ValueError(
             f"test_sessions={list(test_sessions)!r} leaves {len(present) - len(chosen_arr)} "
-            "session(s) to train on; the study needs at least 2 (one to choose the "
-            "architecture on)."
+            "session(s) to train on; the study needs at least 2 (the architecture is "
+            "chosen by cross-validation over them)."
         )
     return chosen_arr
 
@@ -184,8 +186,11 @@ def run_study(
     """Run the study's analyses on a data set.
 
     1. **Architecture sweep**: DFNN and LSTM over ``layers`` x ``units``,
-       trained on the training sessions less the validation ones and scored
-       on those (normalised MSE, batch prediction and one-row step time).
+       by grouped cross-validation over the training sessions
+       (``GroupKFold(cv_folds)``, every candidate and fold trained in one
+       batch by :class:`~handtool.model_selection.ArchitectureSearchCV`):
+       normalised MSE (mean and spread over the folds), batch prediction and
+       one-row step time.
     2. **Table 1**: DFNN and LSTM at their best (l, n) and the baselines,
        trained on every training session, scored on the held-out ones.
     3. **Joint importance** per output: the study's tree MDI, and
@@ -257,9 +262,7 @@ def run_study(
     test_g = _pick_sessions(dataset, test_sessions, config.n_test_sessions)
     test = np.isin(groups, test_g)
     train_g = np.setdiff1d(np.unique(groups), test_g)
-    val_g = train_g[-config.n_validation_sessions :]
-    if len(val_g) >= len(train_g):
-        val_g = train_g[-1:]
+    n_folds = min(config.cv_folds, len(train_g))
     Xtr, ytr, gtr = X[~test], y[~test], groups[~test]
     Xte, yte, gte = X[test], y[test], groups[test]
     names = dataset.session_names
@@ -278,7 +281,7 @@ def run_study(
         "sessions": dataset.n_sessions,
         "session_names": list(names),
         "train_sessions": [names[g] for g in train_g],
-        "validation_sessions": [names[g] for g in val_g],
+        "cv_folds": n_folds,
         "test_sessions": [names[g] for g in test_g],
         "feature_names": list(feature_names),
         "target_names": list(dataset.target_names),
@@ -289,7 +292,7 @@ def run_study(
         else "joint angles",
     }
     rs = config.random_state
-    n_sweep = 2 * len(config.layers)
+    n_sweep = 2
     n_base = len(config.baselines)
     steps = n_sweep + (2 + n_base) + 2 + 4 + (2 + n_base) + 1
     if callable(progress):  # the caller's bar (handtool reproduce: lines in a log)
@@ -317,13 +320,11 @@ def run_study(
         # 1. architecture sweep ------------------------------------------
         t0 = section(
             f"sweep: DFNN and LSTM over l={list(config.layers)} x n={list(config.units)}, "
-            f"validated on session(s) {results.data['validation_sessions']}"
+            f"GroupKFold({n_folds}) over the training sessions, {config.max_epochs} epochs"
         )
-        val = np.isin(gtr, val_g)
-        split = [(np.flatnonzero(~val), np.flatnonzero(val))]
         for name in ("dfnn", "lstm"):
             results.sweep[name] = sweep_architectures(
-                Xtr, ytr, gtr, model=name, config=config, cv=split, bar=bar
+                Xtr, ytr, gtr, model=name, config=config, cv=n_folds, bar=bar
             )
         results.sweep["best"] = {k: results.sweep[k]["best"] for k in ("dfnn", "lstm")}
         results.timings["sweep"] = clock() - t0

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import datetime as _dt
+import os
+import shutil
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +48,7 @@ def _data_section(r: StudyResults) -> list[str]:
         f"({d['representation']}).",
         "",
         f"- training sessions: {', '.join(d['train_sessions'])} ({d['train_rows']:,} rows); "
-        f"the architecture is chosen on {', '.join(d['validation_sessions'])}",
+        f"the architecture is chosen by GroupKFold({d['cv_folds']}) cross-validation over them",
         f"- held-out test sessions: {', '.join(d['test_sessions'])} ({d['test_rows']:,} rows), "
         "never seen while training or choosing",
         f"- networks trained for {r.config.max_epochs} epochs; seed {r.config.random_state}",
@@ -56,15 +59,23 @@ def _data_section(r: StudyResults) -> list[str]:
 def _sweep_section(r: StudyResults, figures: dict[str, Path]) -> list[str]:
     lines = ["## 1. Error and prediction time against layers l and units n", ""]
     lines += [
-        "Each candidate is trained on the training sessions less the validation "
-        "session(s) and scored there: normalised MSE (the MSE of the standardised "
-        "outputs, as the study reported; 1 is as good as predicting the mean), and the "
-        "prediction time per sample, both for batch `predict` and for the real-time "
-        "stepper that `handtool teleop` runs (one row in, one command out).",
+        f"Each candidate is cross-validated over the training sessions "
+        f"(GroupKFold({r.data['cv_folds']}): trained on the other folds' sessions, "
+        "scored on the fold's own, every candidate and fold trained in one batch): "
+        "normalised MSE (the MSE of the standardised outputs, as the study reported; "
+        "1 is as good as predicting the mean), its mean and standard deviation over "
+        "the folds, and the prediction time per sample, both for batch `predict` and "
+        "for the real-time stepper that `handtool teleop` runs (one row in, one "
+        "command out). The spread over the folds is as large as many differences "
+        "between cells: a best cell within one standard deviation of another is not "
+        "clearly better.",
         "",
     ]
     _figure(
-        lines, figures, "sweep", "validation error and prediction time against l and n"
+        lines,
+        figures,
+        "sweep",
+        "cross-validated error (mean and spread over the folds) and prediction time against l and n",
     )
     for key, label in (("dfnn", "DFNN"), ("lstm", "LSTM")):
         s = r.sweep[key]
@@ -72,12 +83,14 @@ def _sweep_section(r: StudyResults, figures: dict[str, Path]) -> list[str]:
         rows = []
         for i, layers in enumerate(s["layers"]):
             cells = [
-                f"{_f(s['nmse'][i][j], 3)} / {_f(s['step_us'][i][j], 1)} µs"
+                f"{_f(s['nmse'][i][j], 3)} ± {_f(s['nmse_std'][i][j], 3)} / "
+                f"{_f(s['step_us'][i][j], 1)} µs"
                 for j in range(len(s["units"]))
             ]
             rows.append([str(layers), *cells])
         lines += [
-            f"{label}: validation normalised MSE / step time (best l = {s['best'][0]}, n = {s['best'][1]})",
+            f"{label}: cross-validated normalised MSE ± standard deviation over the "
+            f"folds / step time (best l = {s['best'][0]}, n = {s['best'][1]})",
             "",
         ]
         lines += _table(header, rows)
@@ -275,7 +288,10 @@ def write_report(
     results : StudyResults
         From :func:`run_study`.
     out_dir : str or Path
-        Created if missing; files in it are overwritten.
+        Created if missing; files in it are overwritten. Everything is
+        written to a temporary folder beside it first and moved in at the
+        end, so a failure (a figure that cannot be drawn) leaves no partial
+        output behind.
     figures : bool, default=True
         Draw the figures (needs matplotlib, the ``plots`` extra).
     title : str
@@ -306,6 +322,19 @@ def write_report(
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".report-", dir=out))
+    try:
+        _write_into(results, staging, figures, title, preamble)
+        for item in sorted(staging.iterdir()):
+            os.replace(item, out / item.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return out / "report.md"
+
+
+def _write_into(
+    results: StudyResults, out: Path, figures: bool, title: str, preamble: str
+) -> None:
     drawn: dict[str, Path] = {}
     if figures:
         from ._figures import write_figures
@@ -324,7 +353,5 @@ def write_report(
     lines += _splits_section(results, drawn)
     spent = ", ".join(f"{k} {v:.0f} s" for k, v in results.timings.items())
     lines += ["---", "", f"Time spent: {spent}. Every number is in `results.json`.", ""]
-    path = out / "report.md"
-    path.write_text("\n".join(lines), encoding="utf-8")
+    (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
     (out / "results.json").write_text(results.to_json() + "\n", encoding="utf-8")
-    return path
