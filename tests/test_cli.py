@@ -139,6 +139,7 @@ def test_bad_model_parameters_list_the_valid_ones(capsys):
         (["train", "--lr", "-0.1"], ["--lr -0.1 must be > 0"]),
         (["sweep", "--cv", "1"], ["--cv 1 must be >= 2"]),
         (["sweep", "--epochs", "0"], ["max_epochs must be an int >= 1"]),
+        (["reproduce", "--cv", "1"], ["--cv 1 must be >= 2"]),
         (["evaluate", "m.joblib", "--sim-seconds", "0"], ["--sim-seconds 0"]),
         (["teleop", "m.joblib", "--simulate", "--duration", "0"], ["--duration 0"]),
         (["teleop", "m.joblib", "--simulate", "--max-frames", "0"], ["--max-frames"]),
@@ -155,6 +156,18 @@ def test_counts_are_checked_before_any_work(argv, words, capsys, tmp_path, monke
     monkeypatch.chdir(tmp_path)
     flat = _fails_in_one_paragraph(argv, capsys, *words)
     assert "simulating" not in flat and "training" not in flat
+
+
+def test_reproduce_refuses_to_overwrite_a_figure_before_any_work(tmp_path, capsys):
+    (tmp_path / "sweep.png").write_bytes(b"an earlier figure")
+    flat = _fails_in_one_paragraph(
+        ["reproduce", "--quick", "-o", str(tmp_path)],
+        capsys,
+        "sweep.png",
+        "--overwrite",
+    )
+    assert "sweep:" not in flat and not (tmp_path / "report.md").exists()
+    assert (tmp_path / "sweep.png").read_bytes() == b"an earlier figure"
 
 
 def test_files_that_are_not_models_or_data_sets(tmp_path, capsys):

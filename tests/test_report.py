@@ -161,6 +161,22 @@ def test_write_report_markdown_figures_and_json(results, tmp_path):
     assert back["config"]["layers"] == [1, 2]
     no_figures = write_report(results, tmp_path / "plain", figures=False)
     assert ".png" not in no_figures.read_text()
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+    # The sweep figure shows the spread over the folds: error bars on the error.
+    assert "sd over folds" in text or "spread over the folds" in text
+
+
+def test_a_failed_report_leaves_no_partial_output(results, tmp_path, monkeypatch):
+    from handtool.report import _figures
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("drawing failed")
+
+    # The first figures are drawn, then one fails: none of them may stay.
+    monkeypatch.setattr(_figures, "stretch_figure", broken)
+    with pytest.raises(RuntimeError, match="drawing failed"):
+        write_report(results, tmp_path / "out")
+    assert list((tmp_path / "out").iterdir()) == []
 
 
 def test_the_report_uses_the_datas_rate_and_leaves_matplotlib_alone(results, tmp_path):
