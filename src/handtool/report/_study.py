@@ -192,7 +192,11 @@ def run_study(
        normalised MSE (mean and spread over the folds), batch prediction and
        one-row step time.
     2. **Table 1**: DFNN and LSTM at their best (l, n) and the baselines,
-       trained on every training session, scored on the held-out ones.
+       trained on every training session, scored on the held-out ones. The
+       final networks (Table 1's, the reduced-input ones, the random
+       split's) train together in one batch
+       (:func:`handtool.estimators.collect_fits`); a network's ``fit_s`` is
+       its own preprocessing plus an equal share of the batch.
     3. **Joint importance** per output: the study's tree MDI, and
        permutation importance on held-out sessions.
     4. **Reduced inputs**: the networks retrained on the ``n_select`` most
@@ -243,6 +247,7 @@ def run_study(
     from sklearn.model_selection import train_test_split
     from tqdm.auto import tqdm
 
+    from ..estimators import collect_fits, fit_pending
     from ..metrics import check_data, regression_report, rmse_per_output
     from ..preprocessing import JointImportanceSelector
 
@@ -292,9 +297,7 @@ def run_study(
         else "joint angles",
     }
     rs = config.random_state
-    n_sweep = 2
-    n_base = len(config.baselines)
-    steps = n_sweep + (2 + n_base) + 2 + 4 + (2 + n_base) + 1
+    steps = 2 + 2 + 2 + 1  # the two sweeps, importance, the final fits, the scores
     if callable(progress):  # the caller's bar (handtool reproduce: lines in a log)
         bar = progress(total=steps, desc="study", unit="fit")
     else:  # disable=None: a bar only where stderr is a terminal
@@ -329,58 +332,9 @@ def run_study(
         results.sweep["best"] = {k: results.sweep[k]["best"] for k in ("dfnn", "lstm")}
         results.timings["sweep"] = clock() - t0
 
-        # 2. Table 1 -----------------------------------------------------
-        t0 = section(
-            "Table 1: best DFNN "
-            f"l={results.sweep['best']['dfnn'][0]} n={results.sweep['best']['dfnn'][1]}, best LSTM "
-            f"l={results.sweep['best']['lstm'][0]} n={results.sweep['best']['lstm'][1]}, and "
-            f"baselines {list(config.baselines)}, tested on {results.data['test_sessions']}"
-        )
-        preds, train_preds, times = {}, {}, {}
-        for name in ("dfnn", "lstm", *config.baselines):
-            bar.set_postfix_str(f"Table 1: {LABELS[name]}")
-            if name in ("dfnn", "lstm"):
-                layers, units = results.sweep["best"][name]
-                model = build_model(name, config, layers=layers, units=units)
-            else:
-                model = build_model(name, config)
-            f0 = clock()
-            max_rows = config.svr_max_rows if name == "svr" else None
-            fit_model(model, Xtr, ytr, gtr, max_rows=max_rows)
-            fit_s = clock() - f0
-            label = LABELS[name]
-            pred, per_row = timed_predict(model, Xte, gte)
-            preds[label], train_preds[label] = pred, predict_model(model, Xtr, gtr)
-            times[label] = per_row / 1e6
-            s_test, s_train = score(yte, pred), score(ytr, train_preds[label])
-            results.table[label] = {
-                "rmse": s_test["rmse"],
-                "r2_test": s_test["r2"],
-                "r2_train": s_train["r2"],
-                "nmse": s_test["nmse"],
-                "predict_us": per_row,
-                "step_us": step_time_us(model, Xte),
-                "fit_s": fit_s,
-                "fit_rows": min(len(Xtr), max_rows or len(Xtr)),
-            }
-            results.models[label] = model
-            bar.update(1)
-        results.table_text = str(
-            regression_report(
-                yte,
-                preds,
-                target_names=list(dataset.target_names),
-                y_train=ytr,
-                y_train_pred=train_preds,
-                predict_time=times,
-            )
-        )
-        if dataset.y_true is not None:
-            floor = rmse_per_output(dataset.y_true[test], yte)
-            results.noise_floor = {"rmse": [float(v) for v in floor]}
-        results.timings["table"] = clock() - t0
+        best = results.sweep["best"]
 
-        # 3. importance --------------------------------------------------
+        # 3. importance (first: the reduced-input networks need its ranking)
         t0 = section("joint importance: tree MDI, and permutation on held-out sessions")
         bar.set_postfix_str("importance")
         mdi = JointImportanceSelector(
@@ -408,12 +362,123 @@ def run_study(
         }
         results.timings["importance"] = clock() - t0
 
-        # 4. reduced inputs ----------------------------------------------
+        # 2, 4, 6: every final model; the networks train together, in one batch
         top = [int(i) for i in perm.ranking_[: config.n_select]]
+        n_pca = min(config.n_components, X.shape[1])
         t0 = section(
-            f"reduced inputs: the {config.n_select} most important joints "
-            f"{results.importance['top']['permutation']} and {config.n_components} principal components"
+            "final models: Table 1 (best DFNN "
+            f"l={best['dfnn'][0]} n={best['dfnn'][1]}, best LSTM "
+            f"l={best['lstm'][0]} n={best['lstm'][1]}, baselines {list(config.baselines)}), "
+            f"the networks on the {config.n_select} most important joints "
+            f"{results.importance['top']['permutation']} and on {n_pca} principal "
+            "components, and the random split's models; the networks trained in one batch"
         )
+        idx_tr, idx_te = train_test_split(
+            np.arange(len(X)),
+            test_size=config.random_split,
+            shuffle=True,
+            random_state=rs,
+        )
+        lstm_model = build_model(
+            "lstm", config, layers=best["lstm"][0], units=best["lstm"][1]
+        )
+        length = sequence_length(lstm_model)
+        window, held = random_windows(groups, length, config.random_split, rs)
+
+        def network(name: str, pca: int | None = None) -> Any:
+            layers, units = best[name]
+            return build_model(name, config, layers=layers, units=units, pca=pca)
+
+        def baseline(name: str) -> Any:
+            return build_model(name, config)
+
+        svr_rows = {"svr": config.svr_max_rows}
+        fits: dict[tuple[str, str], tuple[Any, Any, Any, Any, int | None]] = {}
+        for name in ("dfnn", "lstm", *config.baselines):
+            model = network(name) if name in ("dfnn", "lstm") else baseline(name)
+            fits["table", name] = (model, Xtr, ytr, gtr, svr_rows.get(name))
+        for name in ("dfnn", "lstm"):
+            fits["top joints", name] = (network(name), Xtr[:, top], ytr, gtr, None)
+            fits["principal components", name] = (
+                network(name, pca=n_pca),
+                Xtr,
+                ytr,
+                gtr,
+                None,
+            )
+        for name in ("dfnn", *config.baselines):
+            model = network(name) if name == "dfnn" else baseline(name)
+            fits["random", name] = (
+                model,
+                X[idx_tr],
+                y[idx_tr],
+                None,
+                svr_rows.get(name),
+            )
+        # The LSTM needs consecutive rows: a random split of windows of them.
+        fits["random", "lstm"] = (
+            network("lstm"),
+            X[~held],
+            y[~held],
+            window[~held],
+            None,
+        )
+        fit_s: dict[tuple[str, str], float] = {}
+        owned: dict[tuple[str, str], int] = {}
+        with collect_fits() as jobs:
+            for key, (model, A, b, g, max_rows) in fits.items():
+                bar.set_postfix_str(f"{key[0]}: {LABELS[key[1]]}")
+                before, f0 = len(jobs), clock()
+                fit_model(model, A, b, g, max_rows=max_rows)
+                fit_s[key] = clock() - f0
+                owned[key] = len(jobs) - before
+        bar.update(1)
+        bar.set_postfix_str(f"training {len(jobs)} networks")
+        f0 = clock()
+        fit_pending(jobs)
+        share = (clock() - f0) / max(len(jobs), 1)
+        for key in fit_s:  # a network's fit time: its share of the batch
+            fit_s[key] += share * owned[key]
+        bar.update(1)
+        results.timings["fits"] = clock() - t0
+
+        # scores ------------------------------------------------------------
+        t0 = section(f"scores on the held-out sessions {results.data['test_sessions']}")
+        preds, train_preds, times = {}, {}, {}
+        for name in ("dfnn", "lstm", *config.baselines):
+            model, *_ = fits["table", name]
+            label = LABELS[name]
+            pred, per_row = timed_predict(model, Xte, gte)
+            preds[label], train_preds[label] = pred, predict_model(model, Xtr, gtr)
+            times[label] = per_row / 1e6
+            s_test, s_train = score(yte, pred), score(ytr, train_preds[label])
+            max_rows = svr_rows.get(name)
+            results.table[label] = {
+                "rmse": s_test["rmse"],
+                "r2_test": s_test["r2"],
+                "r2_train": s_train["r2"],
+                "nmse": s_test["nmse"],
+                "predict_us": per_row,
+                "step_us": step_time_us(model, Xte),
+                "fit_s": fit_s["table", name],
+                "fit_rows": min(len(Xtr), max_rows or len(Xtr)),
+            }
+            results.models[label] = model
+        results.table_text = str(
+            regression_report(
+                yte,
+                preds,
+                target_names=list(dataset.target_names),
+                y_train=ytr,
+                y_train_pred=train_preds,
+                predict_time=times,
+            )
+        )
+        if dataset.y_true is not None:
+            floor = rmse_per_output(dataset.y_true[test], yte)
+            results.noise_floor = {"rmse": [float(v) for v in floor]}
+
+        # 4. reduced inputs
         results.reduced = {
             "all joints": {},
             "top joints": {},
@@ -427,70 +492,44 @@ def run_study(
                 "r2": row["r2_test"],
                 "nmse": row["nmse"],
             }
-            layers, units = results.sweep["best"][name]
-            for variant, cols, pca in (
-                ("top joints", top, None),
-                ("principal components", None, min(config.n_components, X.shape[1])),
-            ):
-                bar.set_postfix_str(f"{label} on {variant}")
-                model = build_model(name, config, layers=layers, units=units, pca=pca)
-                A_tr = Xtr if cols is None else Xtr[:, cols]
+            for variant, cols in (("top joints", top), ("principal components", None)):
+                model, *_ = fits[variant, name]
                 A_te = Xte if cols is None else Xte[:, cols]
-                fit_model(model, A_tr, ytr, gtr)
                 results.reduced[variant][label] = score(
                     yte, predict_model(model, A_te, gte)
                 )
-                bar.update(1)
         results.reduced["inputs"] = {
             "all joints": list(feature_names),
             "top joints": results.importance["top"]["permutation"],
             "principal components": f"{config.n_components} components of the {X.shape[1]} standardised joints",
         }
-        results.timings["reduced"] = clock() - t0
 
-        # 5. a held-out stretch ------------------------------------------
+        # 5. a held-out stretch
         g0 = int(test_g[0])
         rows = np.flatnonzero(groups == g0)
         t_s = dataset.t[rows]
         start = t_s[0] + min(3.0, 0.1 * (t_s[-1] - t_s[0]))
-        window = rows[(t_s >= start) & (t_s < start + config.stretch_s)]
+        window_rows = rows[(t_s >= start) & (t_s < start + config.stretch_s)]
         session_pred = {
             label: predict_model(results.models[label], X[rows], groups[rows])
             for label in ("DFNN", "LSTM")
         }
-        pick = np.isin(rows, window)
+        pick = np.isin(rows, window_rows)
         results.stretch = {
             "session": names[g0],
-            "t": dataset.t[window].tolist(),
-            "measured": y[window].tolist(),
+            "t": dataset.t[window_rows].tolist(),
+            "measured": y[window_rows].tolist(),
             "truth": None
             if dataset.y_true is None
-            else dataset.y_true[window].tolist(),
+            else dataset.y_true[window_rows].tolist(),
             "pred": {k: v[pick].tolist() for k, v in session_pred.items()},
             "target_names": list(dataset.target_names),
         }
 
-        # 6. random 80/20 against held-out sessions ----------------------
-        t0 = section(
-            f"splits: random {100 - round(100 * config.random_split)}/{round(100 * config.random_split)} "
-            "of the rows against held-out sessions"
-        )
-        idx_tr, idx_te = train_test_split(
-            np.arange(len(X)),
-            test_size=config.random_split,
-            shuffle=True,
-            random_state=rs,
-        )
+        # 6. random 80/20 against held-out sessions
         for name in ("dfnn", *config.baselines):
             label = LABELS[name]
-            bar.set_postfix_str(f"random split: {label}")
-            if name == "dfnn":
-                layers, units = results.sweep["best"]["dfnn"]
-                model = build_model(name, config, layers=layers, units=units)
-            else:
-                model = build_model(name, config)
-            max_rows = config.svr_max_rows if name == "svr" else None
-            fit_model(model, X[idx_tr], y[idx_tr], None, max_rows=max_rows)
+            model, *_ = fits["random", name]
             rnd = score(y[idx_te], predict_model(model, X[idx_te], None))
             row = results.table[label]
             results.splits[label] = {
@@ -501,14 +540,7 @@ def run_study(
                     "nmse": row["nmse"],
                 },
             }
-            bar.update(1)
-        # The LSTM needs consecutive rows: a random split of windows of them.
-        bar.set_postfix_str("random split: LSTM")
-        layers, units = results.sweep["best"]["lstm"]
-        model = build_model("lstm", config, layers=layers, units=units)
-        length = sequence_length(model)
-        window, held = random_windows(groups, length, config.random_split, rs)
-        fit_model(model, X[~held], y[~held], window[~held])
+        model, *_ = fits["random", "lstm"]
         # Whole sessions run from their start, as live; the held-out rows scored.
         rnd = score(y[held], predict_model(model, X, groups)[held])
         results.splits["LSTM"] = {
@@ -525,8 +557,7 @@ def run_study(
                 "with every session run from its start, as live"
             ),
         }
-        bar.update(1)
-        results.timings["splits"] = clock() - t0
+        results.timings["scores"] = clock() - t0
         bar.update(1)
     finally:
         bar.close()
