@@ -69,8 +69,8 @@ def sweep_figure(sweep: dict[str, Any], path: Path) -> Path:
         units = np.asarray(s["units"], dtype=float)
         for row, (metric, ylabel) in enumerate(
             (
-                ("nmse", "normalised MSE (cross-validated, ± sd over folds)"),
-                ("step_us", "prediction time per sample (µs, one-row step)"),
+                ("nmse", "normalised MSE\n(CV mean ± sd over folds)"),
+                ("step_us", "prediction time per sample\n(µs, one-row step)"),
             )
         ):
             ax = axes[row][col]
