@@ -17,7 +17,9 @@ size). The report holds:
 - predicted against measured roll, pitch, yaw and jaw over a held-out stretch;
 - the same models scored on the study's random 80/20 split (of rows; for
   the LSTM, of windows of consecutive rows) and on held-out sessions, side
-  by side.
+  by side;
+- a new surgeon: the DFNN fine-tuned on seconds of a surgeon it has not
+  seen (:func:`fine_tune`), against one trained from scratch on them.
 
 Figures are PNG (matplotlib Figures on the Agg canvas, outside pyplot, so
 the caller's backend is left alone; the Okabe-Ito colour-blind-safe palette
@@ -28,6 +30,7 @@ from ._arrays import study_arrays
 from ._config import BASELINES, StudyConfig
 from ._figures import FIGURES, PALETTE, sweep_figure
 from ._models import fit_model, predict_model, score, step_time_us, timed_predict
+from ._new_surgeon import fine_tune, new_surgeon_study
 from ._reproduce import reproduce, study_dataset
 from ._study import StudyResults, run_study
 from ._sweep import sweep_architectures
@@ -39,7 +42,9 @@ __all__ = [
     "PALETTE",
     "StudyConfig",
     "StudyResults",
+    "fine_tune",
     "fit_model",
+    "new_surgeon_study",
     "predict_model",
     "reproduce",
     "run_study",

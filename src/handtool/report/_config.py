@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 from numbers import Integral, Real
 from typing import Any
 
+import numpy as np
+
 __all__ = ["BASELINES", "StudyConfig"]
 
 #: The baselines of Table 1, as :func:`handtool.estimators.make_baseline` names them.
@@ -75,6 +77,12 @@ class StudyConfig:
         Seconds of a held-out session shown as predicted against measured.
     random_split : float, default=0.2
         Test fraction of the study's random split.
+    new_surgeon_seconds : sequence of float, default=(0, 15, 30, 60, 120)
+        Seconds of a new surgeon's recording the report's "A new surgeon"
+        section fine-tunes the DFNN on (and trains one afresh on); empty for
+        none. Needs simulated data (the simulator draws the new surgeon).
+    new_surgeon_test_s : float, default=56.0
+        Seconds of the new surgeon's session the models are scored on.
     random_state : int, default=0
         Seeds every model and split.
     n_jobs : int or None, default=None
@@ -109,6 +117,8 @@ class StudyConfig:
     importance_repeats: int = 5
     stretch_s: float = 20.0
     random_split: float = 0.2
+    new_surgeon_seconds: tuple[float, ...] = (0.0, 15.0, 30.0, 60.0, 120.0)
+    new_surgeon_test_s: float = 56.0
     random_state: int = 0
     n_jobs: int | None = None
 
@@ -135,6 +145,22 @@ class StudyConfig:
         ):
             raise ValueError(
                 f"svr_max_rows must be None or an int >= 10, got {self.svr_max_rows!r}."
+            )
+        try:
+            seconds = tuple(sorted({float(v) for v in self.new_surgeon_seconds}))
+        except (TypeError, ValueError):
+            seconds = (-1.0,)
+        if any(not np.isfinite(v) or v < 0 for v in seconds):
+            raise ValueError(
+                "new_surgeon_seconds must be a sequence of seconds >= 0, got "
+                f"{self.new_surgeon_seconds!r}."
+            )
+        object.__setattr__(self, "new_surgeon_seconds", seconds)
+        if not (
+            isinstance(self.new_surgeon_test_s, Real) and self.new_surgeon_test_s > 0
+        ):
+            raise ValueError(
+                f"new_surgeon_test_s must be a number > 0, got {self.new_surgeon_test_s!r}."
             )
         if not (isinstance(self.stretch_s, Real) and self.stretch_s > 0):
             raise ValueError(f"stretch_s must be a number > 0, got {self.stretch_s!r}.")
@@ -173,6 +199,8 @@ class StudyConfig:
             "importance_repeats": 2,
             "stretch_s": 8.0,
             "n_test_sessions": 1,
+            "new_surgeon_seconds": (0.0, 5.0, 10.0),
+            "new_surgeon_test_s": 10.0,
         }
         return cls(**{**base, **changes})
 

@@ -10,7 +10,14 @@ import numpy as np
 __all__ = ["FIGURES", "PALETTE", "sweep_figure", "write_figures"]
 
 #: The PNG files :func:`write_figures` writes.
-FIGURES = ("sweep.png", "importance.png", "reduced.png", "stretch.png", "splits.png")
+FIGURES = (
+    "sweep.png",
+    "importance.png",
+    "reduced.png",
+    "stretch.png",
+    "splits.png",
+    "new_surgeon.png",
+)
 
 #: Okabe & Ito's colour-blind-safe palette (blue, orange, bluish green,
 #: vermillion, reddish purple, sky blue, yellow, black).
@@ -240,10 +247,43 @@ def reduced_figure(reduced: dict[str, Any], path: Path) -> Path:
     return _save(fig, path)
 
 
+def new_surgeon_figure(ns: dict[str, Any], path: Path) -> Path:
+    """New-surgeon error against seconds of their data: fine-tuned, from scratch."""
+    fig = _figure(figsize=(7, 4.2))
+    ax = fig.subplots()
+    seconds = np.asarray(ns["seconds"], dtype=float)
+    tuned = np.asarray(ns["fine_tuned"], dtype=float)
+    fresh = np.asarray([np.nan if v is None else v for v in ns["scratch"]], dtype=float)
+    ax.plot(seconds, tuned, color=PALETTE[0], marker="o", label="fine-tuned")
+    ax.plot(seconds, fresh, color=PALETTE[1], marker="s", ls="--", label="from scratch")
+    ref = float(ns["reference"])
+    ax.axhline(ref, color=PALETTE[7], lw=1.0, label="seen surgeons, held-out session")
+    ax.axhline(
+        ns["goal_ratio"] * ref,
+        color=PALETTE[7],
+        lw=1.0,
+        ls=":",
+        label=f"goal: {ns['goal_ratio']:g}x that",
+    )
+    ax.set_xticks(seconds, [f"{s:g}" for s in seconds])
+    ax.set_xlabel("seconds of the new surgeon's data")
+    ax.set_ylabel("mean RMSE over roll, pitch, yaw, jaw (deg)")
+    ax.set_title(f"a new surgeon: {ns['model']}")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def write_figures(results: Any, out_dir: Path) -> dict[str, Path]:
     """Write every figure of a :class:`StudyResults` as PNG; returns name -> path."""
     out_dir = Path(out_dir)
-    return {
+    drawn = {}
+    if results.new_surgeon is not None:
+        drawn["new_surgeon"] = new_surgeon_figure(
+            results.new_surgeon, out_dir / "new_surgeon.png"
+        )
+    return drawn | {
         "sweep": sweep_figure(results.sweep, out_dir / "sweep.png"),
         "importance": importance_figure(results.importance, out_dir / "importance.png"),
         "reduced": reduced_figure(results.reduced, out_dir / "reduced.png"),

@@ -29,6 +29,7 @@ from ._models import (
     step_time_us,
     timed_predict,
 )
+from ._new_surgeon import new_surgeon_study
 from ._sweep import sweep_architectures
 
 __all__ = ["StudyResults", "run_study"]
@@ -71,6 +72,11 @@ class StudyResults:
         Per model, scores on the study's random split (``"random"``) and on
         held-out sessions (``"session"``); the LSTM's random split is of
         windows of consecutive rows (``"note"`` says how).
+    new_surgeon : dict or None
+        The DFNN on a surgeon the data do not have, against seconds of
+        their data: fine-tuned and trained afresh
+        (:func:`~handtool.report.new_surgeon_study`); None where it was
+        not run (``note`` says why in ``data``).
     timings : dict of str to float
         Seconds spent in each part.
     models : dict
@@ -95,6 +101,7 @@ class StudyResults:
     reduced: dict[str, Any] = field(default_factory=dict)
     stretch: dict[str, Any] = field(default_factory=dict)
     splits: dict[str, Any] = field(default_factory=dict)
+    new_surgeon: dict[str, Any] | None = None
     timings: dict[str, float] = field(default_factory=dict)
     models: dict[str, Any] = field(default_factory=dict, repr=False)
 
@@ -110,6 +117,7 @@ class StudyResults:
             "reduced": self.reduced,
             "stretch": self.stretch,
             "splits": self.splits,
+            "new_surgeon": self.new_surgeon,
             "timings": self.timings,
         }
         return json.dumps(data, indent=1, default=json_default)
@@ -206,6 +214,10 @@ def run_study(
     6. **Random against session splits**: the models scored on the study's
        random 80/20 split of the rows (for the LSTM, of windows of
        ``sequence_length`` consecutive rows) and on held-out sessions.
+    7. **A new surgeon** (simulated data only): the DFNN fine-tuned on
+       ``new_surgeon_seconds`` of a surgeon the simulator had not used, and
+       trained afresh on the same seconds, scored on another session of
+       theirs, against Table 1's held-out-session error.
 
     Parameters
     ----------
@@ -297,7 +309,10 @@ def run_study(
         else "joint angles",
     }
     rs = config.random_state
-    steps = 2 + 2 + 2 + 1  # the two sweeps, importance, the final fits, the scores
+    simulated = dataset.meta.get("source") == "handtool.datasets.make_hand_tool_dataset"
+    new_surgeon = bool(config.new_surgeon_seconds) and simulated
+    # the two sweeps, importance, the final fits, the scores, a new surgeon
+    steps = 2 + 2 + 2 + 1 + int(new_surgeon)
     if callable(progress):  # the caller's bar (handtool reproduce: lines in a log)
         bar = progress(total=steps, desc="study", unit="fit")
     else:  # disable=None: a bar only where stderr is a terminal
@@ -559,6 +574,28 @@ def run_study(
         }
         results.timings["scores"] = clock() - t0
         bar.update(1)
+
+        # 7. a new surgeon -------------------------------------------------
+        if new_surgeon:
+            t0 = section(
+                f"a new surgeon: the DFNN fine-tuned on {list(config.new_surgeon_seconds)} s "
+                "of a surgeon the data do not have, and trained afresh on the same seconds"
+            )
+            bar.set_postfix_str("a new surgeon")
+            results.new_surgeon = new_surgeon_study(
+                results.models["DFNN"],
+                dataset,
+                float(np.mean(results.table["DFNN"]["rmse"])),
+                layers=best["dfnn"][0],
+                units=best["dfnn"][1],
+                config=config,
+            )
+            results.timings["new surgeon"] = clock() - t0
+            bar.update(1)
+        elif config.new_surgeon_seconds:
+            results.data["new_surgeon_note"] = (
+                "not run: it needs the simulator's data (the simulator draws the new surgeon)"
+            )
     finally:
         bar.close()
     return results

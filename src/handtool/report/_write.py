@@ -214,6 +214,65 @@ def _stretch_section(r: StudyResults, figures: dict[str, Path]) -> list[str]:
     return lines
 
 
+def _new_surgeon_section(r: StudyResults, figures: dict[str, Path]) -> list[str]:
+    ns = r.new_surgeon
+    lines = ["## 7. A new surgeon", ""]
+    if ns is None:
+        note = r.data.get("new_surgeon_note", "not run (no seconds asked for)")
+        return [*lines, f"The new-surgeon comparison was {note}.", ""]
+    goal = ns["goal_ratio"] * ns["reference"]
+    lines += [
+        f"A surgeon the simulator had not used (another hand size, posture, "
+        f"synergies, tempo and grip) records a short session; the study's "
+        f"{ns['model']} (trained on the training sessions) is fine-tuned on its "
+        "first seconds (the scalers kept, the network trained on from its weights, "
+        "a fifth of the rows held out for early stopping), and a DFNN of the same "
+        "architecture is trained from scratch on the same seconds the same way. "
+        f"Both are scored on another session of the new surgeon "
+        f"({ns['test_rows']:,} rows). The reference is the DFNN's held-out-session "
+        f"error on surgeons seen in training (Table 1): {_f(ns['reference'])} deg; "
+        f"the goal, within {ns['goal_ratio']:g} times it ({_f(goal)} deg).",
+        "",
+    ]
+    _figure(lines, figures, "new_surgeon", "new-surgeon error against seconds of data")
+    rows = []
+    for s, n, tuned, fresh in zip(
+        ns["seconds"], ns["rows"], ns["fine_tuned"], ns["scratch"], strict=True
+    ):
+        rows.append(
+            [
+                f"{s:g}",
+                f"{n:,}",
+                _f(tuned),
+                _f(fresh),
+                f"{tuned / ns['reference']:.2f}x",
+            ]
+        )
+    lines += _table(
+        [
+            "seconds of the new surgeon",
+            "rows",
+            "fine-tuned RMSE (deg)",
+            "from scratch RMSE (deg)",
+            "fine-tuned / reference",
+        ],
+        rows,
+    )
+    at60 = [
+        t for s, t in zip(ns["seconds"], ns["fine_tuned"], strict=True) if s == 60.0
+    ]
+    if at60:
+        ratio = at60[0] / ns["reference"]
+        verdict = "within" if ratio <= ns["goal_ratio"] else "not within"
+        lines += [
+            f"With 60 s of the new surgeon, the fine-tuned DFNN is at {ratio:.2f} times "
+            f"the seen surgeons' held-out-session error: {verdict} the goal of "
+            f"{ns['goal_ratio']:g}x.",
+            "",
+        ]
+    return lines
+
+
 def _splits_section(r: StudyResults, figures: dict[str, Path]) -> list[str]:
     lines = ["## 6. Random split against held-out sessions", ""]
     pct = round(100 * r.config.random_split)
@@ -351,6 +410,8 @@ def _write_into(
     lines += _reduced_section(results, drawn)
     lines += _stretch_section(results, drawn)
     lines += _splits_section(results, drawn)
+    if results.config.new_surgeon_seconds:
+        lines += _new_surgeon_section(results, drawn)
     spent = ", ".join(f"{k} {v:.0f} s" for k, v in results.timings.items())
     lines += ["---", "", f"Time spent: {spent}. Every number is in `results.json`.", ""]
     (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
