@@ -559,3 +559,40 @@ def test_reproduce_quick_on_a_data_file(tmp_path, capsys):
     assert (
         "## 2. Table 1" in text and "handtool.datasets.make_hand_tool_dataset" in text
     )
+
+
+def test_train_init_fine_tunes_a_saved_model_and_says_from_which(tmp_path, capsys):
+    import hashlib
+
+    from handtool import load_model, read_model_card
+    from handtool.datasets import make_hand_tool_dataset
+
+    base = tmp_path / "base.handtool"
+    sim = ["--sim-sessions", "2", "--sim-seconds", "4"]
+    argv = ["train", "--units", "4", "--epochs", "2", *sim, "-o", str(base)]
+    assert main(argv) == 0
+    new = make_hand_tool_dataset(
+        n_sessions=1, duration_s=4.0, n_surgeons=1, random_state=9
+    ).save(tmp_path / "new")
+    tuned = tmp_path / "tuned.handtool"
+    argv = ["train", "--init", str(base), "--data", str(new), "--epochs", "3"]
+    assert main([*argv, "-o", str(tuned)]) == 0
+    card = read_model_card(tuned)
+    source = card["fine_tuned_from"]
+    assert source["file"] == str(base) and source["estimator"] == "dfnn"
+    assert source["sha256"] == hashlib.sha256(base.read_bytes()).hexdigest()
+    assert card["train_sessions"] != source["train_sessions"]
+    assert card["params"]["max_epochs"] == 3 and card["params"]["early_stopping"]
+    before, after = (load_model(p) for p in (base, tuned))
+    net = after.regressor_.named_steps["model"]
+    assert net.n_epochs_ > 2 and not net.warm_start  # trained on, from the base's 2
+    # The scalers are the base model's: the inputs keep their meaning.
+    np.testing.assert_array_equal(
+        after.regressor_[0].mean_, before.regressor_[0].mean_
+    )
+    capsys.readouterr()
+    _fails_in_one_paragraph(
+        ["train", "--init", str(base), "--layers", "3", *sim],
+        capsys,
+        "--layers does not go with --init",
+    )

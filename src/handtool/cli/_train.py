@@ -29,6 +29,7 @@ TRAIN_EXAMPLE = """\
 handtool train --data data.npz --model dfnn --layers 2 --units 20 --epochs 200 -o dfnn.handtool
 handtool train --config train.toml          # the same from a file (flags override it)
 handtool train --model lstm --epochs 30 --test-sessions 1 -o lstm.handtool   # simulated data
+handtool train --init dfnn.handtool --data new_surgeon.npz -o dfnn-new.handtool  # fine-tune
 
 train.toml:
   model = "dfnn"            # dfnn, lstm, tree, svr, linear, mlp
@@ -93,6 +94,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--model", help="dfnn, lstm, tree, svr, linear or mlp (default dfnn)"
+    )
+    p.add_argument(
+        "--init",
+        metavar="MODEL",
+        help=(
+            "fine-tune this trained DFNN/LSTM model file on the data (e.g. a short "
+            "recording of a new surgeon) instead of training a new network: its "
+            "scalers are kept, its network trains on from its weights (a fifth of "
+            "the rows held out for early stopping unless --param says otherwise)"
+        ),
+    )
+    p.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="with --init: load an old pickle/joblib model file (only one you trust)",
+    )
+    p.add_argument(
+        "--trust-type",
+        action="append",
+        default=[],
+        metavar="TYPE",
+        help="with --init: allow this type (module.Class) in the model file",
     )
     _data_arguments(p)
     p.add_argument("--layers", type=int, help="hidden layers l (networks)")
@@ -335,11 +358,21 @@ def _check_train_arguments(args: argparse.Namespace, name: str) -> None:
 
 # ---------------------------------------------------------------- train
 def run_train(args: argparse.Namespace) -> int:
-    from ..estimators import fit_progress, make_study_pipeline, one_torch_thread
+    from ..estimators import (
+        final_estimator,
+        fit_progress,
+        make_study_pipeline,
+        one_torch_thread,
+    )
     from ..report import fit_model, study_arrays
 
     conf = _config_file(args.config)
-    name = args.model or conf.get("model", "dfnn")
+    base, base_card = None, None
+    if args.init:
+        base, base_card = _init_model(args, conf)
+        name = str(base_card.get("estimator"))
+    else:
+        name = args.model or conf.get("model", "dfnn")
     _check_train_arguments(args, name)
     params = dict(conf.get("params", {}))
     for flag, key in _NETWORK_FLAGS:
@@ -358,16 +391,25 @@ def run_train(args: argparse.Namespace) -> int:
     n_test = args.test_sessions or int(conf.get("test_sessions", 0))
     at_least("test_sessions", n_test, 0, "the number of sessions to hold out")
     # The model first: a bad parameter is an error before the data are read.
-    model = make_study_pipeline(
-        name,
-        select=select,
-        pca=pca,
-        encode_angles=conf.get("encode_angles"),
-        random_state=args.seed,
-        **params,
-    )
+    if base is not None:
+        from ..report import FINE_TUNE_PARAMS
+
+        params = {**FINE_TUNE_PARAMS, **params}
+        model = base
+        final_estimator(base).set_params(**params)  # checked, not yet used
+    else:
+        model = make_study_pipeline(
+            name,
+            select=select,
+            pca=pca,
+            encode_angles=conf.get("encode_angles"),
+            random_state=args.seed,
+            **params,
+        )
     data = get_data(args, conf.get("data"))
     X, feature_names = study_arrays(data)
+    if base_card is not None:
+        _check_init_features(args.init, base_card, list(feature_names))
     sessions = np.unique(data.groups)
     if n_test and n_test >= len(sessions):
         raise ValueError(
@@ -389,13 +431,14 @@ def run_train(args: argparse.Namespace) -> int:
         session_names=list(data.session_names),
         what="training data",
     )
+    doing = f"fine-tuning {args.init}" if base is not None else f"training {name}"
     status(
-        f"training {name} on {len(Xtr):,} rows of {len(np.unique(gtr))} sessions ({', '.join(f'{k}={v}' for k, v in params.items()) or 'defaults'})"
+        f"{doing} on {len(Xtr):,} rows of {len(np.unique(gtr))} sessions ({', '.join(f'{k}={v}' for k, v in params.items()) or 'defaults'})"
     )
     start = time.perf_counter()
     network = name in ("dfnn", "lstm")
     bar = progress(
-        total=model.regressor.steps[-1][1].max_epochs if network else None,
+        total=final_estimator(model).max_epochs if network else None,
         desc=f"training {name}",
         unit="epoch" if network else "fit",
     )
@@ -406,7 +449,12 @@ def run_train(args: argparse.Namespace) -> int:
 
     try:
         with one_torch_thread(), fit_progress(epoch_done):
-            fit_model(model, Xtr, ytr, gtr)
+            if base is not None:
+                from ..report import fine_tune
+
+                model = fine_tune(base, Xtr, ytr, gtr, **params)
+            else:
+                fit_model(model, Xtr, ytr, gtr)
         if not network:
             bar.update(1)
     finally:
@@ -445,9 +493,67 @@ def run_train(args: argparse.Namespace) -> int:
         "held_out_scores": scores,
         "notes": args.notes or "",
     }
+    if base_card is not None:
+        card["select"], card["pca"] = base_card.get("select"), base_card.get("pca")
+        card["fine_tuned_from"] = _provenance(args.init, base_card)
     path = save_model(model, output, card, overwrite=args.overwrite)
     print(path)
     return 0
+
+
+def _init_model(
+    args: argparse.Namespace, conf: dict[str, Any]
+) -> tuple[Any, dict[str, Any]]:
+    """The model ``--init`` names, loaded safely, and its card; checked for fine-tuning."""
+    for flag, given in (
+        ("--model", args.model or conf.get("model")),
+        ("--layers", args.layers),
+        ("--units", args.units),
+        ("--select", args.select if args.select is not None else conf.get("select")),
+        ("--pca", args.pca if args.pca is not None else conf.get("pca")),
+    ):
+        if given is not None:
+            raise ValueError(
+                f"{flag} does not go with --init: fine-tuning keeps the model's "
+                "architecture and inputs; drop it, or train a new model without --init."
+            )
+    model, card = load_model(
+        argparse.Namespace(
+            model=args.init, trust_pickle=args.trust_pickle, trust_type=args.trust_type
+        )
+    )
+    name = card.get("estimator")
+    if name not in ("dfnn", "lstm") or not hasattr(model, "transformer_"):
+        raise ValueError(
+            f"--init {args.init!r} is a {name or type(model).__name__} model; only a "
+            "DFNN or LSTM trained by 'handtool train' can be fine-tuned."
+        )
+    return model, card
+
+
+def _check_init_features(path: str, card: dict[str, Any], names: list[str]) -> None:
+    expected = card.get("feature_names")
+    if expected is not None and list(expected) != names:
+        raise ValueError(
+            f"--init {path!r} was trained on the inputs {list(expected)!r}; the data "
+            f"have {names!r}. Fine-tune on data with the same joints."
+        )
+
+
+def _provenance(path: str, card: dict[str, Any]) -> dict[str, Any]:
+    """What the fine-tuned model's card says about the model it started from."""
+    import hashlib
+
+    digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    return {
+        "file": str(path),
+        "sha256": digest,
+        "estimator": card.get("estimator"),
+        "params": card.get("params"),
+        "train_sessions": card.get("train_sessions"),
+        "train_rows": card.get("train_rows"),
+        "data": card.get("data"),
+    }
 
 
 def session_digests(X: Any, groups: Any, names: Any) -> dict[str, str]:

@@ -30,7 +30,7 @@ from ._arrays import study_arrays
 from ._config import BASELINES, StudyConfig
 from ._figures import FIGURES, PALETTE, sweep_figure
 from ._models import fit_model, predict_model, score, step_time_us, timed_predict
-from ._new_surgeon import fine_tune, new_surgeon_study
+from ._new_surgeon import FINE_TUNE_PARAMS, fine_tune, new_surgeon_study
 from ._reproduce import reproduce, study_dataset
 from ._study import StudyResults, run_study
 from ._sweep import sweep_architectures
@@ -39,6 +39,7 @@ from ._write import write_report
 __all__ = [
     "BASELINES",
     "FIGURES",
+    "FINE_TUNE_PARAMS",
     "PALETTE",
     "StudyConfig",
     "StudyResults",
