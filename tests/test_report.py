@@ -340,3 +340,43 @@ def test_default_test_sessions_are_spread_over_the_session_order():
     assert _pick_sessions(six, None, 1).tolist() == [1]
     named = six.session_names[2]
     assert _pick_sessions(six, [named], 2).tolist() == [2]  # named sessions win
+
+
+def test_a_new_surgeon_fine_tuned_and_from_scratch(results, data):
+    ns = results.new_surgeon
+    assert ns["seconds"] == [0.0, 5.0, 10.0] and ns["rows"] == [0, 150, 300]
+    assert ns["scratch"][0] is None and all(v > 0 for v in ns["scratch"][1:])
+    assert all(v > 0 for v in ns["fine_tuned"])
+    assert ns["reference"] == pytest.approx(np.mean(results.table["DFNN"]["rmse"]))
+    # 0 s: the study's DFNN as trained, scored on the new surgeon's session.
+    from handtool.report import study_arrays
+    from handtool.report._new_surgeon import new_surgeon_data
+
+    _, test = new_surgeon_data(data, 10.0, 10.0, TINY.random_state)
+    pred = results.models["DFNN"].predict(study_arrays(test)[0])
+    from handtool.metrics import rmse_per_output
+
+    assert ns["fine_tuned"][0] == pytest.approx(np.mean(rmse_per_output(test.y, pred)))
+    # The new surgeon is none of the data's.
+    names = {s["name"] for s in data.meta["surgeons"]}
+    assert "new-surgeon" not in names
+
+
+def test_fine_tune_keeps_the_scalers_and_the_original(data):
+    from handtool.estimators import make_study_pipeline
+    from handtool.report import fine_tune
+
+    X, y = study_arrays(data)[0], data.y
+    base = make_study_pipeline("dfnn", n_units=4, max_epochs=2, random_state=0)
+    base.fit(X[:200], y[:200])
+    before = base.predict(X[:50])
+    tuned = fine_tune(base, X[200:400], y[200:400], max_epochs=3)
+    np.testing.assert_array_equal(base.predict(X[:50]), before)  # left alone
+    assert not np.allclose(tuned.predict(X[:50]), before)
+    np.testing.assert_array_equal(tuned.regressor_[0].mean_, base.regressor_[0].mean_)
+    np.testing.assert_array_equal(tuned.transformer_.scale_, base.transformer_.scale_)
+    assert tuned.regressor_.named_steps["model"].n_epochs_ == 5
+    from sklearn.linear_model import LinearRegression
+
+    with pytest.raises(ValueError, match="fine_tune needs a fitted study pipeline"):
+        fine_tune(LinearRegression().fit(X, y), X, y)
