@@ -587,9 +587,7 @@ def test_train_init_fine_tunes_a_saved_model_and_says_from_which(tmp_path, capsy
     net = after.regressor_.named_steps["model"]
     assert net.n_epochs_ > 2 and not net.warm_start  # trained on, from the base's 2
     # The scalers are the base model's: the inputs keep their meaning.
-    np.testing.assert_array_equal(
-        after.regressor_[0].mean_, before.regressor_[0].mean_
-    )
+    np.testing.assert_array_equal(after.regressor_[0].mean_, before.regressor_[0].mean_)
     capsys.readouterr()
     _fails_in_one_paragraph(
         ["train", "--init", str(base), "--layers", "3", *sim],

@@ -12,9 +12,8 @@ import numpy as np
 from joblib import effective_n_jobs
 from sklearn.base import _fit_context, clone, is_classifier
 from sklearn.metrics._scorer import _MultimetricScorer
-from sklearn.model_selection import ParameterGrid
+from sklearn.model_selection import ParameterGrid, check_cv
 from sklearn.model_selection._search import BaseSearchCV
-from sklearn.model_selection._split import check_cv
 from sklearn.model_selection._validation import (
     _insert_error_scores,
     _score,
@@ -24,8 +23,7 @@ from sklearn.utils.metaestimators import _safe_split
 from sklearn.utils.parallel import Parallel, delayed
 from sklearn.utils.validation import _check_method_params, indexable
 
-from ..estimators import final_estimator
-from ._engine import collect_fits, fit_pending
+from ..estimators import collect_fits, final_estimator, fit_pending
 
 __all__ = ["ArchitectureSearchCV"]
 
