@@ -27,6 +27,20 @@ FAST_PARAMS: dict[str, dict] = {
     "LSTMRegressor": {"max_epochs": 40, "lr": 1e-2, "n_units": 8},
 }
 
+
+def _fast_params(name: str) -> dict:
+    if name == "ArchitectureSearchCV":
+        # A search of one DFNN over two folds: its batched fits under the checks.
+        from handtool.estimators import DFNNRegressor
+
+        return {
+            "estimator": DFNNRegressor(**FAST_PARAMS["DFNNRegressor"], random_state=0),
+            "param_grid": {"n_units": [16]},
+            "cv": 2,
+        }
+    return FAST_PARAMS.get(name, {})
+
+
 # sklearn's checks feed random data of 1-20 columns. The quaternion
 # transformers take blocks of 4 columns that are unit quaternions (JointAngles:
 # exactly 4 per sensor of its hand model, 48 by default), so every check whose
@@ -85,6 +99,14 @@ EXPECTED_FAILURES: dict[str, dict[str, str]] = {
 }
 
 
+# class name -> the leading parameters that stay positional, for a drop-in
+# replacement of a scikit-learn class whose signature has them so.
+POSITIONAL: dict[str, tuple[str, ...]] = {
+    # GridSearchCV(estimator, param_grid, *, ...), which it replaces
+    "ArchitectureSearchCV": ("estimator", "param_grid"),
+}
+
+
 def discover_estimators() -> list[type[BaseEstimator]]:
     """Every public BaseEstimator subclass exported by a handtool package."""
     found: dict[str, type[BaseEstimator]] = {}
@@ -115,7 +137,7 @@ ESTIMATOR_CLASSES = discover_estimators()
 
 def _instances():
     for cls in ESTIMATOR_CLASSES:
-        yield cls(**FAST_PARAMS.get(cls.__name__, {}))
+        yield cls(**_fast_params(cls.__name__))
 
 
 def _expected_failed_checks(estimator):
@@ -149,4 +171,6 @@ def test_sklearn_compatible(estimator, check):
 @pytest.mark.parametrize("cls", ESTIMATOR_CLASSES, ids=lambda c: c.__name__)
 def test_constructor_is_keyword_only(cls):
     params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+    if cls.__name__ in POSITIONAL:
+        params = params[len(POSITIONAL[cls.__name__]) :]
     assert all(p.kind is inspect.Parameter.KEYWORD_ONLY for p in params), cls

@@ -19,6 +19,7 @@ from sklearn.model_selection._validation import (
     _score,
     _warn_or_raise_about_fit_failures,
 )
+from sklearn.utils import get_tags
 from sklearn.utils.metaestimators import _safe_split
 from sklearn.utils.parallel import Parallel, delayed
 from sklearn.utils.validation import _check_method_params, indexable
@@ -292,6 +293,14 @@ class ArchitectureSearchCV(BaseSearchCV):
             return_train_score=return_train_score,
         )
         self.param_grid = param_grid
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        # A multi-output estimator makes a multi-output search (y stays 2-D).
+        inner = get_tags(self.estimator).target_tags
+        tags.target_tags.multi_output = inner.multi_output
+        tags.target_tags.single_output = inner.single_output
+        return tags
 
     def _run_search(self, evaluate_candidates, *, callback_ctx=None):
         """Every candidate of ``param_grid``, at once."""
