@@ -275,18 +275,28 @@ def new_surgeon_figure(ns: dict[str, Any], path: Path) -> Path:
     return _save(fig, path)
 
 
-def write_figures(results: Any, out_dir: Path) -> dict[str, Path]:
-    """Write every figure of a :class:`StudyResults` as PNG; returns name -> path."""
+def write_figures(
+    results: Any, out_dir: Path, *, path_for: Any = None
+) -> dict[str, Path]:
+    """Write every figure of a :class:`StudyResults` as PNG; returns name -> path.
+
+    ``path_for(path)``, when given, says where the figure meant for ``path``
+    is written instead (e.g. a staged name); the returned paths are the
+    meant ones.
+    """
     out_dir = Path(out_dir)
-    drawn = {}
+    draw = [
+        ("sweep", sweep_figure, results.sweep),
+        ("importance", importance_figure, results.importance),
+        ("reduced", reduced_figure, results.reduced),
+        ("stretch", stretch_figure, results.stretch),
+        ("splits", splits_figure, results.splits),
+    ]
     if results.new_surgeon is not None:
-        drawn["new_surgeon"] = new_surgeon_figure(
-            results.new_surgeon, out_dir / "new_surgeon.png"
-        )
-    return drawn | {
-        "sweep": sweep_figure(results.sweep, out_dir / "sweep.png"),
-        "importance": importance_figure(results.importance, out_dir / "importance.png"),
-        "reduced": reduced_figure(results.reduced, out_dir / "reduced.png"),
-        "stretch": stretch_figure(results.stretch, out_dir / "stretch.png"),
-        "splits": splits_figure(results.splits, out_dir / "splits.png"),
-    }
+        draw.append(("new_surgeon", new_surgeon_figure, results.new_surgeon))
+    drawn = {}
+    for key, func, data in draw:
+        path = out_dir / f"{key}.png"
+        func(data, path if path_for is None else path_for(path))
+        drawn[key] = path
+    return drawn

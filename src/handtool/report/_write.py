@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import datetime as _dt
-import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .. import __version__
+from .._files import commit_staged, discard_staged, staged_path
 from ._study import StudyResults
 
 __all__ = ["write_report"]
@@ -347,8 +345,8 @@ def write_report(
     results : StudyResults
         From :func:`run_study`.
     out_dir : str or Path
-        Created if missing; files in it are overwritten. Everything is
-        written to a temporary folder beside it first and moved in at the
+        Created if missing; files in it are overwritten. Every file is
+        written under a staged name and they all get their names at the
         end, so a failure (a figure that cannot be drawn) leaves no partial
         output behind.
     figures : bool, default=True
@@ -381,24 +379,35 @@ def write_report(
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=".report-", dir=out))
+    staged: dict[Path, Path] = {}
+
+    def stage(path: Path) -> Path:
+        staged[path] = staged_path(path)
+        return staged[path]
+
     try:
-        _write_into(results, staging, figures, title, preamble)
-        for item in sorted(staging.iterdir()):
-            os.replace(item, out / item.name)
+        _write_into(results, out, stage, figures, title, preamble)
+        for path, tmp in staged.items():  # all complete: give them their names
+            commit_staged(tmp, path)
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        for path, tmp in staged.items():
+            discard_staged(tmp, path)
     return out / "report.md"
 
 
 def _write_into(
-    results: StudyResults, out: Path, figures: bool, title: str, preamble: str
+    results: StudyResults,
+    out: Path,
+    stage: Any,
+    figures: bool,
+    title: str,
+    preamble: str,
 ) -> None:
     drawn: dict[str, Path] = {}
     if figures:
         from ._figures import write_figures
 
-        drawn = write_figures(results, out)
+        drawn = write_figures(results, out, path_for=stage)
     now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     lines = [f"# {title}", "", f"Written by handtool {__version__} on {now}.", ""]
     if preamble:
@@ -414,5 +423,5 @@ def _write_into(
         lines += _new_surgeon_section(results, drawn)
     spent = ", ".join(f"{k} {v:.0f} s" for k, v in results.timings.items())
     lines += ["---", "", f"Time spent: {spent}. Every number is in `results.json`.", ""]
-    (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
-    (out / "results.json").write_text(results.to_json() + "\n", encoding="utf-8")
+    stage(out / "report.md").write_text("\n".join(lines), encoding="utf-8")
+    stage(out / "results.json").write_text(results.to_json() + "\n", encoding="utf-8")
