@@ -1,7 +1,10 @@
 """The architecture sweep (hidden layers l x units n) on a dask cluster.
 
-scikit-learn's GridSearchCV does the search; joblib's dask backend sends
-every fit to the cluster's workers. Start a cluster first, e.g.::
+handtool's ArchitectureSearchCV does the search (scikit-learn's search API,
+every candidate and fold trained in one batch); with ``n_jobs=-1`` the batch
+is cut into one chunk per worker thread, and joblib's dask backend sends the
+chunks to the cluster's workers, which train and score them. Start a
+cluster first, e.g.::
 
     dask scheduler                      # on one machine: tcp://HOST:8786
     dask worker tcp://HOST:8786         # on every machine with cores to give
@@ -25,12 +28,12 @@ import joblib
 import numpy as np
 import sklearn
 from dask.distributed import Client, LocalCluster
-from sklearn.model_selection import GridSearchCV, GroupKFold
+from sklearn.model_selection import GroupKFold
 
 from handtool.dataset import Dataset
 from handtool.datasets import make_hand_tool_dataset
 from handtool.estimators import make_study_pipeline
-from handtool.model_selection import search_grid, study_scoring
+from handtool.model_selection import ArchitectureSearchCV, search_grid, study_scoring
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,11 +80,11 @@ def main(argv: list[str] | None = None) -> int:
             client = stack.enter_context(Client(cluster))
         print(client)
         # Session ids reach the LSTM (and the scorers) through metadata routing.
-        # The worker threads (processes=False) fit side by side: each fit runs
-        # with one torch thread and restores the setting after, in any order.
+        # The worker threads (processes=False) train their chunks side by side:
+        # each runs with one torch thread and restores the setting after.
         stack.enter_context(sklearn.config_context(enable_metadata_routing=True))
         model = make_study_pipeline(args.model, max_epochs=args.epochs, random_state=0)
-        search = GridSearchCV(
+        search = ArchitectureSearchCV(
             model,
             {
                 "regressor__model__n_layers": args.layers,
