@@ -139,6 +139,7 @@ def test_bad_model_parameters_list_the_valid_ones(capsys):
         (["train", "--lr", "-0.1"], ["--lr -0.1 must be > 0"]),
         (["sweep", "--cv", "1"], ["--cv 1 must be >= 2"]),
         (["sweep", "--epochs", "0"], ["max_epochs must be an int >= 1"]),
+        (["reproduce", "--cv", "1"], ["--cv 1 must be >= 2"]),
         (["evaluate", "m.joblib", "--sim-seconds", "0"], ["--sim-seconds 0"]),
         (["teleop", "m.joblib", "--simulate", "--duration", "0"], ["--duration 0"]),
         (["teleop", "m.joblib", "--simulate", "--max-frames", "0"], ["--max-frames"]),
@@ -155,6 +156,18 @@ def test_counts_are_checked_before_any_work(argv, words, capsys, tmp_path, monke
     monkeypatch.chdir(tmp_path)
     flat = _fails_in_one_paragraph(argv, capsys, *words)
     assert "simulating" not in flat and "training" not in flat
+
+
+def test_reproduce_refuses_to_overwrite_a_figure_before_any_work(tmp_path, capsys):
+    (tmp_path / "sweep.png").write_bytes(b"an earlier figure")
+    flat = _fails_in_one_paragraph(
+        ["reproduce", "--quick", "-o", str(tmp_path)],
+        capsys,
+        "sweep.png",
+        "--overwrite",
+    )
+    assert "sweep:" not in flat and not (tmp_path / "report.md").exists()
+    assert (tmp_path / "sweep.png").read_bytes() == b"an earlier figure"
 
 
 def test_files_that_are_not_models_or_data_sets(tmp_path, capsys):
@@ -545,4 +558,39 @@ def test_reproduce_quick_on_a_data_file(tmp_path, capsys):
     text = (tmp_path / "rep" / "report.md").read_text()
     assert (
         "## 2. Table 1" in text and "handtool.datasets.make_hand_tool_dataset" in text
+    )
+
+
+def test_train_init_fine_tunes_a_saved_model_and_says_from_which(tmp_path, capsys):
+    import hashlib
+
+    from handtool import load_model, read_model_card
+    from handtool.datasets import make_hand_tool_dataset
+
+    base = tmp_path / "base.handtool"
+    sim = ["--sim-sessions", "2", "--sim-seconds", "4"]
+    argv = ["train", "--units", "4", "--epochs", "2", *sim, "-o", str(base)]
+    assert main(argv) == 0
+    new = make_hand_tool_dataset(
+        n_sessions=1, duration_s=4.0, n_surgeons=1, random_state=9
+    ).save(tmp_path / "new")
+    tuned = tmp_path / "tuned.handtool"
+    argv = ["train", "--init", str(base), "--data", str(new), "--epochs", "3"]
+    assert main([*argv, "-o", str(tuned)]) == 0
+    card = read_model_card(tuned)
+    source = card["fine_tuned_from"]
+    assert source["file"] == str(base) and source["estimator"] == "dfnn"
+    assert source["sha256"] == hashlib.sha256(base.read_bytes()).hexdigest()
+    assert card["train_sessions"] != source["train_sessions"]
+    assert card["params"]["max_epochs"] == 3 and card["params"]["early_stopping"]
+    before, after = (load_model(p) for p in (base, tuned))
+    net = after.regressor_.named_steps["model"]
+    assert net.n_epochs_ > 2 and not net.warm_start  # trained on, from the base's 2
+    # The scalers are the base model's: the inputs keep their meaning.
+    np.testing.assert_array_equal(after.regressor_[0].mean_, before.regressor_[0].mean_)
+    capsys.readouterr()
+    _fails_in_one_paragraph(
+        ["train", "--init", str(base), "--layers", "3", *sim],
+        capsys,
+        "--layers does not go with --init",
     )

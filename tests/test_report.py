@@ -58,10 +58,16 @@ def test_sweep_grids_and_best_architecture(results):
         nmse = np.asarray(s["nmse"])
         assert nmse.shape == (2, 1) and np.isfinite(nmse).all() and (nmse > 0).all()
         assert (np.asarray(s["step_us"]) > 0).all()
-        # the best cell is the lowest validation error
+        # the best cell is the lowest mean over the folds, one fold per session
         i = s["layers"].index(s["best"][0])
         assert nmse[i, 0] == nmse.min()
-    assert results.data["validation_sessions"] == [results.data["train_sessions"][-1]]
+        folds = np.asarray(s["nmse_folds"])
+        assert s["folds"] == 3 and folds.shape == (2, 1, 3)
+        np.testing.assert_allclose(folds.mean(axis=2), nmse, rtol=1e-9)
+        np.testing.assert_allclose(folds.std(axis=2), s["nmse_std"], rtol=1e-9)
+        assert (folds.std(axis=2) > 0).all()
+    # 4 sessions, 1 held out: GroupKFold over the other 3, one fold per session
+    assert results.data["cv_folds"] == 3 and len(results.data["train_sessions"]) == 3
     assert not set(results.data["test_sessions"]) & set(results.data["train_sessions"])
 
 
@@ -155,6 +161,22 @@ def test_write_report_markdown_figures_and_json(results, tmp_path):
     assert back["config"]["layers"] == [1, 2]
     no_figures = write_report(results, tmp_path / "plain", figures=False)
     assert ".png" not in no_figures.read_text()
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+    # The sweep figure shows the spread over the folds: error bars on the error.
+    assert "sd over folds" in text or "spread over the folds" in text
+
+
+def test_a_failed_report_leaves_no_partial_output(results, tmp_path, monkeypatch):
+    from handtool.report import _figures
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("drawing failed")
+
+    # The first figures are drawn, then one fails: none of them may stay.
+    monkeypatch.setattr(_figures, "stretch_figure", broken)
+    with pytest.raises(RuntimeError, match="drawing failed"):
+        write_report(results, tmp_path / "out")
+    assert list((tmp_path / "out").iterdir()) == []
 
 
 def test_the_report_uses_the_datas_rate_and_leaves_matplotlib_alone(results, tmp_path):
@@ -295,7 +317,7 @@ def test_aligned_quaternions_train_as_the_teleop_serves():
 
 def test_bad_inputs_say_what_to_do(data):
     few = data.select(data.groups < 2)
-    with pytest.raises(ValueError, match="at least 3: 1 to test, one to choose"):
+    with pytest.raises(ValueError, match="at least 3: 1 to test and two to train on"):
         run_study(few, config=TINY, progress=False)
     with pytest.raises(ValueError, match="'nope' is not in the data set"):
         run_study(data, config=TINY, test_sessions=["nope"], progress=False)
@@ -318,3 +340,43 @@ def test_default_test_sessions_are_spread_over_the_session_order():
     assert _pick_sessions(six, None, 1).tolist() == [1]
     named = six.session_names[2]
     assert _pick_sessions(six, [named], 2).tolist() == [2]  # named sessions win
+
+
+def test_a_new_surgeon_fine_tuned_and_from_scratch(results, data):
+    ns = results.new_surgeon
+    assert ns["seconds"] == [0.0, 5.0, 10.0] and ns["rows"] == [0, 150, 300]
+    assert ns["scratch"][0] is None and all(v > 0 for v in ns["scratch"][1:])
+    assert all(v > 0 for v in ns["fine_tuned"])
+    assert ns["reference"] == pytest.approx(np.mean(results.table["DFNN"]["rmse"]))
+    # 0 s: the study's DFNN as trained, scored on the new surgeon's session.
+    from handtool.report import study_arrays
+    from handtool.report._new_surgeon import new_surgeon_data
+
+    _, test = new_surgeon_data(data, 10.0, 10.0, TINY.random_state)
+    pred = results.models["DFNN"].predict(study_arrays(test)[0])
+    from handtool.metrics import rmse_per_output
+
+    assert ns["fine_tuned"][0] == pytest.approx(np.mean(rmse_per_output(test.y, pred)))
+    # The new surgeon is none of the data's.
+    names = {s["name"] for s in data.meta["surgeons"]}
+    assert "new-surgeon" not in names
+
+
+def test_fine_tune_keeps_the_scalers_and_the_original(data):
+    from handtool.estimators import make_study_pipeline
+    from handtool.report import fine_tune
+
+    X, y = study_arrays(data)[0], data.y
+    base = make_study_pipeline("dfnn", n_units=4, max_epochs=2, random_state=0)
+    base.fit(X[:200], y[:200])
+    before = base.predict(X[:50])
+    tuned = fine_tune(base, X[200:400], y[200:400], max_epochs=3)
+    np.testing.assert_array_equal(base.predict(X[:50]), before)  # left alone
+    assert not np.allclose(tuned.predict(X[:50]), before)
+    np.testing.assert_array_equal(tuned.regressor_[0].mean_, base.regressor_[0].mean_)
+    np.testing.assert_array_equal(tuned.transformer_.scale_, base.transformer_.scale_)
+    assert tuned.regressor_.named_steps["model"].n_epochs_ == 5
+    from sklearn.linear_model import LinearRegression
+
+    with pytest.raises(ValueError, match="fine_tune needs a fitted study pipeline"):
+        fine_tune(LinearRegression().fit(X, y), X, y)

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 from numbers import Integral, Real
 from typing import Any
 
+import numpy as np
+
 __all__ = ["BASELINES", "StudyConfig"]
 
 #: The baselines of Table 1, as :func:`handtool.estimators.make_baseline` names them.
@@ -41,8 +43,8 @@ class StudyConfig:
         Hidden layers ``l`` of the architecture sweep.
     units : sequence of int, default=(10, 20, 40, 80)
         Units per layer ``n`` of the sweep.
-    max_epochs : int, default=60
-        Training epochs of every network (DFNN, LSTM).
+    max_epochs : int, default=200
+        Training epochs of every network (DFNN, LSTM), as in the study.
     dfnn_params, lstm_params : dict, default={}
         Other constructor parameters of the networks (``lr``,
         ``batch_size``, ``sequence_length``...), for every fit.
@@ -60,8 +62,11 @@ class StudyConfig:
         the 2nd and the 6th), so that a test session's surgeon usually has
         other sessions in training; name ``test_sessions`` to hold out a
         whole surgeon.
-    n_validation_sessions : int, default=1
-        Training sessions held out to choose the architecture in the sweep.
+    cv_folds : int, default=5
+        Folds of the grouped cross-validation (GroupKFold over the training
+        sessions) that chooses the architecture in the sweep; with fewer
+        training sessions than that, one fold per training session (the
+        report says how many were used).
     n_select : int, default=5
         Joints kept for the reduced-input networks (the study's five).
     n_components : int, default=5
@@ -72,11 +77,18 @@ class StudyConfig:
         Seconds of a held-out session shown as predicted against measured.
     random_split : float, default=0.2
         Test fraction of the study's random split.
+    new_surgeon_seconds : sequence of float, default=(0, 15, 30, 60, 120)
+        Seconds of a new surgeon's recording the report's "A new surgeon"
+        section fine-tunes the DFNN on (and trains one afresh on); empty for
+        none. Needs simulated data (the simulator draws the new surgeon).
+    new_surgeon_test_s : float, default=56.0
+        Seconds of the new surgeon's session the models are scored on.
     random_state : int, default=0
         Seeds every model and split.
     n_jobs : int or None, default=None
-        Parallel fits in the sweep (joblib; ``-1``: every core). Under
-        ``joblib.parallel_config(backend="dask")`` they run on a dask cluster.
+        Chunks of the sweep's batch trained at once (joblib; ``-1``: every
+        core). Under ``joblib.parallel_config(backend="dask")`` the chunks go
+        to the dask cluster's workers.
 
     Examples
     --------
@@ -92,19 +104,21 @@ class StudyConfig:
 
     layers: tuple[int, ...] = (1, 2, 3, 4)
     units: tuple[int, ...] = (10, 20, 40, 80)
-    max_epochs: int = 60
+    max_epochs: int = 200
     dfnn_params: dict[str, Any] = field(default_factory=dict)
     lstm_params: dict[str, Any] = field(default_factory=dict)
     baselines: tuple[str, ...] = BASELINES
     baseline_params: dict[str, dict[str, Any]] = field(default_factory=dict)
     svr_max_rows: int | None = 4000
     n_test_sessions: int = 2
-    n_validation_sessions: int = 1
+    cv_folds: int = 5
     n_select: int = 5
     n_components: int = 5
     importance_repeats: int = 5
     stretch_s: float = 20.0
     random_split: float = 0.2
+    new_surgeon_seconds: tuple[float, ...] = (0.0, 15.0, 30.0, 60.0, 120.0)
+    new_surgeon_test_s: float = 56.0
     random_state: int = 0
     n_jobs: int | None = None
 
@@ -114,7 +128,7 @@ class StudyConfig:
         for name in (
             "max_epochs",
             "n_test_sessions",
-            "n_validation_sessions",
+            "cv_folds",
             "n_select",
             "n_components",
             "importance_repeats",
@@ -122,11 +136,31 @@ class StudyConfig:
             value = getattr(self, name)
             if not isinstance(value, Integral) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {value!r}.")
+        if self.cv_folds < 2:
+            raise ValueError(
+                f"cv_folds must be >= 2 (GroupKFold needs two folds), got {self.cv_folds!r}."
+            )
         if self.svr_max_rows is not None and not (
             isinstance(self.svr_max_rows, Integral) and self.svr_max_rows >= 10
         ):
             raise ValueError(
                 f"svr_max_rows must be None or an int >= 10, got {self.svr_max_rows!r}."
+            )
+        try:
+            seconds = tuple(sorted({float(v) for v in self.new_surgeon_seconds}))
+        except (TypeError, ValueError):
+            seconds = (-1.0,)
+        if any(not np.isfinite(v) or v < 0 for v in seconds):
+            raise ValueError(
+                "new_surgeon_seconds must be a sequence of seconds >= 0, got "
+                f"{self.new_surgeon_seconds!r}."
+            )
+        object.__setattr__(self, "new_surgeon_seconds", seconds)
+        if not (
+            isinstance(self.new_surgeon_test_s, Real) and self.new_surgeon_test_s > 0
+        ):
+            raise ValueError(
+                f"new_surgeon_test_s must be a number > 0, got {self.new_surgeon_test_s!r}."
             )
         if not (isinstance(self.stretch_s, Real) and self.stretch_s > 0):
             raise ValueError(f"stretch_s must be a number > 0, got {self.stretch_s!r}.")
@@ -165,6 +199,8 @@ class StudyConfig:
             "importance_repeats": 2,
             "stretch_s": 8.0,
             "n_test_sessions": 1,
+            "new_surgeon_seconds": (0.0, 5.0, 10.0),
+            "new_surgeon_test_s": 10.0,
         }
         return cls(**{**base, **changes})
 

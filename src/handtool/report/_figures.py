@@ -7,7 +7,17 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["PALETTE", "sweep_figure", "write_figures"]
+__all__ = ["FIGURES", "PALETTE", "sweep_figure", "write_figures"]
+
+#: The PNG files :func:`write_figures` writes.
+FIGURES = (
+    "sweep.png",
+    "importance.png",
+    "reduced.png",
+    "stretch.png",
+    "splits.png",
+    "new_surgeon.png",
+)
 
 #: Okabe & Ito's colour-blind-safe palette (blue, orange, bluish green,
 #: vermillion, reddish purple, sky blue, yellow, black).
@@ -53,7 +63,12 @@ def _save(fig: Any, path: Path) -> Path:
 
 
 def sweep_figure(sweep: dict[str, Any], path: Path) -> Path:
-    """Validation error and prediction time against l and n, for DFNN and LSTM."""
+    """Cross-validated error and prediction time against l and n, for DFNN and LSTM.
+
+    The error's points are the means over the folds, its bars one standard
+    deviation over the folds (``nmse_std``), the points staggered along n
+    so the bars of different l stay apart.
+    """
     fig = _figure(figsize=(10, 7))
     axes = fig.subplots(2, 2, sharex=True, squeeze=False)
     for col, (key, label) in enumerate((("dfnn", "DFNN"), ("lstm", "LSTM"))):
@@ -61,25 +76,39 @@ def sweep_figure(sweep: dict[str, Any], path: Path) -> Path:
         units = np.asarray(s["units"], dtype=float)
         for row, (metric, ylabel) in enumerate(
             (
-                ("nmse", "normalised MSE (validation)"),
-                ("step_us", "prediction time per sample (µs, one-row step)"),
+                ("nmse", "normalised MSE\n(CV mean ± sd over folds)"),
+                ("step_us", "prediction time per sample\n(µs, one-row step)"),
             )
         ):
             ax = axes[row][col]
             grid = np.asarray(s[metric], dtype=float)
+            spread = s.get("nmse_std") if metric == "nmse" else None
+            n_l = len(s["layers"])
             for i, layers in enumerate(s["layers"]):
-                ax.plot(
-                    units,
-                    grid[i],
-                    color=PALETTE[i % len(PALETTE)],
-                    marker=_MARKERS[i % len(_MARKERS)],
-                    linestyle=_STYLES[i % len(_STYLES)],
-                    label=f"l = {layers}",
-                )
+                style = {
+                    "color": PALETTE[i % len(PALETTE)],
+                    "marker": _MARKERS[i % len(_MARKERS)],
+                    "linestyle": _STYLES[i % len(_STYLES)],
+                    "label": f"l = {layers}",
+                }
+                if spread is None:
+                    ax.plot(units, grid[i], **style)
+                else:
+                    x = units * 2.0 ** (0.06 * (i - (n_l - 1) / 2))
+                    ax.errorbar(
+                        x,
+                        grid[i],
+                        yerr=np.asarray(spread, float)[i],
+                        capsize=3,
+                        **style,
+                    )
             if metric == "nmse":
                 best_l, best_n = s["best"]
                 i, j = s["layers"].index(best_l), s["units"].index(best_n)
-                ax.plot([units[j]], [grid[i, j]], "o", ms=14, mfc="none", mec="black")
+                x_best = units[j] * (
+                    2.0 ** (0.06 * (i - (n_l - 1) / 2)) if spread is not None else 1.0
+                )
+                ax.plot([x_best], [grid[i, j]], "o", ms=14, mfc="none", mec="black")
                 ax.set_title(f"{label}: best l = {best_l}, n = {best_n}")
             ax.set_xscale("log", base=2)
             ax.set_xticks(units, [f"{u:g}" for u in units])
@@ -218,13 +247,56 @@ def reduced_figure(reduced: dict[str, Any], path: Path) -> Path:
     return _save(fig, path)
 
 
-def write_figures(results: Any, out_dir: Path) -> dict[str, Path]:
-    """Write every figure of a :class:`StudyResults` as PNG; returns name -> path."""
+def new_surgeon_figure(ns: dict[str, Any], path: Path) -> Path:
+    """New-surgeon error against seconds of their data: fine-tuned, from scratch."""
+    fig = _figure(figsize=(7, 4.2))
+    ax = fig.subplots()
+    seconds = np.asarray(ns["seconds"], dtype=float)
+    tuned = np.asarray(ns["fine_tuned"], dtype=float)
+    fresh = np.asarray([np.nan if v is None else v for v in ns["scratch"]], dtype=float)
+    ax.plot(seconds, tuned, color=PALETTE[0], marker="o", label="fine-tuned")
+    ax.plot(seconds, fresh, color=PALETTE[1], marker="s", ls="--", label="from scratch")
+    ref = float(ns["reference"])
+    ax.axhline(ref, color=PALETTE[7], lw=1.0, label="seen surgeons, held-out session")
+    ax.axhline(
+        ns["goal_ratio"] * ref,
+        color=PALETTE[7],
+        lw=1.0,
+        ls=":",
+        label=f"goal: {ns['goal_ratio']:g}x that",
+    )
+    ax.set_xticks(seconds, [f"{s:g}" for s in seconds])
+    ax.set_xlabel("seconds of the new surgeon's data")
+    ax.set_ylabel("mean RMSE over roll, pitch, yaw, jaw (deg)")
+    ax.set_title(f"a new surgeon: {ns['model']}")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def write_figures(
+    results: Any, out_dir: Path, *, path_for: Any = None
+) -> dict[str, Path]:
+    """Write every figure of a :class:`StudyResults` as PNG; returns name -> path.
+
+    ``path_for(path)``, when given, says where the figure meant for ``path``
+    is written instead (e.g. a staged name); the returned paths are the
+    meant ones.
+    """
     out_dir = Path(out_dir)
-    return {
-        "sweep": sweep_figure(results.sweep, out_dir / "sweep.png"),
-        "importance": importance_figure(results.importance, out_dir / "importance.png"),
-        "reduced": reduced_figure(results.reduced, out_dir / "reduced.png"),
-        "stretch": stretch_figure(results.stretch, out_dir / "stretch.png"),
-        "splits": splits_figure(results.splits, out_dir / "splits.png"),
-    }
+    draw = [
+        ("sweep", sweep_figure, results.sweep),
+        ("importance", importance_figure, results.importance),
+        ("reduced", reduced_figure, results.reduced),
+        ("stretch", stretch_figure, results.stretch),
+        ("splits", splits_figure, results.splits),
+    ]
+    if results.new_surgeon is not None:
+        draw.append(("new_surgeon", new_surgeon_figure, results.new_surgeon))
+    drawn = {}
+    for key, func, data in draw:
+        path = out_dir / f"{key}.png"
+        func(data, path if path_for is None else path_for(path))
+        drawn[key] = path
+    return drawn

@@ -29,6 +29,7 @@ from ._models import (
     step_time_us,
     timed_predict,
 )
+from ._new_surgeon import new_surgeon_study
 from ._sweep import sweep_architectures
 
 __all__ = ["StudyResults", "run_study"]
@@ -45,9 +46,11 @@ class StudyResults:
         Rows, sessions, which sessions trained / validated / tested, source.
     sweep : dict
         Per network (``"dfnn"``, ``"lstm"``): ``layers``, ``units`` and
-        (layers x units) grids ``nmse`` (validation), ``predict_us``
-        (batch prediction per row), ``step_us`` (real-time step) and
-        ``fit_s``; ``best`` is the (l, n) of the lowest validation error.
+        (layers x units) grids ``nmse`` (mean over the folds), ``nmse_std``
+        (its standard deviation over the folds), ``nmse_folds`` (per fold),
+        ``predict_us`` (batch prediction per row), ``step_us`` (real-time
+        step) and ``fit_s``; ``best`` is the (l, n) of the lowest mean
+        cross-validated error.
     table : dict
         Table 1: per model, per-output ``rmse`` and ``r2_test``, ``r2_train``,
         ``nmse``, ``predict_us``, ``step_us``, ``fit_s`` (held-out sessions).
@@ -69,6 +72,11 @@ class StudyResults:
         Per model, scores on the study's random split (``"random"``) and on
         held-out sessions (``"session"``); the LSTM's random split is of
         windows of consecutive rows (``"note"`` says how).
+    new_surgeon : dict or None
+        The DFNN on a surgeon the data do not have, against seconds of
+        their data: fine-tuned and trained afresh
+        (:func:`~handtool.report.new_surgeon_study`); None where it was
+        not run (``note`` says why in ``data``).
     timings : dict of str to float
         Seconds spent in each part.
     models : dict
@@ -93,6 +101,7 @@ class StudyResults:
     reduced: dict[str, Any] = field(default_factory=dict)
     stretch: dict[str, Any] = field(default_factory=dict)
     splits: dict[str, Any] = field(default_factory=dict)
+    new_surgeon: dict[str, Any] | None = None
     timings: dict[str, float] = field(default_factory=dict)
     models: dict[str, Any] = field(default_factory=dict, repr=False)
 
@@ -108,6 +117,7 @@ class StudyResults:
             "reduced": self.reduced,
             "stretch": self.stretch,
             "splits": self.splits,
+            "new_surgeon": self.new_surgeon,
             "timings": self.timings,
         }
         return json.dumps(data, indent=1, default=json_default)
@@ -123,8 +133,8 @@ def _pick_sessions(
         if len(present) < n_test + 2:
             raise ValueError(
                 f"the data set has {len(present)} session(s); the study needs at least "
-                f"{n_test + 2}: {n_test} to test, one to choose the architecture on, "
-                "and one to train on. Record or simulate more sessions, or lower "
+                f"{n_test + 2}: {n_test} to test and two to train on (the architecture "
+                "is chosen by cross-validation over the training sessions). Record or simulate more sessions, or lower "
                 "n_test_sessions."
             )
         # Spread over the session order rather than the last n: with a few
@@ -151,8 +161,8 @@ def _pick_sessions(
     if len(present) - len(chosen_arr) < 2:
         raise ValueError(
             f"test_sessions={list(test_sessions)!r} leaves {len(present) - len(chosen_arr)} "
-            "session(s) to train on; the study needs at least 2 (one to choose the "
-            "architecture on)."
+            "session(s) to train on; the study needs at least 2 (the architecture is "
+            "chosen by cross-validation over them)."
         )
     return chosen_arr
 
@@ -184,10 +194,17 @@ def run_study(
     """Run the study's analyses on a data set.
 
     1. **Architecture sweep**: DFNN and LSTM over ``layers`` x ``units``,
-       trained on the training sessions less the validation ones and scored
-       on those (normalised MSE, batch prediction and one-row step time).
+       by grouped cross-validation over the training sessions
+       (``GroupKFold(cv_folds)``, every candidate and fold trained in one
+       batch by :class:`~handtool.model_selection.ArchitectureSearchCV`):
+       normalised MSE (mean and spread over the folds), batch prediction and
+       one-row step time.
     2. **Table 1**: DFNN and LSTM at their best (l, n) and the baselines,
-       trained on every training session, scored on the held-out ones.
+       trained on every training session, scored on the held-out ones. The
+       final networks (Table 1's, the reduced-input ones, the random
+       split's) train together in one batch
+       (:func:`handtool.estimators.collect_fits`); a network's ``fit_s`` is
+       its own preprocessing plus an equal share of the batch.
     3. **Joint importance** per output: the study's tree MDI, and
        permutation importance on held-out sessions.
     4. **Reduced inputs**: the networks retrained on the ``n_select`` most
@@ -197,6 +214,10 @@ def run_study(
     6. **Random against session splits**: the models scored on the study's
        random 80/20 split of the rows (for the LSTM, of windows of
        ``sequence_length`` consecutive rows) and on held-out sessions.
+    7. **A new surgeon** (simulated data only): the DFNN fine-tuned on
+       ``new_surgeon_seconds`` of a surgeon the simulator had not used, and
+       trained afresh on the same seconds, scored on another session of
+       theirs, against Table 1's held-out-session error.
 
     Parameters
     ----------
@@ -238,6 +259,7 @@ def run_study(
     from sklearn.model_selection import train_test_split
     from tqdm.auto import tqdm
 
+    from ..estimators import collect_fits, fit_pending
     from ..metrics import check_data, regression_report, rmse_per_output
     from ..preprocessing import JointImportanceSelector
 
@@ -257,9 +279,7 @@ def run_study(
     test_g = _pick_sessions(dataset, test_sessions, config.n_test_sessions)
     test = np.isin(groups, test_g)
     train_g = np.setdiff1d(np.unique(groups), test_g)
-    val_g = train_g[-config.n_validation_sessions :]
-    if len(val_g) >= len(train_g):
-        val_g = train_g[-1:]
+    n_folds = min(config.cv_folds, len(train_g))
     Xtr, ytr, gtr = X[~test], y[~test], groups[~test]
     Xte, yte, gte = X[test], y[test], groups[test]
     names = dataset.session_names
@@ -278,7 +298,7 @@ def run_study(
         "sessions": dataset.n_sessions,
         "session_names": list(names),
         "train_sessions": [names[g] for g in train_g],
-        "validation_sessions": [names[g] for g in val_g],
+        "cv_folds": n_folds,
         "test_sessions": [names[g] for g in test_g],
         "feature_names": list(feature_names),
         "target_names": list(dataset.target_names),
@@ -289,9 +309,10 @@ def run_study(
         else "joint angles",
     }
     rs = config.random_state
-    n_sweep = 2 * len(config.layers)
-    n_base = len(config.baselines)
-    steps = n_sweep + (2 + n_base) + 2 + 4 + (2 + n_base) + 1
+    simulated = dataset.meta.get("source") == "handtool.datasets.make_hand_tool_dataset"
+    new_surgeon = bool(config.new_surgeon_seconds) and simulated
+    # the two sweeps, importance, the final fits, the scores, a new surgeon
+    steps = 2 + 2 + 2 + 1 + int(new_surgeon)
     if callable(progress):  # the caller's bar (handtool reproduce: lines in a log)
         bar = progress(total=steps, desc="study", unit="fit")
     else:  # disable=None: a bar only where stderr is a terminal
@@ -317,69 +338,18 @@ def run_study(
         # 1. architecture sweep ------------------------------------------
         t0 = section(
             f"sweep: DFNN and LSTM over l={list(config.layers)} x n={list(config.units)}, "
-            f"validated on session(s) {results.data['validation_sessions']}"
+            f"GroupKFold({n_folds}) over the training sessions, {config.max_epochs} epochs"
         )
-        val = np.isin(gtr, val_g)
-        split = [(np.flatnonzero(~val), np.flatnonzero(val))]
         for name in ("dfnn", "lstm"):
             results.sweep[name] = sweep_architectures(
-                Xtr, ytr, gtr, model=name, config=config, cv=split, bar=bar
+                Xtr, ytr, gtr, model=name, config=config, cv=n_folds, bar=bar
             )
         results.sweep["best"] = {k: results.sweep[k]["best"] for k in ("dfnn", "lstm")}
         results.timings["sweep"] = clock() - t0
 
-        # 2. Table 1 -----------------------------------------------------
-        t0 = section(
-            "Table 1: best DFNN "
-            f"l={results.sweep['best']['dfnn'][0]} n={results.sweep['best']['dfnn'][1]}, best LSTM "
-            f"l={results.sweep['best']['lstm'][0]} n={results.sweep['best']['lstm'][1]}, and "
-            f"baselines {list(config.baselines)}, tested on {results.data['test_sessions']}"
-        )
-        preds, train_preds, times = {}, {}, {}
-        for name in ("dfnn", "lstm", *config.baselines):
-            bar.set_postfix_str(f"Table 1: {LABELS[name]}")
-            if name in ("dfnn", "lstm"):
-                layers, units = results.sweep["best"][name]
-                model = build_model(name, config, layers=layers, units=units)
-            else:
-                model = build_model(name, config)
-            f0 = clock()
-            max_rows = config.svr_max_rows if name == "svr" else None
-            fit_model(model, Xtr, ytr, gtr, max_rows=max_rows)
-            fit_s = clock() - f0
-            label = LABELS[name]
-            pred, per_row = timed_predict(model, Xte, gte)
-            preds[label], train_preds[label] = pred, predict_model(model, Xtr, gtr)
-            times[label] = per_row / 1e6
-            s_test, s_train = score(yte, pred), score(ytr, train_preds[label])
-            results.table[label] = {
-                "rmse": s_test["rmse"],
-                "r2_test": s_test["r2"],
-                "r2_train": s_train["r2"],
-                "nmse": s_test["nmse"],
-                "predict_us": per_row,
-                "step_us": step_time_us(model, Xte),
-                "fit_s": fit_s,
-                "fit_rows": min(len(Xtr), max_rows or len(Xtr)),
-            }
-            results.models[label] = model
-            bar.update(1)
-        results.table_text = str(
-            regression_report(
-                yte,
-                preds,
-                target_names=list(dataset.target_names),
-                y_train=ytr,
-                y_train_pred=train_preds,
-                predict_time=times,
-            )
-        )
-        if dataset.y_true is not None:
-            floor = rmse_per_output(dataset.y_true[test], yte)
-            results.noise_floor = {"rmse": [float(v) for v in floor]}
-        results.timings["table"] = clock() - t0
+        best = results.sweep["best"]
 
-        # 3. importance --------------------------------------------------
+        # 3. importance (first: the reduced-input networks need its ranking)
         t0 = section("joint importance: tree MDI, and permutation on held-out sessions")
         bar.set_postfix_str("importance")
         mdi = JointImportanceSelector(
@@ -407,12 +377,123 @@ def run_study(
         }
         results.timings["importance"] = clock() - t0
 
-        # 4. reduced inputs ----------------------------------------------
+        # 2, 4, 6: every final model; the networks train together, in one batch
         top = [int(i) for i in perm.ranking_[: config.n_select]]
+        n_pca = min(config.n_components, X.shape[1])
         t0 = section(
-            f"reduced inputs: the {config.n_select} most important joints "
-            f"{results.importance['top']['permutation']} and {config.n_components} principal components"
+            "final models: Table 1 (best DFNN "
+            f"l={best['dfnn'][0]} n={best['dfnn'][1]}, best LSTM "
+            f"l={best['lstm'][0]} n={best['lstm'][1]}, baselines {list(config.baselines)}), "
+            f"the networks on the {config.n_select} most important joints "
+            f"{results.importance['top']['permutation']} and on {n_pca} principal "
+            "components, and the random split's models; the networks trained in one batch"
         )
+        idx_tr, idx_te = train_test_split(
+            np.arange(len(X)),
+            test_size=config.random_split,
+            shuffle=True,
+            random_state=rs,
+        )
+        lstm_model = build_model(
+            "lstm", config, layers=best["lstm"][0], units=best["lstm"][1]
+        )
+        length = sequence_length(lstm_model)
+        window, held = random_windows(groups, length, config.random_split, rs)
+
+        def network(name: str, pca: int | None = None) -> Any:
+            layers, units = best[name]
+            return build_model(name, config, layers=layers, units=units, pca=pca)
+
+        def baseline(name: str) -> Any:
+            return build_model(name, config)
+
+        svr_rows = {"svr": config.svr_max_rows}
+        fits: dict[tuple[str, str], tuple[Any, Any, Any, Any, int | None]] = {}
+        for name in ("dfnn", "lstm", *config.baselines):
+            model = network(name) if name in ("dfnn", "lstm") else baseline(name)
+            fits["table", name] = (model, Xtr, ytr, gtr, svr_rows.get(name))
+        for name in ("dfnn", "lstm"):
+            fits["top joints", name] = (network(name), Xtr[:, top], ytr, gtr, None)
+            fits["principal components", name] = (
+                network(name, pca=n_pca),
+                Xtr,
+                ytr,
+                gtr,
+                None,
+            )
+        for name in ("dfnn", *config.baselines):
+            model = network(name) if name == "dfnn" else baseline(name)
+            fits["random", name] = (
+                model,
+                X[idx_tr],
+                y[idx_tr],
+                None,
+                svr_rows.get(name),
+            )
+        # The LSTM needs consecutive rows: a random split of windows of them.
+        fits["random", "lstm"] = (
+            network("lstm"),
+            X[~held],
+            y[~held],
+            window[~held],
+            None,
+        )
+        fit_s: dict[tuple[str, str], float] = {}
+        owned: dict[tuple[str, str], int] = {}
+        with collect_fits() as jobs:
+            for key, (model, A, b, g, max_rows) in fits.items():
+                bar.set_postfix_str(f"{key[0]}: {LABELS[key[1]]}")
+                before, f0 = len(jobs), clock()
+                fit_model(model, A, b, g, max_rows=max_rows)
+                fit_s[key] = clock() - f0
+                owned[key] = len(jobs) - before
+        bar.update(1)
+        bar.set_postfix_str(f"training {len(jobs)} networks")
+        f0 = clock()
+        fit_pending(jobs)
+        share = (clock() - f0) / max(len(jobs), 1)
+        for key in fit_s:  # a network's fit time: its share of the batch
+            fit_s[key] += share * owned[key]
+        bar.update(1)
+        results.timings["fits"] = clock() - t0
+
+        # scores ------------------------------------------------------------
+        t0 = section(f"scores on the held-out sessions {results.data['test_sessions']}")
+        preds, train_preds, times = {}, {}, {}
+        for name in ("dfnn", "lstm", *config.baselines):
+            model, *_ = fits["table", name]
+            label = LABELS[name]
+            pred, per_row = timed_predict(model, Xte, gte)
+            preds[label], train_preds[label] = pred, predict_model(model, Xtr, gtr)
+            times[label] = per_row / 1e6
+            s_test, s_train = score(yte, pred), score(ytr, train_preds[label])
+            max_rows = svr_rows.get(name)
+            results.table[label] = {
+                "rmse": s_test["rmse"],
+                "r2_test": s_test["r2"],
+                "r2_train": s_train["r2"],
+                "nmse": s_test["nmse"],
+                "predict_us": per_row,
+                "step_us": step_time_us(model, Xte),
+                "fit_s": fit_s["table", name],
+                "fit_rows": min(len(Xtr), max_rows or len(Xtr)),
+            }
+            results.models[label] = model
+        results.table_text = str(
+            regression_report(
+                yte,
+                preds,
+                target_names=list(dataset.target_names),
+                y_train=ytr,
+                y_train_pred=train_preds,
+                predict_time=times,
+            )
+        )
+        if dataset.y_true is not None:
+            floor = rmse_per_output(dataset.y_true[test], yte)
+            results.noise_floor = {"rmse": [float(v) for v in floor]}
+
+        # 4. reduced inputs
         results.reduced = {
             "all joints": {},
             "top joints": {},
@@ -426,70 +507,44 @@ def run_study(
                 "r2": row["r2_test"],
                 "nmse": row["nmse"],
             }
-            layers, units = results.sweep["best"][name]
-            for variant, cols, pca in (
-                ("top joints", top, None),
-                ("principal components", None, min(config.n_components, X.shape[1])),
-            ):
-                bar.set_postfix_str(f"{label} on {variant}")
-                model = build_model(name, config, layers=layers, units=units, pca=pca)
-                A_tr = Xtr if cols is None else Xtr[:, cols]
+            for variant, cols in (("top joints", top), ("principal components", None)):
+                model, *_ = fits[variant, name]
                 A_te = Xte if cols is None else Xte[:, cols]
-                fit_model(model, A_tr, ytr, gtr)
                 results.reduced[variant][label] = score(
                     yte, predict_model(model, A_te, gte)
                 )
-                bar.update(1)
         results.reduced["inputs"] = {
             "all joints": list(feature_names),
             "top joints": results.importance["top"]["permutation"],
             "principal components": f"{config.n_components} components of the {X.shape[1]} standardised joints",
         }
-        results.timings["reduced"] = clock() - t0
 
-        # 5. a held-out stretch ------------------------------------------
+        # 5. a held-out stretch
         g0 = int(test_g[0])
         rows = np.flatnonzero(groups == g0)
         t_s = dataset.t[rows]
         start = t_s[0] + min(3.0, 0.1 * (t_s[-1] - t_s[0]))
-        window = rows[(t_s >= start) & (t_s < start + config.stretch_s)]
+        window_rows = rows[(t_s >= start) & (t_s < start + config.stretch_s)]
         session_pred = {
             label: predict_model(results.models[label], X[rows], groups[rows])
             for label in ("DFNN", "LSTM")
         }
-        pick = np.isin(rows, window)
+        pick = np.isin(rows, window_rows)
         results.stretch = {
             "session": names[g0],
-            "t": dataset.t[window].tolist(),
-            "measured": y[window].tolist(),
+            "t": dataset.t[window_rows].tolist(),
+            "measured": y[window_rows].tolist(),
             "truth": None
             if dataset.y_true is None
-            else dataset.y_true[window].tolist(),
+            else dataset.y_true[window_rows].tolist(),
             "pred": {k: v[pick].tolist() for k, v in session_pred.items()},
             "target_names": list(dataset.target_names),
         }
 
-        # 6. random 80/20 against held-out sessions ----------------------
-        t0 = section(
-            f"splits: random {100 - round(100 * config.random_split)}/{round(100 * config.random_split)} "
-            "of the rows against held-out sessions"
-        )
-        idx_tr, idx_te = train_test_split(
-            np.arange(len(X)),
-            test_size=config.random_split,
-            shuffle=True,
-            random_state=rs,
-        )
+        # 6. random 80/20 against held-out sessions
         for name in ("dfnn", *config.baselines):
             label = LABELS[name]
-            bar.set_postfix_str(f"random split: {label}")
-            if name == "dfnn":
-                layers, units = results.sweep["best"]["dfnn"]
-                model = build_model(name, config, layers=layers, units=units)
-            else:
-                model = build_model(name, config)
-            max_rows = config.svr_max_rows if name == "svr" else None
-            fit_model(model, X[idx_tr], y[idx_tr], None, max_rows=max_rows)
+            model, *_ = fits["random", name]
             rnd = score(y[idx_te], predict_model(model, X[idx_te], None))
             row = results.table[label]
             results.splits[label] = {
@@ -500,14 +555,7 @@ def run_study(
                     "nmse": row["nmse"],
                 },
             }
-            bar.update(1)
-        # The LSTM needs consecutive rows: a random split of windows of them.
-        bar.set_postfix_str("random split: LSTM")
-        layers, units = results.sweep["best"]["lstm"]
-        model = build_model("lstm", config, layers=layers, units=units)
-        length = sequence_length(model)
-        window, held = random_windows(groups, length, config.random_split, rs)
-        fit_model(model, X[~held], y[~held], window[~held])
+        model, *_ = fits["random", "lstm"]
         # Whole sessions run from their start, as live; the held-out rows scored.
         rnd = score(y[held], predict_model(model, X, groups)[held])
         results.splits["LSTM"] = {
@@ -524,9 +572,30 @@ def run_study(
                 "with every session run from its start, as live"
             ),
         }
+        results.timings["scores"] = clock() - t0
         bar.update(1)
-        results.timings["splits"] = clock() - t0
-        bar.update(1)
+
+        # 7. a new surgeon -------------------------------------------------
+        if new_surgeon:
+            t0 = section(
+                f"a new surgeon: the DFNN fine-tuned on {list(config.new_surgeon_seconds)} s "
+                "of a surgeon the data do not have, and trained afresh on the same seconds"
+            )
+            bar.set_postfix_str("a new surgeon")
+            results.new_surgeon = new_surgeon_study(
+                results.models["DFNN"],
+                dataset,
+                float(np.mean(results.table["DFNN"]["rmse"])),
+                layers=best["dfnn"][0],
+                units=best["dfnn"][1],
+                config=config,
+            )
+            results.timings["new surgeon"] = clock() - t0
+            bar.update(1)
+        elif config.new_surgeon_seconds:
+            results.data["new_surgeon_note"] = (
+                "not run: it needs the simulator's data (the simulator draws the new surgeon)"
+            )
     finally:
         bar.close()
     return results

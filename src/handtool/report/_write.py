@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
+from .._files import commit_staged, discard_staged, staged_path
 from ._study import StudyResults
 
 __all__ = ["write_report"]
@@ -45,7 +46,7 @@ def _data_section(r: StudyResults) -> list[str]:
         f"({d['representation']}).",
         "",
         f"- training sessions: {', '.join(d['train_sessions'])} ({d['train_rows']:,} rows); "
-        f"the architecture is chosen on {', '.join(d['validation_sessions'])}",
+        f"the architecture is chosen by GroupKFold({d['cv_folds']}) cross-validation over them",
         f"- held-out test sessions: {', '.join(d['test_sessions'])} ({d['test_rows']:,} rows), "
         "never seen while training or choosing",
         f"- networks trained for {r.config.max_epochs} epochs; seed {r.config.random_state}",
@@ -56,15 +57,23 @@ def _data_section(r: StudyResults) -> list[str]:
 def _sweep_section(r: StudyResults, figures: dict[str, Path]) -> list[str]:
     lines = ["## 1. Error and prediction time against layers l and units n", ""]
     lines += [
-        "Each candidate is trained on the training sessions less the validation "
-        "session(s) and scored there: normalised MSE (the MSE of the standardised "
-        "outputs, as the study reported; 1 is as good as predicting the mean), and the "
-        "prediction time per sample, both for batch `predict` and for the real-time "
-        "stepper that `handtool teleop` runs (one row in, one command out).",
+        f"Each candidate is cross-validated over the training sessions "
+        f"(GroupKFold({r.data['cv_folds']}): trained on the other folds' sessions, "
+        "scored on the fold's own, every candidate and fold trained in one batch): "
+        "normalised MSE (the MSE of the standardised outputs, as the study reported; "
+        "1 is as good as predicting the mean), its mean and standard deviation over "
+        "the folds, and the prediction time per sample, both for batch `predict` and "
+        "for the real-time stepper that `handtool teleop` runs (one row in, one "
+        "command out). The spread over the folds is as large as many differences "
+        "between cells: a best cell within one standard deviation of another is not "
+        "clearly better.",
         "",
     ]
     _figure(
-        lines, figures, "sweep", "validation error and prediction time against l and n"
+        lines,
+        figures,
+        "sweep",
+        "cross-validated error (mean and spread over the folds) and prediction time against l and n",
     )
     for key, label in (("dfnn", "DFNN"), ("lstm", "LSTM")):
         s = r.sweep[key]
@@ -72,12 +81,14 @@ def _sweep_section(r: StudyResults, figures: dict[str, Path]) -> list[str]:
         rows = []
         for i, layers in enumerate(s["layers"]):
             cells = [
-                f"{_f(s['nmse'][i][j], 3)} / {_f(s['step_us'][i][j], 1)} µs"
+                f"{_f(s['nmse'][i][j], 3)} ± {_f(s['nmse_std'][i][j], 3)} / "
+                f"{_f(s['step_us'][i][j], 1)} µs"
                 for j in range(len(s["units"]))
             ]
             rows.append([str(layers), *cells])
         lines += [
-            f"{label}: validation normalised MSE / step time (best l = {s['best'][0]}, n = {s['best'][1]})",
+            f"{label}: cross-validated normalised MSE ± standard deviation over the "
+            f"folds / step time (best l = {s['best'][0]}, n = {s['best'][1]})",
             "",
         ]
         lines += _table(header, rows)
@@ -201,6 +212,65 @@ def _stretch_section(r: StudyResults, figures: dict[str, Path]) -> list[str]:
     return lines
 
 
+def _new_surgeon_section(r: StudyResults, figures: dict[str, Path]) -> list[str]:
+    ns = r.new_surgeon
+    lines = ["## 7. A new surgeon", ""]
+    if ns is None:
+        note = r.data.get("new_surgeon_note", "not run (no seconds asked for)")
+        return [*lines, f"The new-surgeon comparison was {note}.", ""]
+    goal = ns["goal_ratio"] * ns["reference"]
+    lines += [
+        f"A surgeon the simulator had not used (another hand size, posture, "
+        f"synergies, tempo and grip) records a short session; the study's "
+        f"{ns['model']} (trained on the training sessions) is fine-tuned on its "
+        "first seconds (the scalers kept, the network trained on from its weights, "
+        "a fifth of the rows held out for early stopping), and a DFNN of the same "
+        "architecture is trained from scratch on the same seconds the same way. "
+        f"Both are scored on another session of the new surgeon "
+        f"({ns['test_rows']:,} rows). The reference is the DFNN's held-out-session "
+        f"error on surgeons seen in training (Table 1): {_f(ns['reference'])} deg; "
+        f"the goal, within {ns['goal_ratio']:g} times it ({_f(goal)} deg).",
+        "",
+    ]
+    _figure(lines, figures, "new_surgeon", "new-surgeon error against seconds of data")
+    rows = []
+    for s, n, tuned, fresh in zip(
+        ns["seconds"], ns["rows"], ns["fine_tuned"], ns["scratch"], strict=True
+    ):
+        rows.append(
+            [
+                f"{s:g}",
+                f"{n:,}",
+                _f(tuned),
+                _f(fresh),
+                f"{tuned / ns['reference']:.2f}x",
+            ]
+        )
+    lines += _table(
+        [
+            "seconds of the new surgeon",
+            "rows",
+            "fine-tuned RMSE (deg)",
+            "from scratch RMSE (deg)",
+            "fine-tuned / reference",
+        ],
+        rows,
+    )
+    at60 = [
+        t for s, t in zip(ns["seconds"], ns["fine_tuned"], strict=True) if s == 60.0
+    ]
+    if at60:
+        ratio = at60[0] / ns["reference"]
+        verdict = "within" if ratio <= ns["goal_ratio"] else "not within"
+        lines += [
+            f"With 60 s of the new surgeon, the fine-tuned DFNN is at {ratio:.2f} times "
+            f"the seen surgeons' held-out-session error: {verdict} the goal of "
+            f"{ns['goal_ratio']:g}x.",
+            "",
+        ]
+    return lines
+
+
 def _splits_section(r: StudyResults, figures: dict[str, Path]) -> list[str]:
     lines = ["## 6. Random split against held-out sessions", ""]
     pct = round(100 * r.config.random_split)
@@ -275,7 +345,10 @@ def write_report(
     results : StudyResults
         From :func:`run_study`.
     out_dir : str or Path
-        Created if missing; files in it are overwritten.
+        Created if missing; files in it are overwritten. Every file is
+        written under a staged name and they all get their names at the
+        end, so a failure (a figure that cannot be drawn) leaves no partial
+        output behind.
     figures : bool, default=True
         Draw the figures (needs matplotlib, the ``plots`` extra).
     title : str
@@ -306,11 +379,35 @@ def write_report(
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    staged: dict[Path, Path] = {}
+
+    def stage(path: Path) -> Path:
+        staged[path] = staged_path(path)
+        return staged[path]
+
+    try:
+        _write_into(results, out, stage, figures, title, preamble)
+        for path, tmp in staged.items():  # all complete: give them their names
+            commit_staged(tmp, path)
+    finally:
+        for path, tmp in staged.items():
+            discard_staged(tmp, path)
+    return out / "report.md"
+
+
+def _write_into(
+    results: StudyResults,
+    out: Path,
+    stage: Any,
+    figures: bool,
+    title: str,
+    preamble: str,
+) -> None:
     drawn: dict[str, Path] = {}
     if figures:
         from ._figures import write_figures
 
-        drawn = write_figures(results, out)
+        drawn = write_figures(results, out, path_for=stage)
     now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     lines = [f"# {title}", "", f"Written by handtool {__version__} on {now}.", ""]
     if preamble:
@@ -322,9 +419,9 @@ def write_report(
     lines += _reduced_section(results, drawn)
     lines += _stretch_section(results, drawn)
     lines += _splits_section(results, drawn)
+    if results.config.new_surgeon_seconds:
+        lines += _new_surgeon_section(results, drawn)
     spent = ", ".join(f"{k} {v:.0f} s" for k, v in results.timings.items())
     lines += ["---", "", f"Time spent: {spent}. Every number is in `results.json`.", ""]
-    path = out / "report.md"
-    path.write_text("\n".join(lines), encoding="utf-8")
-    (out / "results.json").write_text(results.to_json() + "\n", encoding="utf-8")
-    return path
+    stage(out / "report.md").write_text("\n".join(lines), encoding="utf-8")
+    stage(out / "results.json").write_text(results.to_json() + "\n", encoding="utf-8")
