@@ -128,6 +128,13 @@ def test_bad_model_parameters_list_the_valid_ones(capsys):
     _fails_in_one_paragraph(
         ["train", "--model", "forest", *SIM], capsys, "--model 'forest' is not"
     )
+    flat = _fails_in_one_paragraph(
+        ["train", "--param", "dropout=1.5", *SIM],
+        capsys,
+        "a model parameter (--param",
+        "'dropout' parameter of DFNNRegressor",
+    )
+    assert "simulating" not in flat and "training" not in flat  # before any work
 
 
 @pytest.mark.parametrize(

@@ -299,6 +299,24 @@ def _config_file(path: str | None) -> dict[str, Any]:
     return data
 
 
+def _check_model_params(estimator: Any) -> None:
+    """Refuse a bad parameter value before the data are read and training starts.
+
+    The estimators check their values when they fit; without this a bad
+    ``--param`` would surface only after the data were loaded and the
+    progress line had said "done".
+    """
+    validate = getattr(estimator, "_validate_params", None)
+    if validate is None:
+        return
+    try:
+        validate()
+    except (TypeError, ValueError) as err:
+        raise ValueError(
+            f"a model parameter (--param, or the config's [params]) is invalid: {err}"
+        ) from err
+
+
 def _param(item: str) -> tuple[str, Any]:
     key, sep, value = item.partition("=")
     if not sep or not key:
@@ -406,6 +424,7 @@ def run_train(args: argparse.Namespace) -> int:
             random_state=args.seed,
             **params,
         )
+    _check_model_params(final_estimator(model))
     data = get_data(args, conf.get("data"))
     X, feature_names = study_arrays(data)
     if base_card is not None:

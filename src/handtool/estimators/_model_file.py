@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from .._json import json_default
 from ..exceptions import HandtoolError
 from ._trust import check_loaded_trees, is_trusted_type
 
@@ -118,12 +119,8 @@ def _versions() -> dict[str, str]:
 
 def _plain(value: Any, key: str) -> Any:
     """A card value as plain JSON data (numpy scalars and arrays become lists)."""
-    if isinstance(value, np.ndarray):
-        value = value.tolist()
-    elif isinstance(value, np.generic):
-        value = value.item()
     try:
-        return json.loads(json.dumps(value, default=_json_default))
+        return json.loads(json.dumps(value, default=_card_json_default))
     except (TypeError, ValueError) as err:
         raise TypeError(
             f"save_model: card entry {key}={value!r} is not plain data (str, "
@@ -131,14 +128,11 @@ def _plain(value: Any, key: str) -> Any:
         ) from err
 
 
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
+def _card_json_default(value: Any) -> Any:
+    """The package's numpy encoder, and paths as strings (a card names files)."""
     if isinstance(value, Path):
         return str(value)
-    raise TypeError(type(value).__name__)
+    return json_default(value)
 
 
 def _model_to_save(model: Any) -> Any:
