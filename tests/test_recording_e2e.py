@@ -187,7 +187,10 @@ def test_aligned_recording_recovers_drift_lag_and_targets(killed):
     # drift to some tens of ppm (0.5 ms over the take; the simulator tests
     # check it to a few ppm)
     assert al.clocks["imu"].drift_ppm == pytest.approx(BOARD_DRIFT_PPM, abs=60.0)
-    assert abs(al.clocks["polaris"].drift_ppm) < 60.0
+    # the camera's frame clock is exact, but its drift is read against host
+    # arrival times: on a busy 2-core machine 71-138 ppm were seen (a CI run
+    # alone: 74), so the bound is what those timestamps can pin
+    assert abs(al.clocks["polaris"].drift_ppm) < 150.0
     # each stream: where the clock model puts a sample, minus its true instant
     imu, pol = rec.streams["imu"], rec.streams["polaris"]
     k = np.searchsorted(sim.streams["imu"].counter, imu.counter)
