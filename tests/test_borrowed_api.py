@@ -124,3 +124,44 @@ def test_the_search_pieces_architecturesearchcv_borrows():
         assert list(signature(func).parameters) == names, func
     scorer = _MultimetricScorer(scorers={"a": len}, raise_exc=True)
     assert scorer._scorers == {"a": len}
+
+
+# Modules that still import the constraint objects from scikit-learn's private
+# module instead of from handtool._checks; delete an entry once it does.
+_CONSTRAINTS_FROM_SKLEARN = frozenset(
+    {
+        "estimators/_torch.py",
+        "estimators/_dfnn.py",
+        "estimators/_lstm.py",
+    }
+)
+
+
+def test_one_module_borrows_the_parameter_constraints():
+    # One way to validate parameters: everything takes scikit-learn's
+    # constraint objects, and check_number & co., from handtool._checks, so a
+    # new scikit-learn is checked in one place.
+    src = ROOT / "src" / "handtool"
+    borrowers = {
+        path.relative_to(src).as_posix()
+        for path in src.rglob("*.py")
+        if "sklearn.utils._param_validation" in path.read_text(encoding="utf-8")
+    }
+    assert borrowers - _CONSTRAINTS_FROM_SKLEARN == {"_checks.py"}
+
+
+def test_check_number_uses_the_constraints_estimators_declare():
+    from handtool._checks import Interval as HandtoolInterval
+    from handtool._checks import check_number, check_option
+
+    assert HandtoolInterval is Interval
+    assert check_number("n", 3, low=1, inclusive=True, integer=True) == 3
+    for bad in (0, 1.5, True, float("nan"), "3"):
+        with pytest.raises(ValueError, match=f"n={bad!r} must be an integer >= 1"):
+            check_number("n", bad, low=1, inclusive=True, integer=True)
+    with pytest.raises(ValueError, match=r"rate=inf must be a finite number > 0\."):
+        check_number("rate", float("inf"))
+    with pytest.raises(ValueError, match=r"mode='c' must be one of \['a', 'b'\]"):
+        check_option("mode", "c", ["a", "b"])
+    with pytest.raises(ValueError, match=r"flag=1 must be one of \[True, False\]"):
+        check_option("flag", 1, [True, False])  # 1 == True, but not a bool

@@ -145,7 +145,7 @@ def test_bad_model_parameters_list_the_valid_ones(capsys):
         (["train", "--sim-sessions", "0"], ["--sim-sessions 0 must be >= 1"]),
         (["train", "--lr", "-0.1"], ["--lr -0.1 must be > 0"]),
         (["sweep", "--cv", "1"], ["--cv 1 must be >= 2"]),
-        (["sweep", "--epochs", "0"], ["max_epochs must be an int >= 1"]),
+        (["sweep", "--epochs", "0"], ["max_epochs=0 must be an integer >= 1"]),
         (["reproduce", "--cv", "1"], ["--cv 1 must be >= 2"]),
         (["evaluate", "m.joblib", "--sim-seconds", "0"], ["--sim-seconds 0"]),
         (["teleop", "m.joblib", "--simulate", "--duration", "0"], ["--duration 0"]),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import re
 import time
 import traceback
 import warnings
@@ -449,7 +450,7 @@ def test_constructor_checks(tools, tmp_path):
         Polaris(url)
     with pytest.raises(ValueError, match=r"unknown Polaris option\(s\) \['colour'\]"):
         Polaris(url + "?colour=red", tools=tools)
-    with pytest.raises(ValueError, match="baud must be one of"):
+    with pytest.raises(ValueError, match="baud=12345 must be one of"):
         Polaris(url, tools=tools, baud=12345)
     with pytest.raises(ValueError, match="'/'"):
         Polaris(url, tools={"a/b": b"x"})
@@ -489,15 +490,19 @@ def test_options_are_checked_and_named(tools):
         with pytest.raises(ValueError, match=f"max_timeouts={bad}"):
             Polaris(url, tools=tools, max_timeouts=bad)
     for bad in (1.5, "three", True):
-        with pytest.raises(ValueError, match=f"max_timeouts .*{bad!r}"):
+        with pytest.raises(
+            ValueError, match=f"max_timeouts={re.escape(repr(bad))} must be a whole"
+        ):
             Polaris(url, tools=tools, max_timeouts=bad)
-    with pytest.raises(ValueError, match="max_timeouts .*'abc'"):
+    with pytest.raises(ValueError, match="max_timeouts='abc' must be a whole number"):
         Polaris(url + "?max_timeouts=abc", tools=tools)
     for bad in (-0.1, "long", float("nan")):
-        with pytest.raises(ValueError, match="break_duration must be a number >= 0"):
+        with pytest.raises(
+            ValueError, match="break_duration=.* must be a number of seconds >= 0"
+        ):
             Polaris(url, tools=tools, break_duration=bad)
     for bad in (0, "fast"):
-        with pytest.raises(ValueError, match=f"frame_rate .*{bad!r}"):
+        with pytest.raises(ValueError, match=f"frame_rate={bad!r} must be a number"):
             Polaris(url, tools=tools, frame_rate=bad)
     assert Polaris(url, tools=tools, break_duration=0, max_timeouts=1).max_timeouts == 1
 

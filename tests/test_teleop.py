@@ -81,7 +81,7 @@ def test_limits_clamp_and_rate_limit_the_short_way_round():
     [
         ({"low": (0, 0, 0)}, "4 finite numbers"),
         ({"low": (0, 0, 0, 40.0)}, "must not exceed"),
-        ({"max_rate": (1, 1, 1, 0)}, "positive"),
+        ({"max_rate": (1, 1, 1, 0)}, "max_rate=.* must be 4 finite numbers > 0"),
         ({"stale_after_s": 0}, "stale_after_s"),
     ],
 )
@@ -165,7 +165,7 @@ def test_rate_limit_ramps_from_the_start_pose_and_after_a_hold():
     stepper.value = np.array([-50.0, 0.0, 0.0, 0.0])
     back = op.process(frame(3, t_ns=t0 + 2_040_000_000))
     assert back.roll == pytest.approx(2.0 - 10.0)
-    with pytest.raises(ValueError, match="start must be 4 finite"):
+    with pytest.raises(ValueError, match="start=.* must be 4 finite"):
         Teleoperator(None, stepper, Collect(), start=(0.0, np.nan, 0.0, 0.0))
 
 

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._checks import check_number
 from ..exceptions import AlignmentError
 from ..timeseries import Stream
 
@@ -414,8 +415,8 @@ def fit_clock(
     The receipt jitter is gone; what stays is the mean delivery delay (2.5 ms
     here), the same for every sample.
     """
-    if quantile is not None and not 0.0 < quantile < 1.0:
-        raise ValueError(f"quantile={quantile!r} must be strictly between 0 and 1.")
+    if quantile is not None:
+        check_number("quantile", quantile, high=1, high_inclusive=False)
     n = len(stream)
     if n < 2:
         raise AlignmentError(

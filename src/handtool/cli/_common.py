@@ -10,6 +10,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from .._checks import check_number
 from .._json import json_default
 from ..exceptions import HandtoolError
 
@@ -94,10 +95,13 @@ def at_least(flag: str, value: Any, low: float, what: str = "") -> Any:
     ...
     ValueError: --epochs 0 must be >= 1: train for at least one epoch.
     """
-    if value is not None and value < low:
-        raise ValueError(
-            f"{flag} {value!r} must be >= {low:g}" + (f": {what}." if what else ".")
-        )
+    if value is not None:
+        try:
+            check_number(flag, value, low=low, inclusive=True)
+        except ValueError:
+            raise ValueError(
+                f"{flag} {value!r} must be >= {low:g}" + (f": {what}." if what else ".")
+            ) from None
     return value
 
 
@@ -113,11 +117,14 @@ def positive(flag: str, value: Any, what: str = "") -> Any:
     ...
     ValueError: --hold 0 must be a positive number of seconds.
     """
-    if value is not None and not value > 0:
-        raise ValueError(
-            f"{flag} {value!r} must be a positive number"
-            + (f" of {what}." if what else ".")
-        )
+    if value is not None:
+        try:
+            check_number(flag, value)
+        except ValueError:
+            raise ValueError(
+                f"{flag} {value!r} must be a positive number"
+                + (f" of {what}." if what else ".")
+            ) from None
     return value
 
 

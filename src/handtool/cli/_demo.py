@@ -20,8 +20,10 @@ import numpy as np
 
 from ._common import (
     add_command,
+    at_least,
     make_device,
     operator_prompt,
+    positive,
     progress,
     save_model,
     status,
@@ -117,16 +119,10 @@ def _sizes(args: argparse.Namespace) -> dict[str, Any]:
         "sim_sessions": given(args.sim_sessions, 3 if quick else 5),
         "sim_seconds": given(args.sim_seconds, 12.0 if quick else 56.0),
     }
-    if sizes["sessions"] < 1 or sizes["seconds"] < 2:
-        raise ValueError(
-            f"--sessions {sizes['sessions']!r} and --seconds {sizes['seconds']!r}: record at "
-            "least one session of at least 2 s."
-        )
-    if sizes["sim_sessions"] < 0 or sizes["sim_seconds"] <= 0:
-        raise ValueError(
-            f"--sim-sessions {sizes['sim_sessions']!r} and --sim-seconds "
-            f"{sizes['sim_seconds']!r}: give zero or more sessions of more than 0 s."
-        )
+    at_least("--sessions", sizes["sessions"], 1, "record at least one session")
+    at_least("--seconds", sizes["seconds"], 2, "record sessions of at least 2 s")
+    at_least("--sim-sessions", sizes["sim_sessions"], 0)
+    positive("--sim-seconds", sizes["sim_seconds"], "seconds")
     return sizes
 
 

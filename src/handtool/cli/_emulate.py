@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from ..devices import add_transport_arguments, transport_options
-from ._common import add_command, positive, refuse_overwrite, status
+from ._common import add_command, at_least, positive, refuse_overwrite, status
 
 EXAMPLE = """\
 handtool emulate rig                        # prints the board's and the tracker's URLs
@@ -249,8 +249,7 @@ def _run_rig(args: argparse.Namespace) -> int:
         )
     positive("--hold", args.hold, "seconds")
     seconds = 300.0 if args.seconds is None else args.seconds
-    if seconds < 10:
-        raise ValueError(f"--seconds {seconds!r}: the rig needs at least 10 s.")
+    at_least("--seconds", seconds, 10, "the rig needs at least 10 s")
     rig = rig_emulator(
         seconds=seconds, seed=args.seed, angles=args.angles, hold_s=args.hold
     )

@@ -6,7 +6,7 @@ import argparse
 import threading
 from typing import Any
 
-from ._common import add_command, status
+from ._common import add_command, at_least, status
 
 EXAMPLE = """\
 handtool view s01.mcap                     # then in Foxglove: Open connection, ws://127.0.0.1:8765
@@ -96,10 +96,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..recording import play_recording, read_session
 
-    if args.speed < 0:
-        raise ValueError(
-            f"--speed {args.speed!r} must be >= 0 (0: as fast as possible)."
-        )
+    at_least("--speed", args.speed, 0, "0 plays as fast as possible")
     status(str(read_session(args.file).report))
     live = start_live(args.live_port, args.live_host)
     stop = threading.Event()

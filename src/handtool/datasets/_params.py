@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from numbers import Real
 from typing import Any
 
 import numpy as np
 
+from .._checks import check_number
 from ._hardware import DeviceClock, JawGauge
 from ._surgeon import TASKS
 
@@ -42,9 +42,7 @@ def _clock_overrides(name: str, value: Mapping[str, float] | None) -> dict[str, 
         )
     out = {}
     for k, v in value.items():
-        if not (isinstance(v, Real) and np.isfinite(v)):
-            raise ValueError(f"{name}[{k!r}] must be a finite number, got {v!r}.")
-        out[k] = float(v)
+        out[k] = check_number(f"{name}[{k!r}]", v, low=None)
     return out
 
 

@@ -8,6 +8,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .._checks import check_number, check_numbers
+
 __all__ = ["SYNERGY_NAMES", "TASKS", "Surgeon"]
 
 #: Tasks of the study the simulator can perform, in the order of the study.
@@ -185,9 +187,7 @@ class Surgeon:
             object.__setattr__(self, name, arr)
         positive = ("hand_length_mm", "speed", "tremor_hz", "slip_tau_s")
         for name in positive:
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"Surgeon {name} must be positive, got {value!r}.")
+            check_number(f"Surgeon {name}", getattr(self, name))
         for name in (
             "motion_deg",
             "independent_deg",
@@ -195,13 +195,8 @@ class Surgeon:
             "slip_deg",
             "grip_lag_s",
         ):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"Surgeon {name} must be >= 0, got {value!r}.")
-        if np.any(self.proportions <= 0):
-            raise ValueError(
-                f"Surgeon proportions must be positive, got {self.proportions.tolist()!r}."
-            )
+            check_number(f"Surgeon {name}", getattr(self, name), inclusive=True)
+        check_numbers("Surgeon proportions", self.proportions.tolist())
 
     @classmethod
     def random(cls, random_state: Any = None, *, name: str = "surgeon") -> Surgeon:

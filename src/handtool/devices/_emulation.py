@@ -112,6 +112,7 @@ from typing import IO, Any, ClassVar
 
 import serial
 
+from .._checks import check_number
 from ._emulation_transports import (
     EmulatorServer,
     PtyServer,
@@ -202,14 +203,12 @@ class Faults:
     def split_next(self, n: int = 1, *, parts: int = 2, gap: float = 0.002) -> None:
         """Deliver each of the next ``n`` messages in ``parts`` pieces,
         ``gap`` seconds apart."""
-        if parts < 1:
-            raise ValueError(f"parts must be at least 1, got {parts!r}.")
+        check_number("parts", parts, low=1, inclusive=True, integer=True)
         self._push("split", n, parts=parts, gap=gap)
 
     def truncate_next(self, n: int = 1, *, keep: float = 0.5) -> None:
         """Send only the first ``keep`` fraction of each of the next ``n``."""
-        if not 0 <= keep < 1:
-            raise ValueError(f"keep must be in [0, 1), got {keep!r}.")
+        check_number("keep", keep, high=1, inclusive=True, high_inclusive=False)
         self._push("truncate", n, keep=keep)
 
     def delay_next(self, seconds: float, n: int = 1) -> None:

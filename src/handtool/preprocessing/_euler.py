@@ -6,12 +6,12 @@ from numbers import Real
 
 import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin, _fit_context
-from sklearn.utils._param_validation import Interval
 from sklearn.utils.validation import (
     check_is_fitted,
     validate_data,
 )
 
+from .._checks import Interval
 from .._quaternion import check_euler_seq, qto_euler
 from .._stepper import Stateless
 from ._base import StepperTransformerMixin, input_feature_names

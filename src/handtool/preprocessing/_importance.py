@@ -11,8 +11,9 @@ from sklearn.feature_selection import SelectorMixin
 from sklearn.inspection import permutation_importance
 from sklearn.model_selection import GroupShuffleSplit, train_test_split
 from sklearn.tree import DecisionTreeRegressor
-from sklearn.utils._param_validation import HasMethods, Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted, validate_data
+
+from .._checks import HasMethods, Interval, StrOptions
 
 __all__ = ["JointImportanceSelector"]
 

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin, _fit_context
-from sklearn.utils._param_validation import Interval, StrOptions
 from sklearn.utils.validation import (
     check_array,
     check_is_fitted,
     validate_data,
 )
 
+from .._checks import Interval, StrOptions
 from .._quaternion import euler_plan, is_tait_bryan, qcanonical, qconj, qmean, qmul
 from .._stepper import Stateless
 from ..hand import HandModel, default_hand_model

@@ -17,6 +17,8 @@ import warnings
 from collections.abc import Mapping
 from typing import Any, Self
 
+from .._checks import check_number
+
 __all__ = ["DEFAULT_LIVE_PORT", "LiveView", "is_loopback", "play_recording"]
 
 #: The Foxglove WebSocket protocol's usual port.
@@ -76,10 +78,14 @@ class LiveView:
         name: str = "handtool",
         playback_time_range: tuple[int, int] | None = None,
     ) -> None:
-        if not isinstance(port, int) or not 0 <= port <= 65535:
-            raise ValueError(
-                f"--live port {port!r} must be an integer from 0 to 65535 (0: any free port)."
-            )
+        check_number(
+            "--live port",
+            port,
+            high=65535,
+            inclusive=True,
+            integer=True,
+            why="0: any free port",
+        )
         self.host, self.name = host, name
         self.requested_port = port
         self.playback_time_range = playback_time_range
@@ -276,8 +282,7 @@ def play_recording(
     from ._reader import sample_decoder
     from ._scan import RecoveryReport, scan_records
 
-    if speed < 0:
-        raise ValueError(f"--speed {speed!r} must be >= 0 (0: as fast as possible).")
+    check_number("speed", speed, inclusive=True, why="0: as fast as possible")
     path = Path(path)
     stop = stop or threading.Event()
     views = _views_for(path, live)

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from numbers import Integral, Real
+from numbers import Integral
 from typing import Any
 
 import numpy as np
+
+from .._checks import check_number
 
 __all__ = ["BASELINES", "StudyConfig"]
 
@@ -133,18 +135,23 @@ class StudyConfig:
             "n_components",
             "importance_repeats",
         ):
-            value = getattr(self, name)
-            if not isinstance(value, Integral) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be an int >= 1, got {value!r}.")
-        if self.cv_folds < 2:
-            raise ValueError(
-                f"cv_folds must be >= 2 (GroupKFold needs two folds), got {self.cv_folds!r}."
-            )
-        if self.svr_max_rows is not None and not (
-            isinstance(self.svr_max_rows, Integral) and self.svr_max_rows >= 10
-        ):
-            raise ValueError(
-                f"svr_max_rows must be None or an int >= 10, got {self.svr_max_rows!r}."
+            check_number(name, getattr(self, name), low=1, inclusive=True, integer=True)
+        check_number(
+            "cv_folds",
+            self.cv_folds,
+            low=2,
+            inclusive=True,
+            integer=True,
+            why="GroupKFold needs two folds",
+        )
+        if self.svr_max_rows is not None:
+            check_number(
+                "svr_max_rows",
+                self.svr_max_rows,
+                low=10,
+                inclusive=True,
+                integer=True,
+                why="or None for all rows",
             )
         try:
             seconds = tuple(sorted({float(v) for v in self.new_surgeon_seconds}))
@@ -156,18 +163,15 @@ class StudyConfig:
                 f"{self.new_surgeon_seconds!r}."
             )
         object.__setattr__(self, "new_surgeon_seconds", seconds)
-        if not (
-            isinstance(self.new_surgeon_test_s, Real) and self.new_surgeon_test_s > 0
-        ):
-            raise ValueError(
-                f"new_surgeon_test_s must be a number > 0, got {self.new_surgeon_test_s!r}."
-            )
-        if not (isinstance(self.stretch_s, Real) and self.stretch_s > 0):
-            raise ValueError(f"stretch_s must be a number > 0, got {self.stretch_s!r}.")
-        if not (isinstance(self.random_split, Real) and 0 < self.random_split < 1):
-            raise ValueError(
-                f"random_split must be a fraction in (0, 1), got {self.random_split!r}."
-            )
+        check_number("new_surgeon_test_s", self.new_surgeon_test_s)
+        check_number("stretch_s", self.stretch_s)
+        check_number(
+            "random_split",
+            self.random_split,
+            high=1,
+            high_inclusive=False,
+            what="a fraction",
+        )
         from ..estimators import ESTIMATORS
 
         baselines = tuple(self.baselines)

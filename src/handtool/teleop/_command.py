@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .._checks import check_number
+from .._checks import check_number, check_numbers
 from ..rotations import angle_difference, wrap_degrees
 
 __all__ = ["SafetyLimits", "ToolCommand"]
@@ -112,17 +112,18 @@ class SafetyLimits:
     def __post_init__(self) -> None:
         arrays = {}
         for name in ("low", "high", "max_rate"):
-            value = np.asarray(getattr(self, name), dtype=np.float64)
-            if value.shape != (4,) or not np.isfinite(value).all():
-                raise ValueError(
-                    f"{name} must be 4 finite numbers (roll, pitch, yaw, jaw), got {getattr(self, name)!r}."
-                )
+            value = check_numbers(
+                name,
+                getattr(self, name),
+                low=0.0 if name == "max_rate" else None,
+                shape=(4,),
+                what="4 finite numbers",
+                why="roll, pitch, yaw, jaw",
+            )
             object.__setattr__(self, name, tuple(float(v) for v in value))
             arrays[name] = value
         if np.any(arrays["low"] > arrays["high"]):
             raise ValueError(f"low={self.low!r} must not exceed high={self.high!r}.")
-        if np.any(arrays["max_rate"] <= 0):
-            raise ValueError(f"max_rate={self.max_rate!r} must be positive.")
         check_number("stale_after_s", self.stale_after_s)
         # Only an axis whose limits span the full circle may move across +-180.
         arrays["wraps"] = np.array(

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .._checks import check_numbers
 from .._files import written_whole
 from ._command import SafetyLimits, ToolCommand
 from ._sinks import CommandSink
@@ -237,11 +238,14 @@ class Teleoperator:
         self._stop = threading.Event()
         self._last: NDArray[np.float64] | None = None
         if start is not None:
-            pose = np.asarray(start, dtype=np.float64)
-            if pose.shape != (4,) or not np.isfinite(pose).all():
-                raise ValueError(
-                    f"start must be 4 finite numbers (roll, pitch, yaw, jaw), got {start!r}."
-                )
+            pose = check_numbers(
+                "start",
+                start,
+                low=None,
+                shape=(4,),
+                what="4 finite numbers",
+                why="roll, pitch, yaw, jaw",
+            )
             self._last, _ = self.limits.apply(pose, None, 0.0)
         self._last_input_ns: int | None = None
         self._seq = 0

@@ -12,6 +12,7 @@ from typing import Any, ClassVar, Self
 
 import serial
 
+from ..._checks import check_number, check_option
 from ...exceptions import DeviceError
 from .._base import Device, DeviceInfo
 from .._transport import open_transport
@@ -128,24 +129,12 @@ class IMUBoard(Device):
             )
         opts = {**_DEFAULTS, **self.options}
         for key in ("baud", "n_sensors", "max_line"):
-            if type(opts[key]) is not int or opts[key] <= 0:
-                raise ValueError(
-                    f"imu-board option {key}={opts[key]!r} must be a positive int."
-                )
-        if opts["dialect"] not in DIALECTS:
-            raise ValueError(
-                f"imu-board option dialect={opts['dialect']!r} is not one of {list(DIALECTS)!r}."
-            )
+            opts[key] = check_number(f"imu-board option {key}", opts[key], integer=True)
+        check_option("imu-board option dialect", opts["dialect"], DIALECTS)
         for key in ("request_info", "salvage_truncated"):
-            if not isinstance(opts[key], bool):
-                raise ValueError(
-                    f"imu-board option {key}={opts[key]!r} must be true or false."
-                )
+            check_option(f"imu-board option {key}", opts[key], [True, False])
         for key in ("norm_tolerance", "read_timeout"):
-            if not isinstance(opts[key], int | float) or not opts[key] > 0:
-                raise ValueError(
-                    f"imu-board option {key}={opts[key]!r} must be a positive number."
-                )
+            opts[key] = check_number(f"imu-board option {key}", opts[key])
         self.baud: int = opts["baud"]
         self.dialect: str = opts["dialect"]
         self.n_sensors: int = opts["n_sensors"]

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..._checks import check_number, check_option
 from ...timeseries import Stream
 from .._emulation import Emulator
 from ._codec import (
@@ -229,20 +230,24 @@ class BoardEmulator(Emulator):
         if overlay is not None and not callable(overlay):
             raise ValueError(f"overlay must be a callable or None, got {overlay!r}.")
         self.overlay = overlay
-        if dialect not in ("v1", "legacy"):
-            raise ValueError(f"dialect={dialect!r} must be 'v1' or 'legacy'.")
+        check_option("dialect", dialect, ["v1", "legacy"])
         if imu is None:
             imu, demo_hx = demo_streams()
             hx711 = demo_hx if hx711 is None else hx711
         self._set_streams(imu, hx711)
         if rate_hz is None:
             rate_hz = self._stream_rate()
-        if not (isinstance(rate_hz, int | float) and 0 < rate_hz <= 10_000):
-            raise ValueError(f"rate_hz={rate_hz!r} must be a number in (0, 10000].")
-        if legacy_buffer is not None and not legacy_buffer >= 16:
-            raise ValueError(f"legacy_buffer={legacy_buffer!r} must be None or >= 16.")
+        self.rate_hz = check_number("rate_hz", rate_hz, high=10_000)
+        if legacy_buffer is not None:
+            check_number(
+                "legacy_buffer",
+                legacy_buffer,
+                low=16,
+                inclusive=True,
+                integer=True,
+                why="or None for no line limit",
+            )
         self.dialect = dialect
-        self.rate_hz = float(rate_hz)
         self.loop = bool(loop)
         self.firmware = firmware
         self.legacy_calibration_every = int(legacy_calibration_every)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import numbers
 import os
 import threading
 import time
@@ -14,6 +13,7 @@ from typing import Any, ClassVar
 
 import serial
 
+from ..._checks import check_number, check_option
 from ...exceptions import DeviceError
 from .._base import Device, DeviceInfo, Frame
 from .._transport import PORT_CHECKLIST, open_transport
@@ -195,16 +195,9 @@ class Polaris(SetupSession, Polling, Device):
                 "Polaris(url, tools={'wrist': 'wrist.rom', 'tool': 'tool.rom'})."
             )
         self.tools = _parse_tools(opts["tools"])
-        self.baud = opts["baud"]
-        if self.baud not in COMM_CODES:
-            raise ValueError(
-                f"baud must be one of {sorted(COMM_CODES)!r}, got {self.baud!r}."
-            )
+        self.baud = check_option("baud", opts["baud"], sorted(COMM_CODES))
         self.poll = str(opts["poll"]).lower()
-        if self.poll not in ("auto", "bx", "tx"):
-            raise ValueError(
-                f"poll must be 'auto', 'bx' or 'tx', got {opts['poll']!r}."
-            )
+        check_option("poll", self.poll, ["auto", "bx", "tx"])
         options = opts["reply_options"]
         if "reply_options" not in given and "reply_options" in self.url.query:
             options = self.url.query["reply_options"]  # the text, not 801
@@ -218,17 +211,14 @@ class Polaris(SetupSession, Polling, Device):
                     "reply_options=0801 in a URL or reply_options=0x0801."
                 ) from None
         self.reply_options = check_options(options, binary=self.poll != "tx")
-        self.reset = opts["reset"]
-        if self.reset not in ("auto", True, False):
-            raise ValueError(
-                f"reset must be 'auto', True or False, got {self.reset!r}."
-            )
+        self.reset = check_option("reset", opts["reset"], ["auto", True, False])
         self.crc = bool(opts["crc"])
-        self.priority = opts["priority"]
-        if self.priority not in ("D", "S", "B"):
-            raise ValueError(
-                f"priority must be 'D', 'S' or 'B', got {self.priority!r}."
-            )
+        self.priority = check_option(
+            "priority",
+            opts["priority"],
+            ["D", "S", "B"],
+            why="D: dynamic, S: static, B: button box",
+        )
         self.reset_frame_counter = bool(opts["reset_frame_counter"])
         for key in (
             "reply_timeout",
@@ -236,44 +226,30 @@ class Polaris(SetupSession, Polling, Device):
             "reset_timeout",
             "comm_delay",
             "init_delay",
+            "break_duration",
         ):
-            value = opts[key]
-            if (
-                not isinstance(value, int | float)
-                or isinstance(value, bool)
-                or not value >= 0
-            ):
-                raise ValueError(
-                    f"{key} must be a number of seconds >= 0, got {value!r}."
-                )
-            setattr(self, key, float(value))
-        self.break_duration = _number(opts["break_duration"], "break_duration", 0.0)
-        self.frame_rate = _number(opts["frame_rate"], "frame_rate", 0.0, strict=True)
-        max_timeouts = opts["max_timeouts"]
-        if not isinstance(max_timeouts, numbers.Integral) or isinstance(
-            max_timeouts, bool
-        ):
-            raise ValueError(
-                f"max_timeouts must be a whole number of polls >= 1, got "
-                f"{max_timeouts!r}."
+            seconds = check_number(
+                key, opts[key], inclusive=True, what="a number of seconds"
             )
-        if max_timeouts < 1:
-            raise ValueError(
-                f"max_timeouts={max_timeouts!r} must be at least 1 (the number of "
-                "polls in a row without a reply before the device counts as lost)."
-            )
-        self.max_timeouts = int(max_timeouts)
+            setattr(self, key, seconds)
+        self.frame_rate = check_number(
+            "frame_rate", opts["frame_rate"], what="a number of frames a second"
+        )
+        self.max_timeouts = check_number(
+            "max_timeouts",
+            opts["max_timeouts"],
+            low=1,
+            inclusive=True,
+            integer=True,
+            what="a whole number of polls",
+            why="the number of polls in a row without a reply before the device "
+            "counts as lost",
+        )
         for key in ("setup_tries", "max_in_flight"):
-            value = opts[key]
-            if (
-                not isinstance(value, numbers.Integral)
-                or isinstance(value, bool)
-                or not 1 <= value <= 64
-            ):
-                raise ValueError(
-                    f"{key} must be a whole number in [1, 64], got {value!r}."
-                )
-            setattr(self, key, int(value))
+            count = check_number(
+                key, opts[key], low=1, high=64, inclusive=True, integer=True
+            )
+            setattr(self, key, count)
         #: Polls answered with the frame already delivered: the driver polled
         #: before the camera's next frame (it polls a little faster than the
         #: camera so that no frame is missed). Not a fault.
@@ -447,14 +423,3 @@ class Polaris(SetupSession, Polling, Device):
     def last_frame_number(self) -> int | None:
         """The NDI frame number of the last frame returned this session."""
         return self._last_frame
-
-
-def _number(value: Any, name: str, low: float, *, strict: bool = False) -> float:
-    """``value`` as a float ``>= low`` (``> low`` if strict), or a ValueError."""
-    ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
-    ok = ok and (value > low if strict else value >= low)
-    if not ok:  # also False for NaN
-        raise ValueError(
-            f"{name} must be a number {'>' if strict else '>='} {low:g}, got {value!r}."
-        )
-    return float(value)

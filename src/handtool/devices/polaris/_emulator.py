@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
 from collections.abc import Callable
@@ -10,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from ..._checks import check_number
 from ...timeseries import Stream
 from .._emulation import Emulator
 from ._codec import (
@@ -162,22 +162,12 @@ class PolarisEmulator(Emulator):
         super().__init__(seed=seed)
         if clock is not None and not callable(clock):
             raise ValueError(f"clock must be a callable or None, got {clock!r}.")
-        if not (
-            isinstance(frame_rate, int | float)
-            and frame_rate > 0
-            and math.isfinite(frame_rate)
-        ):
-            raise ValueError(
-                f"frame_rate must be a positive number of Hz, got {frame_rate!r}."
-            )
-        if not (isinstance(max_handles, int) and 1 <= max_handles <= 0xF5):
-            raise ValueError(
-                f"max_handles must be an int in [1, 245], got {max_handles!r}."
-            )
+        self.frame_rate = check_number("frame_rate", frame_rate, what="a number of Hz")
+        self.max_handles = check_number(
+            "max_handles", max_handles, low=1, high=0xF5, inclusive=True, integer=True
+        )
         self.firmware = firmware
-        self.frame_rate = float(frame_rate)
         self.serial_number = serial_number
-        self.max_handles = max_handles
         self.strict_baud = strict_baud
         self.reset_on_disconnect = reset_on_disconnect
         self.reset_delay = reset_delay
