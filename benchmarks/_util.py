@@ -6,6 +6,7 @@ import contextlib
 import os
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -35,6 +36,60 @@ def timings_us(
         fn()
         out[i] = (clock() - t0) / 1e3
     return out
+
+
+def plain_torch_fit(
+    X: np.ndarray,
+    y: np.ndarray,
+    *,
+    epochs: int,
+    seed: int = 0,
+    batch: int = 32,
+    record_loss: bool = False,
+) -> tuple[Any, float]:
+    """The study's 2 x 20 net in a plain eager torch loop, the peer of the fits.
+
+    The tightest idiomatic loop: the tensors held once, mini-batches sliced
+    from a fresh permutation each epoch, ``zero_grad / forward / MSE /
+    backward / step`` with fused Adam (lr 1e-3). With ``record_loss``, also
+    ``loss.item()`` per batch, as skorch records it. Returns the trained net
+    and the final epoch's mean training loss (NaN without ``record_loss``).
+    """
+    import torch
+    from torch import nn
+
+    torch.manual_seed(seed)
+    net = nn.Sequential(
+        nn.Linear(X.shape[1], 20),
+        nn.ReLU(),
+        nn.Linear(20, 20),
+        nn.ReLU(),
+        nn.Linear(20, y.shape[1]),
+    )
+    try:
+        opt = torch.optim.Adam(net.parameters(), lr=1e-3, fused=True)
+    except (RuntimeError, TypeError):
+        opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    loss_fn = nn.MSELoss()
+    Xt = torch.from_numpy(X.astype(np.float32))
+    yt = torch.from_numpy(y.astype(np.float32))
+    gen = torch.Generator().manual_seed(seed)
+    n = len(Xt)
+    last = float("nan")
+    for _ in range(epochs):
+        order = torch.randperm(n, generator=gen)
+        total = 0.0
+        for start in range(0, n, batch):
+            idx = order[start : start + batch]
+            opt.zero_grad()
+            loss = loss_fn(net(Xt[idx]), yt[idx])
+            loss.backward()
+            opt.step()
+            if record_loss:
+                total += loss.item() * len(idx)
+        if record_loss:
+            last = total / n
+    return net, last
 
 
 def print_table(rows: list[dict[str, object]], columns: list[str]) -> None:

@@ -30,14 +30,12 @@ import time
 import warnings
 
 import numpy as np
-import torch
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.model_selection import GroupKFold
 from sklearn.neural_network import MLPRegressor
 from sklearn.preprocessing import StandardScaler
-from torch import nn
 
-from benchmarks._util import pin_one_core, print_table
+from benchmarks._util import pin_one_core, plain_torch_fit, print_table
 from handtool.datasets import Surgeon, make_hand_tool_dataset
 from handtool.estimators import DFNNRegressor, make_study_pipeline
 from handtool.metrics import rmse_per_output
@@ -45,42 +43,6 @@ from handtool.metrics import rmse_per_output
 EPOCHS = int(os.environ.get("HANDTOOL_BENCH_EPOCHS", "200"))
 N_FIT = 8_000
 BATCH = 32
-
-
-def _bare_torch_fit(
-    X: np.ndarray, y: np.ndarray, *, epochs: int, seed: int = 0
-) -> float:
-    """The study's 2 x 20 net trained by hand; returns the final epoch's mean loss."""
-    torch.manual_seed(seed)
-    net = nn.Sequential(
-        nn.Linear(X.shape[1], 20),
-        nn.ReLU(),
-        nn.Linear(20, 20),
-        nn.ReLU(),
-        nn.Linear(20, y.shape[1]),
-    )
-    try:
-        opt = torch.optim.Adam(net.parameters(), lr=1e-3, fused=True)
-    except (RuntimeError, TypeError):
-        opt = torch.optim.Adam(net.parameters(), lr=1e-3)
-    loss_fn = nn.MSELoss()
-    Xt = torch.from_numpy(X.astype(np.float32))
-    yt = torch.from_numpy(y.astype(np.float32))
-    gen = torch.Generator().manual_seed(seed)
-    n = len(Xt)
-    last = 0.0
-    for _ in range(epochs):
-        order = torch.randperm(n, generator=gen)
-        total = 0.0
-        for start in range(0, n, BATCH):
-            idx = order[start : start + BATCH]
-            opt.zero_grad()
-            loss = loss_fn(net(Xt[idx]), yt[idx])
-            loss.backward()
-            opt.step()
-            total += loss.item() * len(idx)
-        last = total / n
-    return last
 
 
 def _peers(X: np.ndarray, y: np.ndarray):
@@ -110,7 +72,9 @@ def _peers(X: np.ndarray, y: np.ndarray):
         return 2 * model.loss_curve_[-1]  # sklearn's loss is half the MSE (+ tiny L2)
 
     return {
-        "bare torch loop": lambda epochs: _bare_torch_fit(X, y, epochs=epochs),
+        "bare torch loop": lambda epochs: plain_torch_fit(
+            X, y, epochs=epochs, batch=BATCH, record_loss=True
+        )[1],
         "DFNNRegressor": dfnn,
         "sklearn MLPRegressor": mlp,
     }
@@ -129,7 +93,7 @@ def _fit_benchmark(X: np.ndarray, y: np.ndarray) -> None:
     )
     steps = EPOCHS * np.ceil(len(X) / BATCH)
     peers = _peers(X, y)
-    _bare_torch_fit(
+    plain_torch_fit(
         X[:256], y[:256], epochs=1
     )  # first-call kernel selection, not counted
     wall, cpu, losses = {}, {}, {}

@@ -29,9 +29,8 @@ import numpy as np
 import torch
 from sklearn.model_selection import GroupKFold
 from sklearn.preprocessing import StandardScaler
-from torch import nn
 
-from benchmarks._util import pin_one_core, print_table
+from benchmarks._util import pin_one_core, plain_torch_fit, print_table
 from handtool.datasets import make_hand_tool_dataset
 from handtool.estimators import (
     DFNNRegressor,
@@ -45,38 +44,6 @@ EPOCHS = int(os.environ.get("HANDTOOL_BENCH_EPOCHS", "200"))
 SEEDS = int(os.environ.get("HANDTOOL_BENCH_SEEDS", "5"))
 N_FIT = 8_000
 BATCH = 32
-
-
-def plain_torch_fit(
-    X: np.ndarray, y: np.ndarray, *, epochs: int, seed: int = 0
-) -> nn.Module:
-    """The study's 2 x 20 net in a plain eager torch loop; returns the trained net."""
-    torch.manual_seed(seed)
-    net = nn.Sequential(
-        nn.Linear(X.shape[1], 20),
-        nn.ReLU(),
-        nn.Linear(20, 20),
-        nn.ReLU(),
-        nn.Linear(20, y.shape[1]),
-    )
-    try:
-        opt = torch.optim.Adam(net.parameters(), lr=1e-3, fused=True)
-    except (RuntimeError, TypeError):
-        opt = torch.optim.Adam(net.parameters(), lr=1e-3)
-    loss_fn = nn.MSELoss()
-    Xt = torch.from_numpy(X.astype(np.float32))
-    yt = torch.from_numpy(y.astype(np.float32))
-    gen = torch.Generator().manual_seed(seed)
-    n = len(Xt)
-    for _ in range(epochs):
-        order = torch.randperm(n, generator=gen)
-        for start in range(0, n, BATCH):
-            idx = order[start : start + BATCH]
-            opt.zero_grad()
-            loss = loss_fn(net(Xt[idx]), yt[idx])
-            loss.backward()
-            opt.step()
-    return net
 
 
 def _keras_fit(X: np.ndarray, y: np.ndarray, *, epochs: int):
@@ -125,7 +92,9 @@ def speed() -> None:
         "handtool DFNNRegressor": lambda: DFNNRegressor(
             max_epochs=EPOCHS, batch_size=BATCH, random_state=0
         ).fit(X, y),
-        "plain eager torch loop": lambda: plain_torch_fit(X, y, epochs=EPOCHS),
+        "plain eager torch loop": lambda: plain_torch_fit(
+            X, y, epochs=EPOCHS, batch=BATCH
+        ),
     }
     if _keras_fit(X[:64], y[:64], epochs=1) is None:
         print(
@@ -182,11 +151,12 @@ def accuracy() -> None:
                 np.mean(rmse_per_output(ds.y[test], models[seed].predict(ds.X[test])))
             )
         )
-        net = plain_torch_fit(
+        net, _ = plain_torch_fit(
             sx.transform(ds.X[train]),
             sy.transform(ds.y[train]),
             epochs=EPOCHS,
             seed=seed,
+            batch=BATCH,
         )
         with torch.no_grad():
             pred = net(torch.from_numpy(sx.transform(ds.X[test]).astype(np.float32)))

@@ -30,23 +30,14 @@ torch.set_num_threads(1)
 GRID = {"regressor__model__n_layers": [1, 2], "regressor__model__n_units": [4, 8]}
 
 
-@pytest.fixture(scope="module")
-def data():
-    rng = np.random.default_rng(0)
-    X = rng.normal(size=(160, 5))
-    y = np.c_[10 * X[:, 0], 5 * np.tanh(X[:, 1] + X[:, 2])]
-    groups = np.repeat(np.arange(4), 40)
-    return X, y, groups
-
-
 def _dfnn(**kw):
     return make_study_pipeline("dfnn", **{"max_epochs": 2, "random_state": 0, **kw})
 
 
 @pytest.fixture(scope="module")
-def searched(data):
+def searched(search_data):
     """The same grid through ArchitectureSearchCV and through GridSearchCV."""
-    X, y, groups = data
+    X, y, groups = search_data
     kw = {
         "scoring": study_scoring(step_time=False),
         "refit": "rmse",
@@ -80,10 +71,10 @@ def test_cv_results_has_gridsearchcvs_keys_and_scores(searched):
     assert (layers, units) == ([1, 2], [4, 8]) and np.isfinite(grid).all()
 
 
-def test_the_best_estimator_predicts_scores_and_steps(searched, data):
+def test_the_best_estimator_predicts_scores_and_steps(searched, search_data):
     from handtool.streaming import make_stepper
 
-    X, y, _ = data
+    X, y, _ = search_data
     ours, theirs = searched
     np.testing.assert_allclose(
         ours.predict(X), ours.best_estimator_.predict(X), rtol=1e-12
@@ -97,8 +88,8 @@ def test_the_best_estimator_predicts_scores_and_steps(searched, data):
     np.testing.assert_allclose(stepper.step(X[0]), ours.predict(X[:1])[0], rtol=1e-9)
 
 
-def test_refit_false_str_and_callable(data):
-    X, y, groups = data
+def test_refit_false_str_and_callable(search_data):
+    X, y, groups = search_data
     scoring = {"rmse": "neg_root_mean_squared_error", "r2": "r2"}
 
     def search(refit, scoring=scoring):
@@ -126,8 +117,8 @@ def test_refit_false_str_and_callable(data):
     assert not single.multimetric_ and "mean_test_score" in single.cv_results_
 
 
-def test_groups_reach_the_splitter_the_lstm_and_the_scorers(data):
-    X, y, groups = data
+def test_groups_reach_the_splitter_the_lstm_and_the_scorers(search_data):
+    X, y, groups = search_data
     seen = []
 
     class Recording(SessionScorer):
@@ -160,8 +151,8 @@ def test_groups_reach_the_splitter_the_lstm_and_the_scorers(data):
         ArchitectureSearchCV(_dfnn(), GRID, cv=GroupKFold(2)).fit(X, y)
 
 
-def test_bad_parameters_raise_or_score_as_error_score(data):
-    X, y, _ = data
+def test_bad_parameters_raise_or_score_as_error_score(search_data):
+    X, y, _ = search_data
     with pytest.raises(ValueError, match="Invalid parameter 'n_unit'"):
         ArchitectureSearchCV(_dfnn(), {"regressor__model__n_unit": [4]}, cv=2).fit(X, y)
     bad = {"regressor__model__n_units": [0, 4]}
@@ -179,8 +170,8 @@ def test_bad_parameters_raise_or_score_as_error_score(data):
         ArchitectureSearchCV(_dfnn(), "n_units", cv=2).fit(X, y)
 
 
-def test_estimators_that_are_not_networks_fit_one_by_one(data):
-    X, y, _ = data
+def test_estimators_that_are_not_networks_fit_one_by_one(search_data):
+    X, y, _ = search_data
     model = make_pipeline(StandardScaler(), Ridge())
     grid = {"ridge__alpha": [0.1, 10.0, 1000.0]}
     ours = ArchitectureSearchCV(model, grid, cv=KFold(3), return_train_score=True)
@@ -221,9 +212,9 @@ class _ThreadRecorder(SessionScorer):
         return super().__call__(*args, **kwargs)
 
 
-def test_chunks_go_to_the_dask_workers(data):
+def test_chunks_go_to_the_dask_workers(search_data):
     distributed = pytest.importorskip("distributed")
-    X, y, groups = data
+    X, y, groups = search_data
     _THREADS.clear()
     scoring = {**study_scoring(step_time=False), "where": _ThreadRecorder("r2")}
     with (

@@ -26,15 +26,6 @@ torch.set_num_threads(1)
 GRID = {"regressor__model__n_layers": [1, 2], "regressor__model__n_units": [4, 8]}
 
 
-@pytest.fixture(scope="module")
-def data():
-    rng = np.random.default_rng(0)
-    X = rng.normal(size=(160, 5))
-    y = np.c_[10 * X[:, 0], 5 * np.tanh(X[:, 1] + X[:, 2])]
-    groups = np.repeat(np.arange(4), 40)
-    return X, y, groups
-
-
 def _search(n_jobs, **kw):
     return GridSearchCV(
         make_study_pipeline("dfnn", max_epochs=2, random_state=0),
@@ -63,8 +54,8 @@ def _check_results(search):
     return table
 
 
-def test_search_in_loky_workers(data):
-    X, y, groups = data
+def test_search_in_loky_workers(search_data):
+    X, y, groups = search_data
     search = _search(n_jobs=-1).fit(X, y, groups=groups)
     _check_results(search)
     serial = _search(n_jobs=None).fit(X, y, groups=groups)
@@ -87,9 +78,9 @@ class _ThreadRecorder(SessionScorer):
         return super().__call__(*args, **kwargs)
 
 
-def test_search_on_a_dask_cluster(data):
+def test_search_on_a_dask_cluster(search_data):
     distributed = pytest.importorskip("distributed")
-    X, y, groups = data
+    X, y, groups = search_data
     _THREADS.clear()
     scoring = {**study_scoring(), "where": _ThreadRecorder("r2")}
     # Two worker threads: with one, joblib sees a single worker and runs the
@@ -106,8 +97,8 @@ def test_search_on_a_dask_cluster(data):
     assert _THREADS and all("Dask" in name for name in _THREADS), _THREADS
 
 
-def test_session_scorer_passes_groups_to_the_lstm(data):
-    X, y, groups = data
+def test_session_scorer_passes_groups_to_the_lstm(search_data):
+    X, y, groups = search_data
     model = make_study_pipeline(
         "lstm", n_units=4, sequence_length=10, burn_in=2, max_epochs=2, random_state=0
     )
@@ -123,8 +114,8 @@ def test_session_scorer_passes_groups_to_the_lstm(data):
     assert scorer(dfnn, X, y, groups=groups) == pytest.approx(scorer(dfnn, X, y))
 
 
-def test_lstm_search_routes_groups_to_fit_and_scoring(data):
-    X, y, groups = data
+def test_lstm_search_routes_groups_to_fit_and_scoring(search_data):
+    X, y, groups = search_data
     seen = []
 
     class Recording(SessionScorer):
@@ -152,8 +143,8 @@ def test_lstm_search_routes_groups_to_fit_and_scoring(data):
     assert search.best_estimator_.regressor_.named_steps["model"].n_sessions_ == 4
 
 
-def test_timing_scorers(data):
-    X, y, groups = data
+def test_timing_scorers(search_data):
+    X, y, groups = search_data
     model = LSTMRegressor(
         n_units=4, sequence_length=10, burn_in=2, max_epochs=1, random_state=0
     )
@@ -164,8 +155,8 @@ def test_timing_scorers(data):
     assert repr(StepTimeScorer()) == "StepTimeScorer(n_steps=200, warmup=20)"
 
 
-def test_search_grid_names_its_columns(data):
-    X, y, groups = data
+def test_search_grid_names_its_columns(search_data):
+    X, y, groups = search_data
     search = GridSearchCV(
         make_study_pipeline("dfnn", max_epochs=1, random_state=0),
         {"regressor__model__n_units": [2, 4]},

@@ -16,7 +16,7 @@ from __future__ import annotations
 import queue
 import threading
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -35,6 +35,7 @@ __all__ = [
     "Emitter",
     "FoxgloveViews",
     "LivePublisher",
+    "Message",
     "foxglove_schema",
     "jaw_calibration_of",
 ]
@@ -64,12 +65,26 @@ def jaw_calibration_of(calibration: Any) -> Any:
     return None
 
 
+class Message(NamedTuple):
+    """One encoded message and the channel it goes on, as an :class:`Emitter` sends it."""
+
+    topic: str
+    host_ns: int
+    data: bytes
+    #: ``schema_name``, ``schema_encoding``, ``schema_data``,
+    #: ``message_encoding`` and ``metadata``: what ``LiveView.channel`` takes.
+    channel: dict[str, Any]
+    sequence: int = 0
+    record: bool = True  # False: to a live view only
+
+
 class Emitter:
     """Where :class:`FoxgloveViews` sends its messages: the file, a live view, or both.
 
-    A subclass says where one encoded message goes (:meth:`emit`); the
-    ``emit_*`` methods encode a message and name its channel, the same way
-    for every emitter, so that what is seen live is what is recorded.
+    A subclass says where one encoded message goes (``_send``); :meth:`emit`
+    and the ``emit_*`` methods encode a message and name its channel, the
+    same way for every emitter, so that what is seen live is what is
+    recorded.
     """
 
     @property
@@ -92,6 +107,17 @@ class Emitter:
         metadata: Mapping[str, str] | None = None,
     ) -> None:
         """Send one encoded message on the channel ``topic`` (``record=False``: live only)."""
+        channel = {
+            "schema_name": schema_name,
+            "schema_encoding": schema_encoding,
+            "schema_data": schema_data,
+            "message_encoding": message_encoding,
+            "metadata": metadata,
+        }
+        self._send(Message(topic, int(host_ns), data, channel, int(sequence), record))
+
+    def _send(self, message: Message) -> None:
+        """Where one message goes: the one thing a subclass says."""
         raise NotImplementedError
 
     def emit_foxglove(
@@ -121,14 +147,17 @@ class Emitter:
         self,
         topic: str,
         schema_name: str,
-        meta: dict[str, str],
+        meta: Mapping[str, str] | None,
         host_ns: int,
         msg: Any,
         *,
         record: bool = True,
+        schema: Mapping[str, Any] | None = None,
     ) -> None:
-        """One JSON message (logs, status) in a JSON schema."""
-        schema = FOXGLOVE_SCHEMAS.get(schema_name, {"type": "object"})
+        """One JSON message (logs, status) in a JSON schema (by default, the
+        one of that name the package knows)."""
+        if schema is None:
+            schema = FOXGLOVE_SCHEMAS.get(schema_name, {"type": "object"})
         self.emit(
             topic,
             int(host_ns),
@@ -430,31 +459,17 @@ class LivePublisher(Emitter):
             self._thread.start()
 
     # ---------------------------------------------------------- the emitter
-    def emit(
-        self,
-        topic: str,
-        host_ns: int,
-        data: bytes,
-        *,
-        sequence: int = 0,
-        record: bool = True,
-        **channel: Any,
-    ) -> None:
-        self.live.publish(topic, data, host_ns, **channel)
+    def _send(self, message: Message) -> None:
+        self.live.publish(
+            message.topic, message.data, message.host_ns, **message.channel
+        )
 
     def publish_json(
         self, topic: str, schema: dict[str, Any], host_ns: int, msg: Any
     ) -> None:
         """Publish one JSON message in a JSON schema of your own (``title``: its name)."""
-        self.emit(
-            topic,
-            host_ns,
-            encode(msg),
-            schema_name=str(schema.get("title", topic)),
-            schema_encoding=SCHEMA_ENCODING,
-            schema_data=schema_bytes(schema),
-            message_encoding=MESSAGE_ENCODING,
-        )
+        name = str(schema.get("title", topic))
+        self.emit_json(topic, name, None, host_ns, msg, schema=schema)
 
     # ------------------------------------------------------------- samples
     def sample(

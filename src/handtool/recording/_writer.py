@@ -20,7 +20,7 @@ from ..hand import HandModel
 from ._codec import encode, foxglove_time, to_json_text
 from ._proto import StreamCodec
 from ._schemas import LIBRARY, PROFILE, describe_field, unit_of
-from ._views import Emitter, FoxgloveViews
+from ._views import Emitter, FoxgloveViews, Message
 
 __all__ = ["SessionWriter"]
 
@@ -354,19 +354,14 @@ class SessionWriter(Emitter):
         """Whether a live view takes messages (views then run at full rate)."""
         return self.live is not None
 
-    def emit(
-        self,
-        topic: str,
-        host_ns: int,
-        data: bytes,
-        *,
-        sequence: int = 0,
-        record: bool = True,
-        **channel: Any,
-    ) -> None:
-        """Write one encoded message on the channel ``topic``, registered on first use."""
+    def _send(self, message: Message) -> None:
+        # the channel ``topic`` is registered on first use
         self._write(
-            self._channel(topic, **channel), host_ns, data, sequence, record=record
+            self._channel(message.topic, **message.channel),
+            message.host_ns,
+            message.data,
+            message.sequence,
+            record=message.record,
         )
 
     def _write(
