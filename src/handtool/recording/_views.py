@@ -152,7 +152,7 @@ class Emitter:
         msg: Any,
         *,
         record: bool = True,
-        schema: Mapping[str, Any] | None = None,
+        schema: dict[str, Any] | None = None,
     ) -> None:
         """One JSON message (logs, status) in a JSON schema (by default, the
         one of that name the package knows)."""
