@@ -101,7 +101,7 @@ class StudyConfig:
     >>> StudyConfig(max_epochs=0)
     Traceback (most recent call last):
     ...
-    ValueError: max_epochs must be an int >= 1, got 0.
+    ValueError: max_epochs=0 must be an integer >= 1.
     """
 
     layers: tuple[int, ...] = (1, 2, 3, 4)
