@@ -45,20 +45,55 @@ numpydoc_validation_checks = {
     "all",
     "ES01",  # extended summary
     "EX01",  # examples section
-    "GL02",  # closing quotes on their own line
-    "GL07",  # section order
-    "GL08",  # a docstring on every member
     "PR01",  # every parameter documented
-    "PR02",  # no unknown parameters
-    "PR03",  # parameter order
-    "PR04",  # parameter types
     "PR07",  # parameter descriptions
-    "PR08",  # descriptions start with a capital
     "RT01",  # returns section
     "RT02",  # return name and type
     "RT03",  # return description
     "SA01",  # see also section
-    "SS03",  # summary ends with a period
-    "SS05",  # summary starts with an infinitive
-    "SS06",  # one-line summary
 }
+
+
+def _data_attributes() -> set[str]:
+    """Name patterns of the documented data: module constants, class and
+    instance attributes, named-tuple fields.
+
+    numpydoc validates these against their value's type's docstring (the
+    docstring of ``tuple``, ``int``, ``None``, a named tuple's "Alias for
+    field number 0"), not their own ``#:`` comment or the class's
+    Attributes section, so they are left out of the validation.
+    """
+    import importlib
+    import inspect
+    import pkgutil
+
+    from sphinx.pycode import ModuleAnalyzer
+
+    import handtool
+
+    methods = (property, classmethod, staticmethod)
+    names = set()
+    for info in pkgutil.walk_packages(handtool.__path__, prefix="handtool."):
+        if any(part.startswith("_") for part in info.name.split(".")[1:]):
+            continue
+        module = importlib.import_module(info.name)
+        for name in getattr(module, "__all__", ()):
+            obj = getattr(module, name)
+            if inspect.isclass(obj):
+                attrs = {
+                    attr
+                    for attr, value in vars(obj).items()
+                    if not inspect.isfunction(value) and not isinstance(value, methods)
+                }
+                # instance attributes documented with a #: comment in a method
+                commented = ModuleAnalyzer.for_module(obj.__module__).find_attr_docs()
+                attrs.update(a for owner, a in commented if owner == obj.__qualname__)
+                names.update(
+                    rf"\.{name}\.{attr}$" for attr in attrs if not attr.startswith("_")
+                )
+            elif not callable(obj) and not inspect.ismodule(obj):
+                names.add(rf"\.{name}$")
+    return names
+
+
+numpydoc_validation_exclude = _data_attributes()

@@ -170,7 +170,7 @@ def resample_orientation(
     max_gap: float = 1.5,
     lowpass_hz: float | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Orientations on a grid by Slerp, optionally low-passed, gaps masked.
+    """Resample orientations on a grid by Slerp, optionally low-passed, gaps masked.
 
     Parameters
     ----------
@@ -392,7 +392,7 @@ def resample_linear(
     lowpass_hz: float | None = None,
     counter: ArrayLike | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Values on a grid by linear interpolation, optionally low-passed, gaps masked.
+    """Resample values on a grid by linear interpolation, optionally low-passed, gaps masked.
 
     Parameters
     ----------
@@ -400,11 +400,15 @@ def resample_linear(
     values : array-like of shape (n,) or (n, d)
         Positions (mm), counts... NaN rows are missing.
     grid_ns : array-like of int64, shape (m,)
-    period_ns, max_gap, lowpass_hz
-        As in :func:`resample_orientation`.
+    period_ns : float
+        Nominal sample period, as in :func:`resample_orientation`.
     valid : array-like of bool, shape (n,), optional
         False for missing samples (NaN rows are missing anyway); the grid
         is never interpolated across a missing sample.
+    max_gap : float, default=1.5
+        As in :func:`resample_orientation`.
+    lowpass_hz : float, optional
+        As in :func:`resample_orientation`.
     counter : array-like of int, shape (n,), optional
         The samples' own counter (the HX711's): neighbours whose counters
         are not consecutive had a sample lost between them, which is a gap

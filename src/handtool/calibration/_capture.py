@@ -237,8 +237,12 @@ def calibrate_jaw(
         New HX711 samples recorded at each angle (half a second at 80 Hz).
     prompt : callable, default=input
         Called with a message before each angle; returns when the jaw is set.
-    tare_angle, extrapolate
-        See :func:`fit_jaw_calibration`.
+    tare_angle : float, optional
+        The rest angle the tare is taken at; default the smallest angle (see
+        :func:`fit_jaw_calibration`).
+    extrapolate : {"clip", "linear"}, default="clip"
+        Outside the calibrated counts: hold the end angles, or continue along
+        the end slopes (see :class:`JawCalibration`).
     timeout : float, default=5.0
         Longest wait for one HX711 sample.
     hands_free : bool, default=False
@@ -306,8 +310,10 @@ def capture_static_pose(
         Gives the sensor names; default :func:`handtool.hand.default_hand_model`.
     min_frames : int, optional
         Fewest valid frames per sensor; default half of ``n_frames``.
-    max_spread_deg, timeout
-        See :func:`fit_static_pose` and :func:`capture_frames`.
+    max_spread_deg : float, default=5.0
+        See :func:`fit_static_pose`.
+    timeout : float, default=5.0
+        Longest wait for one frame (see :func:`capture_frames`).
     discard_buffered : bool, default=True
         First drop the frames already waiting in the driver: they were
         measured before this call (before the operator held the pose).

@@ -187,9 +187,11 @@ class Faults:
         self._lock = threading.Lock()
 
     def pass_next(self, n: int = 1) -> None:
-        """Let the next ``n`` messages through untouched (to aim a queued
-        fault at a later message: ``pass_next(4); drop_next()`` drops the
-        fifth)."""
+        """Let the next ``n`` messages through untouched.
+
+        This aims a queued fault at a later message: ``pass_next(4);
+        drop_next()`` drops the fifth.
+        """
         self._push("", n)
 
     def drop_next(self, n: int = 1) -> None:
@@ -201,8 +203,10 @@ class Faults:
         self._push("corrupt", n)
 
     def split_next(self, n: int = 1, *, parts: int = 2, gap: float = 0.002) -> None:
-        """Deliver each of the next ``n`` messages in ``parts`` pieces,
-        ``gap`` seconds apart."""
+        """Deliver each of the next ``n`` messages in pieces.
+
+        Each goes in ``parts`` pieces, ``gap`` seconds apart.
+        """
         check_number("parts", parts, low=1, inclusive=True, integer=True)
         self._push("split", n, parts=parts, gap=gap)
 
@@ -298,7 +302,7 @@ class Emulator:
     #: Short name, used for pyserial URL names and messages.
     name: ClassVar[str] = "emulator"
     #: Seconds between :meth:`on_tick` calls; ``None`` for no ticks.
-    tick_interval: ClassVar[float | None] = None
+    tick_interval: float | None = None
 
     def __init__(self, *, seed: int | None = None) -> None:
         self.faults = Faults(seed=seed)
@@ -311,7 +315,7 @@ class Emulator:
 
     # ------------------------------------------------------------- hooks
     def on_bytes(self, data: bytes) -> None:
-        """Bytes arrived from the host (any chunking)."""
+        """Handle bytes that arrived from the host (in any chunking)."""
         raise NotImplementedError(f"{type(self).__name__} must define on_bytes()")
 
     def on_tick(self, now_ns: int) -> None:
@@ -363,7 +367,7 @@ class Emulator:
 
     def serve(self, transport: str, **options: Any) -> EmulatorServer:
         """Serve on ``"pty"``, ``"tcp"`` or ``"pyserial"`` with its options."""
-        methods = {
+        methods: dict[str, Callable[..., EmulatorServer]] = {
             "pty": self.serve_pty,
             "tcp": self.serve_tcp,
             "pyserial": self.serve_pyserial,

@@ -111,7 +111,7 @@ class EmulatorServer:
                 f"{emulator.server.address!r}; stop that server first."
             )
         self.emulator = emulator
-        self.address = ""
+        self.address: str = ""
         self._clients = 0
         self._held = False
         self._stop = threading.Event()
@@ -418,7 +418,7 @@ class PtyServer(EmulatorServer):
         except BaseException:
             self._close()
             raise
-        if self._watch.fd < 0:
+        if self._watch is None or self._watch.fd < 0:
             self._set_clients(1)
 
     def _setup_pty(self) -> None:

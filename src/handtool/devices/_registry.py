@@ -128,7 +128,7 @@ def registry() -> Mapping[str, str]:
 
 
 def available() -> list[str]:
-    """Names of the registered device plugins, sorted.
+    """List the names of the registered device plugins, sorted.
 
     Examples
     --------

@@ -38,6 +38,9 @@ class _TCPSerial(_SocketSerial):
     """
 
     _opening = False
+    # pyserial's attributes, typed for the checker (pyserial ships no types)
+    is_open: bool
+    _socket: socket.socket | None
 
     def open(self) -> None:
         # Bytes on a fresh connection were sent after it opened: none are stale.

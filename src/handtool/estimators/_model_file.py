@@ -54,17 +54,6 @@ _MODEL = "model.skops"
 #: The packages whose classes a model file may hold without asking (which of
 #: their classes: ``_trust.is_trusted_type``).
 TRUSTED_PACKAGES = ("handtool", "sklearn", "numpy")
-#: The card keys a user may give (others are kept too, if JSON can hold them).
-CARD_KEYS = (
-    "feature_names",
-    "representation",
-    "hand_model",
-    "target_names",
-    "target_units",
-    "train_sessions",
-    "scores",
-    "notes",
-)
 
 
 class ModelFileError(HandtoolError, ValueError):

@@ -104,7 +104,7 @@ class QuaternionToEuler(StepperTransformerMixin, TransformerMixin, BaseEstimator
         return qto_euler(q, self.seq, degrees=self.degrees).reshape(n, 3 * k)
 
     def get_feature_names_out(self, input_features=None):
-        """Names ``<sensor>_<axis>``, from ``<sensor>_qw`` style input names.
+        """Name the outputs ``<sensor>_<axis>``, from ``<sensor>_qw`` style input names.
 
         Parameters
         ----------

@@ -61,7 +61,7 @@ def _quat(q: np.ndarray) -> Any:
     )
 
 
-def _vec(v: Sequence[float]) -> Any:
+def _vec(v: Sequence[float] | np.ndarray) -> Any:
     return _msgs().Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
@@ -132,9 +132,11 @@ class GloveSkeleton:
         self.tips = []
         for i, n in enumerate(names):
             if n not in has_child and n != hand_model.root:
-                off = offsets.get(f"{n}_tip", FALLBACK_OFFSET_MM)
+                tip_mm = offsets.get(f"{n}_tip", FALLBACK_OFFSET_MM)
                 tip = n.rsplit("_", 1)[0] + "_tip" if "_" in n else n + "_tip"
-                self.tips.append((i, f"glove/{tip}", tuple(np.asarray(off) / 1000.0)))
+                self.tips.append(
+                    (i, f"glove/{tip}", tuple(np.asarray(tip_mm) / 1000.0))
+                )
         self.last_frames: list[str] = []
         self._p = np.array([e[0] for e in self.edges], dtype=np.intp)
         self._c = np.array([e[1] for e in self.edges], dtype=np.intp)
@@ -297,12 +299,12 @@ def mounts_from_static_pose(static_pose: Any, hand_model: HandModel | None) -> A
     if callable(for_model):
         q = np.asarray(for_model(model), dtype=np.float64).reshape(-1, 4)
     else:
-        q = getattr(static_pose, "quaternions", None)
-        if q is None and isinstance(static_pose, Mapping):
-            q = static_pose.get("quaternions")
-        if q is None:
+        given = getattr(static_pose, "quaternions", None)
+        if given is None and isinstance(static_pose, Mapping):
+            given = static_pose.get("quaternions")
+        if given is None:
             return None
-        q = np.asarray(q, dtype=np.float64)  # taken as in the model's order
+        q = np.asarray(given, dtype=np.float64)  # taken as in the model's order
     if q.shape != (model.n_sensors, 4):
         return None
     return qconj(q)

@@ -34,8 +34,6 @@ __all__ = [
 
 #: Roles every importer knows; any other role name is a tracked tool.
 GLOVE_ROLES = ("imu", "joints")
-#: The study's tools, as handtool's Polaris tool names.
-DEFAULT_TOOLS = ("tool", "wrist", "box")
 POSITION_UNITS = {"m": 1000.0, "cm": 10.0, "mm": 1.0}
 ANGLE_UNITS = ("deg", "rad")
 POSE_ORIENTATIONS = ("euler", "quaternion-xyz")
@@ -393,7 +391,8 @@ def _imu(ch: Channel, opts: ImportOptions, report: ImportReport) -> Stream | Non
         q[(v == 0).all(axis=-1)] = np.nan  # a sensor not yet sending
     else:
         q = _xyzw_to_wxyz(v)
-    index = [opts.imu_order.index(s) for s in model.sensor_names]
+    order = list(opts.imu_order or model.sensor_names)  # a list since __post_init__
+    index = [order.index(s) for s in model.sensor_names]
     q = q[:, index]
     valid = np.isfinite(q).all(axis=-1)
     report.notes["imu_layout"] = ch.layout

@@ -81,7 +81,7 @@ class Recorder:
     view_rate : float, default=0.0
         Most messages per second of each Foxglove view in the file (0:
         none); a live view gets them all (see :class:`SessionWriter`).
-    segment_offsets_mm, mounts, glove_origin_mm, wrist_tool
+    segment_offsets_mm, mounts, glove_origin_mm, wrist_tool : optional
         Skeleton geometry, see :mod:`handtool.recording._foxglove`. Without
         ``mounts``, a ``"static_pose"`` calibration (a
         :class:`~handtool.calibration.StaticPose`) sets them so that the
@@ -399,7 +399,7 @@ class Recorder:
 
     # --------------------------------------------------------------- status
     def status(self) -> RecorderStatus:
-        """Frames per stream, recent rates, drops, corrupt input, bytes written."""
+        """Report frames per stream, recent rates, drops, corrupt input, bytes written."""
         now = time.monotonic()
         counts = {
             (name, stream): n

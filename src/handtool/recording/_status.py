@@ -169,17 +169,17 @@ class RecorderStatus:
     @property
     def device_dropped(self) -> int:
         """Frames the devices know they lost (counter gaps), all devices."""
-        return sum(d.get("dropped", 0) for d in self.devices.values())
+        return sum(int(d.get("dropped", 0)) for d in self.devices.values())
 
     @property
     def corrupt(self) -> int:
         """Rejected pieces of input, all devices."""
-        return sum(d.get("corrupt", 0) for d in self.devices.values())
+        return sum(int(d.get("corrupt", 0)) for d in self.devices.values())
 
     @property
     def transient_errors(self) -> int:
         """Errors devices reported and recording rode out, all devices."""
-        return sum(d.get("transient_errors", 0) for d in self.devices.values())
+        return sum(int(d.get("transient_errors", 0)) for d in self.devices.values())
 
     def as_message(self) -> dict[str, Any]:
         """The ``/stats`` message: rates, counts, drops and corrupt input."""

@@ -237,7 +237,7 @@ class FoxgloveViews:
         Most skeleton messages per second, live.
     file_rate : float, default=10.0
         Most messages per second of each view in the file (0: none).
-    segment_offsets_mm, mounts, glove_origin_mm, wrist_tool
+    segment_offsets_mm, mounts, glove_origin_mm, wrist_tool : optional
         See :class:`~handtool.recording.SessionWriter`.
     jaw : JawCalibration, optional
         For ``/jaw`` from the HX711 counts.
@@ -261,7 +261,8 @@ class FoxgloveViews:
         self.skeleton_rate = skeleton_rate
         self.file_rate = file_rate
         skeleton_file = min(file_rate, skeleton_rate) if skeleton_rate > 0 else 0
-        self._pace = {
+        # a view's name, or (device, stream) for each tracker's poses
+        self._pace: dict[str | tuple[str | None, str], _Pace] = {
             "skeleton": _Pace(skeleton_file, skeleton_rate or None),
             "bones": _Pace(min(file_rate, 0.2), 1.0),
             "imus": _Pace(min(file_rate, 1.0), 5.0),
@@ -393,7 +394,7 @@ class FoxgloveViews:
             ]
         pace = self._pace.get(key)
         if pace is None:
-            pace = self._pace[key] = _Pace(self.file_rate, None)  # type: ignore[index]
+            pace = self._pace[key] = _Pace(self.file_rate, None)
         due, to_file = pace.due(host_ns, self.emitter.wants_live)
         if not due and self._origin_m is not None:
             return

@@ -113,7 +113,7 @@ def predict_model(
 def timed_predict(
     model: Any, X: NDArray[np.float64], groups: NDArray[np.int64] | None
 ) -> tuple[NDArray[np.float64], float]:
-    """Predictions and the batch prediction time per row, microseconds."""
+    """Predict, and time the batch prediction: microseconds per row."""
     start = time.perf_counter()
     pred = predict_model(model, X, groups)
     return pred, 1e6 * (time.perf_counter() - start) / max(len(X), 1)

@@ -61,7 +61,7 @@ def reproduce(
         when ``dataset`` is None): seconds instead of minutes.
     config : StudyConfig, optional
         Overrides ``quick``.
-    test_sessions, figures, progress, preamble
+    test_sessions, figures, progress, preamble : optional
         See :func:`run_study` and :func:`write_report`.
 
     Returns

@@ -93,6 +93,7 @@ class UDPSink(CommandSink):
             ) from err
 
     def send(self, command: ToolCommand) -> None:
+        """Send one command as a JSON datagram."""
         try:
             self._sock.send(_encode(command))
         except ConnectionRefusedError:
@@ -100,6 +101,7 @@ class UDPSink(CommandSink):
             self.refused += 1
 
     def close(self) -> None:
+        """Close the socket."""
         self._sock.close()
 
 
@@ -124,6 +126,7 @@ class StreamSink(CommandSink):
         self._stream = stream if stream is not None else sys.stdout
 
     def send(self, command: ToolCommand) -> None:
+        """Write one command as a JSON line, flushed."""
         self._stream.write(_encode(command).decode() + "\n")
         self._stream.flush()
 
@@ -204,6 +207,7 @@ class MCAPSink(CommandSink):
         )
 
     def send(self, command: ToolCommand) -> None:
+        """Write one command to the file as a JSON message."""
         self._writer.add_message(
             channel_id=self._channel,
             log_time=command.sent_ns,

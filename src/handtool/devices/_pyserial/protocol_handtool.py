@@ -22,6 +22,8 @@ __all__ = ["Serial"]
 class Serial(SerialBase):
     """A pyserial port whose far side is an in-process emulator."""
 
+    is_open: bool  # SerialBase's, typed for the checker (pyserial ships no types)
+
     BAUDRATES = (
         9600,
         14400,

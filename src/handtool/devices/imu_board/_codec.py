@@ -101,11 +101,11 @@ class DecodedLine:
         legacy x, y, z, w order is already turned round), in the dialect's
         scale (:data:`Q14_SCALE` or :data:`LEGACY_SCALE`).
     seq : int, default=-1
-        v1 sequence number (uint32); -1 for legacy.
+        The v1 sequence number (uint32); -1 for legacy.
     time_us : int, default=-1
-        v1 board clock in microseconds; -1 for legacy (it has no clock).
+        The v1 board clock in microseconds; -1 for legacy (it has no clock).
     cal : list of int or None, default=None
-        v1 raw CALIB_STAT byte per sensor.
+        The v1 raw CALIB_STAT byte per sensor.
     hx : tuple of (counter, counts, time_us) or None, default=None
         The HX711 sample; ``None`` when a v1 board has none yet; legacy
         frames give ``(-1, counts, -1)``.
@@ -404,7 +404,8 @@ def _decode_legacy(line: bytes, n_sensors: int | None) -> DecodedLine:
                 raise ProtocolError(
                     f"calibration for sensor {sensor}, board has {n_sensors}", raw=line
                 )
-            calibration[sensor] = tuple(_ints(levels, 4, f"legacy {key!r}", 0, 3, line))
+            sys_, gyro, accel, mag = _ints(levels, 4, f"legacy {key!r}", 0, 3, line)
+            calibration[sensor] = (sys_, gyro, accel, mag)
         if not calibration:
             raise ProtocolError("empty legacy line", raw=line)
         return DecodedLine("calibration", "legacy", calibration=calibration)

@@ -279,9 +279,11 @@ class IMUBoard(Device):
 
     @property
     def bad_entries(self) -> dict[int, int]:
-        """Per sensor, frames whose entry for it was absent or malformed
-        (the sensor invalid in them, the rest of the frame delivered); only
-        sensors with a count."""
+        """Per sensor, frames whose entry for it was absent or malformed.
+
+        The sensor is invalid in them, the rest of the frame delivered; only
+        sensors with a count are listed.
+        """
         return {int(i): int(c) for i, c in enumerate(self.parser.bad_entries) if c}
 
     @property

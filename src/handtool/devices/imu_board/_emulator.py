@@ -137,6 +137,12 @@ class BoardEmulator(Emulator):
     sequence). Serve it with ``serve_pty()``, ``serve_tcp()`` or
     ``serve_pyserial()`` (see :class:`handtool.devices.Emulator`).
 
+    Fault injection: :meth:`inject_garbage` and :attr:`garbage_rate` (random
+    bytes before a line), :meth:`set_missing` (sensors not read),
+    :meth:`restart` (a reboot), ``disconnect(hold=...)``/``reconnect()``
+    (unplugging), and the base class's :attr:`faults` on every line: dropped,
+    corrupted (one byte flipped), split into pieces, truncated, delayed.
+
     Parameters
     ----------
     imu : Stream, optional
@@ -180,12 +186,6 @@ class BoardEmulator(Emulator):
         shape (n_sensors, 4) w-first (every sensor valid), ``counts`` the
         HX711 reading (``None`` keeps the stream's). An emulated operator
         uses it for what is not in the stream, such as a calibration.
-
-    Fault injection: :meth:`inject_garbage` and :attr:`garbage_rate` (random
-    bytes before a line), :meth:`set_missing` (sensors not read),
-    :meth:`restart` (a reboot), ``disconnect(hold=...)``/``reconnect()``
-    (unplugging), and the base class's :attr:`faults` on every line: dropped,
-    corrupted (one byte flipped), split into pieces, truncated, delayed.
 
     Attributes
     ----------
@@ -287,8 +287,8 @@ class BoardEmulator(Emulator):
             raw = np.full((n, n_sensors), 255, dtype=np.int64)
         self.n_sensors = n_sensors
         self._q14 = qi
-        self._legacy_q = np.clip(np.round(np.nan_to_num(q) * 10000.0), -32768, 32767)
-        self._legacy_q = self._legacy_q.astype(np.int64)[:, :, [1, 2, 3, 0]]
+        legacy_q = np.clip(np.round(np.nan_to_num(q) * 10000.0), -32768, 32767)
+        self._legacy_q = legacy_q.astype(np.int64)[:, :, [1, 2, 3, 0]]
         self._valid = valid
         self._cal_raw = raw
         self._cal_levels = np.stack([(raw >> s) & 3 for s in (6, 4, 2, 0)], axis=-1)
@@ -298,7 +298,9 @@ class BoardEmulator(Emulator):
         self._period_us = int(self._t_us[-1] - self._t_us[0]) + step
         self._seq_span = int(self._seq[-1] - self._seq[0]) + 1
         if hx711 is not None and len(hx711):
-            self._hx_counts = np.asarray(hx711["counts"], dtype=np.int64)
+            self._hx_counts: np.ndarray | None = np.asarray(
+                hx711["counts"], dtype=np.int64
+            )
             self._hx_t = np.asarray(hx711["device_time_us"], dtype=np.int64)
             self._hx_n = np.asarray(hx711.counter, dtype=np.int64)
             self._hx_span = int(self._hx_n[-1] - self._hx_n[0]) + 1
@@ -412,8 +414,8 @@ class BoardEmulator(Emulator):
                 hx = (hx[0], round(float(counts)), hx[2])
             q_over = np.asarray(q_over, dtype=np.float64)
             q14 = np.clip(np.round(q_over * 16384.0), -32768, 32767).astype(np.int64)
-            legacy = np.clip(np.round(q_over * 10000.0), -32768, 32767)
-            legacy = legacy.astype(np.int64)[:, [1, 2, 3, 0]]
+            legacy_f = np.clip(np.round(q_over * 10000.0), -32768, 32767)
+            legacy = legacy_f.astype(np.int64)[:, [1, 2, 3, 0]]
         else:
             q14, legacy = self._q14[j], None
         if self.dialect == "v1":

@@ -25,7 +25,7 @@ class BoardFrame(Frame):
     host_ns : int
         Host ``time.monotonic_ns()`` when the line's last byte was read.
     counter : int
-        v1: the board's sequence number, unwrapped past 2**32 and kept
+        In v1, the board's sequence number, unwrapped past 2**32 and kept
         increasing across board restarts (a restart shifts it by a constant,
         see :attr:`BoardParser.restarts`). Legacy (no sequence number on the
         wire): a host-side count of frames decoded since the driver was
@@ -50,7 +50,7 @@ class BoardFrame(Frame):
         The latest HX711 sample in raw counts (24-bit two's complement). It
         may be a held value: see ``hx711_new``.
     hx711_counter : int
-        v1: the board's HX711 sample counter (unwrapped). Legacy: a
+        In v1, the board's HX711 sample counter (unwrapped). Legacy: a
         host-side count of distinct values. -1 before any sample.
     hx711_new : bool
         True when ``hx711_counts`` is a sample not delivered before. Legacy

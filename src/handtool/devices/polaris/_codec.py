@@ -93,8 +93,8 @@ def encode_command(name: str, params: str = "", *, crc: bool = True) -> bytes:
     if crc:
         text = f"{name}:{params}".encode("ascii")
         return text + crc16_hex(text) + b"\r"
-    text = f"{name} {params}" if params else name
-    return text.encode("ascii") + b"\r"
+    line = f"{name} {params}" if params else name
+    return line.encode("ascii") + b"\r"
 
 
 class ToolRecord(NamedTuple):
@@ -429,15 +429,15 @@ def encode_tx(reply: TrackingReply, options: int = 0x0801) -> bytes:
 def parse_phsr(payload: bytes) -> list[tuple[int, int]]:
     """Decode a PHSR reply: ``[(handle, status), ...]``.
 
-    Examples
-    --------
-    >>> parse_phsr(b"020A0310B001")
-    [(10, 49), (11, 1)]
-
     Raises
     ------
     ProtocolError
         If the reply is not a 2-hex count and that many 5-hex entries.
+
+    Examples
+    --------
+    >>> parse_phsr(b"020A0310B001")
+    [(10, 49), (11, 1)]
     """
     text = payload.decode("ascii", "replace")
     if (

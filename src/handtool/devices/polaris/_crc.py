@@ -56,6 +56,7 @@ def _numpy_tables() -> tuple[np.ndarray, np.ndarray]:
             c = (c >> 8) ^ t8[c & 0xFF]
         _np_rows = np.arange(_NP_MAX - 1, -1, -1, dtype=np.intp) * 256
         _np_flat = table.ravel()
+    assert _np_rows is not None  # set with _np_flat, above or before
     return _np_flat, _np_rows
 
 

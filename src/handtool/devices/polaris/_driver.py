@@ -298,6 +298,7 @@ class Polaris(SetupSession, Polling, Device):
 
     # ---------------------------------------------------------------- info
     def info(self) -> DeviceInfo:
+        """What the device said about itself, and how it is connected."""
         return DeviceInfo(
             plugin=self.plugin,
             url=self.url.raw,
@@ -386,13 +387,16 @@ class Polaris(SetupSession, Polling, Device):
         return err
 
     def _write(self, data: bytes) -> None:
+        port = self._port
+        assert port is not None
         try:
-            self._port.write(data)
+            port.write(data)
         except (serial.SerialException, OSError) as err:
             raise self._lose(err) from err
 
     def _read_some(self, wait: float) -> bytes:
         port = self._port
+        assert port is not None
         try:
             n = port.in_waiting
             if n:

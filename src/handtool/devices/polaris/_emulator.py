@@ -235,8 +235,11 @@ class PolarisEmulator(Emulator):
     def inject_reply(
         self, payload: str, *, command: str | None = None, n: int = 1
     ) -> None:
-        """Answer the next ``n`` commands (named ``command``, or any) with
-        ``payload`` (CRC added), e.g. ``"WARNING02"``, instead of running them."""
+        """Answer the next ``n`` commands with ``payload`` instead of running them.
+
+        Only commands named ``command``, or any; the payload, e.g.
+        ``"WARNING02"``, gets its CRC added.
+        """
         self._injected.extend([(command, payload)] * n)
 
     def bad_crc_next(self, n: int = 1) -> None:
@@ -245,10 +248,12 @@ class PolarisEmulator(Emulator):
 
     # -------------------------------------------------------- hooks
     def on_disconnect(self) -> None:
+        """Return to the power-on state when the client goes (``reset_on_disconnect``)."""
         if self.reset_on_disconnect:
             self._power_on()
 
     def on_break(self, duration: float) -> None:
+        """Reset, as a serial break resets the real system: a RESET reply, 9600 baud."""
         self._reset()
 
     def _reset(self) -> None:
@@ -257,6 +262,7 @@ class PolarisEmulator(Emulator):
         self.send_raw(b"RESETBE6F\r", delay=self.reset_delay)
 
     def on_bytes(self, data: bytes) -> None:
+        """Answer the commands in bytes from the host (any chunking)."""
         host = self.settings
         if (
             self.strict_baud

@@ -6,12 +6,19 @@ import logging
 import math
 import time
 import warnings
+from collections import deque
+from typing import TYPE_CHECKING
 
-from ...exceptions import ProtocolError
+from ...exceptions import DeviceError, ProtocolError
 from ._codec import Reply, parse_bx, parse_tx
 from ._errors import error_from_reply, warning_from_reply
 from ._frame import PolarisFrame, ToolPose
 from ._session import IDLE_GAP
+
+if TYPE_CHECKING:
+    from .._base import DeviceStats
+    from ._errors import PolarisWarning
+    from ._reader import ReplyReader
 
 __all__ = ["Polling"]
 
@@ -26,6 +33,40 @@ class Polling:
     period plus the round trip and polled again; replies become frames in
     frame-number order.
     """
+
+    if TYPE_CHECKING:  # what the driver holds and does (see Polaris)
+        max_in_flight: int
+        max_timeouts: int
+        reply_timeout: float
+        frame_rate: float
+        reply_options: int
+        mode: str
+        handles: dict[str, int]
+        early_polls: int
+        late_replies: int
+        warnings: list[PolarisWarning]
+        stats: DeviceStats
+        _is_open: bool
+        _lost: DeviceError | None
+        _in_flight: deque[float]
+        _presumed: deque[float]
+        _ready: deque[PolarisFrame]
+        _rtts: deque[float]
+        _srtt: float | None
+        _rttvar: float
+        _rtt_floor: float
+        _next_poll: float
+        _last_frame: int | None
+        _timeouts: int
+        _poll_text: str
+        _poll_command: bytes
+        _reader: ReplyReader
+
+        def _read_some(self, wait: float) -> bytes: ...
+        def _write(self, data: bytes) -> None: ...
+        def _lose(self, err: BaseException) -> DeviceError: ...
+        def _still_lost(self) -> DeviceError: ...
+        def _record_corrupt(self, raw: bytes, reason: str) -> None: ...
 
     def _poll_timeout(self, period: float) -> float:
         """Seconds to wait for a poll's reply before polling again, at most

@@ -81,7 +81,7 @@ class ReplyReader:
         self,
         on_corrupt: Callable[[bytes, str], None] | None = None,
         *,
-        expect: Callable[[bytes], bool] | None = None,
+        expect: Callable[[bytes], object] | None = None,
     ) -> None:
         self._buf = bytearray()
         self._skip = 0
@@ -207,7 +207,7 @@ def _binary_at(buf: bytearray, pos: int, n: int) -> tuple[int, bytes]:
 
 
 def _ascii_start(
-    buf: bytearray, pos: int, cr: int, expect: Callable[[bytes], bool] | None
+    buf: bytearray, pos: int, cr: int, expect: Callable[[bytes], object] | None
 ) -> int:
     """Start >= pos of the good ASCII reply ending at ``cr``, or -1.
 

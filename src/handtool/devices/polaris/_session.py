@@ -6,6 +6,7 @@ import re
 import time
 import warnings
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import serial
 
@@ -23,6 +24,11 @@ from ._codec import (
     parse_tx,
 )
 from ._errors import ERROR_CODES, error_from_reply, warning_from_reply
+
+if TYPE_CHECKING:
+    from .._url import DeviceURL
+    from ._errors import PolarisWarning
+    from ._reader import ReplyReader
 
 __all__ = ["TX_FIRMWARE", "SetupSession"]
 
@@ -56,6 +62,43 @@ class SetupSession:
     this part sends the setup commands, retries them and says what went
     wrong.
     """
+
+    if TYPE_CHECKING:  # what the driver holds and does (see Polaris)
+        url: DeviceURL
+        serial_line: bool
+        baud: int
+        poll: str
+        crc: bool
+        priority: str
+        reset: str | bool
+        reset_frame_counter: bool
+        reply_timeout: float
+        init_timeout: float
+        reset_timeout: float
+        comm_delay: float
+        init_delay: float
+        break_duration: float
+        setup_tries: int
+        warnings: list[PolarisWarning]
+        _port: serial.SerialBase | None
+        _roms: dict[str, bytes]
+        _reader: ReplyReader
+        _lost: DeviceError | None
+        _command_rtt: float | None
+        _srtt: float | None
+        _rttvar: float
+        _tracking: bool
+        reply_options: int
+        mode: str
+        handles: dict[str, int]
+        _poll_command: bytes
+        _poll_text: str
+
+        def _read_some(self, wait: float) -> bytes: ...
+        def _write(self, data: bytes) -> None: ...
+        def _lose(self, err: BaseException) -> DeviceError: ...
+        def _still_lost(self) -> DeviceError: ...
+        def _record_corrupt(self, raw: bytes, reason: str) -> None: ...
 
     def _start_session(self) -> None:
         if self.serial_line and self.reset is True:
@@ -375,10 +418,10 @@ def _describe_faults(kinds: list[str], wait: float) -> str:
     return " and ".join(names[k] for k in kinds)
 
 
-def _shape_of(name: str) -> Callable[[bytes], bool] | None:
+def _shape_of(name: str) -> Callable[[bytes], object] | None:
     """The payload shape of a setup command's reply (``ERRORxx`` included)."""
     if name in ("PHRQ",):
-        return _handle_shape  # type: ignore[return-value]
+        return _handle_shape
     if name == "PHSR":
         return _phsr_shape
     if name in ("VER", "BEEP", "APIREV", "TX", "BX"):
