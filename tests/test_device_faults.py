@@ -8,6 +8,7 @@ that the counters say what happened.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import re
 import threading
@@ -338,7 +339,10 @@ def test_the_board_rides_out_each_fault(fault, dialect):
             "garbage": lambda: [emu.inject_garbage(b"\x00\xffjunk") for _ in range(5)],
         }[fault]()
         frames = take(board, 40)
-        stats = board.stats
+        # The counters as the frames left them: close() counts a frame the
+        # last read brought but nobody took as dropped (two lines in one
+        # read, more often under load).
+        stats = dataclasses.replace(board.stats)
         board.close()
     assert len(frames) == 40 and increasing(frames)
     if fault == "drop" and dialect == "v1":
@@ -349,11 +353,9 @@ def test_the_board_rides_out_each_fault(fault, dialect):
     if fault in ("split", "delay"):
         assert stats.corrupt == 0
     if fault == "garbage":
-        # (all five go before the next line: one run, split off it). Known
-        # bug, open: about 1 run in 10 (a 45-byte run, v1, quiet machine) also
-        # loses the line behind it, so one dropped frame is tolerated here
-        # until the parser is fixed; never more than one.
-        assert stats.corrupt >= 1 and stats.dropped <= 1
+        # (injected between two lines: split off the line behind it)
+        assert stats.corrupt >= 1 and stats.dropped == 0
+        assert np.all(np.diff([f.counter for f in frames]) == 1)
     assert all(f.valid.all() for f in frames if f.dialect == dialect) or fault in (
         "corrupt",
     )

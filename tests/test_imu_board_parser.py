@@ -274,6 +274,29 @@ def test_no_valid_frame_after_a_corrupt_one_is_lost(plan, chunk, dialect):
     assert np.isfinite(np.stack([f.quaternions for f in frames])).all()
 
 
+_run = st.binary(min_size=1, max_size=120).filter(lambda b: b"\n" not in b)
+
+
+@given(
+    st.lists(st.one_of(st.none(), _run), min_size=1, max_size=8),
+    st.lists(st.integers(0, 10_000), max_size=6),
+)
+def test_a_junk_run_before_a_v1_line_costs_no_line_at_any_split(runs, splits):
+    """Junk with no newline glued in front of a line, read in any pieces
+    (the run split from its line, inside itself, inside the line): every
+    line is delivered, every run with a non-blank byte is one corrupt record."""
+    data = b"".join((junk or b"") + v1(i, hx=(i, i, i)) for i, junk in enumerate(runs))
+    cuts = sorted({c % (len(data) + 1) for c in splits})
+    p = BoardParser()
+    frames = []
+    for a, b in zip([0, *cuts], [*cuts, len(data)], strict=True):
+        frames += p.feed(data[a:b])
+    frames += p.flush()
+    assert [f.counter for f in frames] == list(range(len(runs)))
+    assert p.dropped == 0 and all(f.valid.all() for f in frames)
+    assert p.corrupt == sum(1 for junk in runs if junk and junk.strip())
+
+
 def test_salvage_keeps_the_complete_sensors_of_a_cut_legacy_line():
     q = [(-1000, -1000, -7000, -7000)] * N
     q[1] = (0, 0, 0, 10000)  # missing, stays missing
