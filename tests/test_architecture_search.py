@@ -246,3 +246,39 @@ def test_chunks_go_to_the_dask_workers(data):
     assert _THREADS and all("Dask" in name for name in _THREADS), _THREADS
     assert np.isfinite(search.cv_results_["mean_test_rmse"]).all()
     assert search.best_estimator_.n_features_in_ == 5
+
+
+class _CountingRidge(Ridge):
+    """Counts its predict calls (module level: pickled by reference)."""
+
+    calls = 0
+
+    def predict(self, X):
+        type(self).calls += 1
+        return super().predict(X)
+
+
+def test_the_scorers_of_a_fold_share_one_predict(data):
+    X, y, groups = data
+    _CountingRidge.calls = 0
+    grid, kw = {"alpha": [0.1, 1.0]}, {"refit": False, "cv": GroupKFold(n_splits=2)}
+    kw["scoring"] = study_scoring(step_time=False)
+    ours = ArchitectureSearchCV(_CountingRidge(), grid, **kw).fit(X, y, groups=groups)
+    assert _CountingRidge.calls == 2 * 2  # candidates x folds; 3 scorers each
+    assert (ours.cv_results_["mean_test_predict_us"] < 0).all()  # timed, not 0
+    theirs = GridSearchCV(Ridge(), grid, **kw).fit(X, y, groups=groups)
+    for key in ("mean_test_rmse", "split1_test_r2"):
+        np.testing.assert_allclose(ours.cv_results_[key], theirs.cv_results_[key])
+
+
+def test_process_workers_train_the_stacks_as_one_process_does(data):
+    X, y, groups = data
+    kw = {"scoring": "neg_mean_squared_error", "refit": False, "cv": GroupKFold(2)}
+    serial = ArchitectureSearchCV(_dfnn(), GRID, **kw).fit(X, y, groups=groups)
+    parallel = ArchitectureSearchCV(_dfnn(), GRID, n_jobs=2, **kw)
+    parallel.fit(X, y, groups=groups)
+    for k in range(2):
+        key = f"split{k}_test_score"
+        np.testing.assert_array_equal(
+            parallel.cv_results_[key], serial.cv_results_[key]
+        )

@@ -92,7 +92,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--n-jobs",
         type=int,
-        help="chunks of the sweep's batch trained at once (-1: every core or dask worker thread)",
+        help=(
+            "networks' stacks trained at once in worker processes, or chunks of "
+            "the sweep sent to dask workers with --scheduler (default -1: every "
+            "core or dask worker thread; 1, and --quick's default: all in this process)"
+        ),
     )
     p.add_argument(
         "--scheduler",
@@ -129,8 +133,10 @@ def run(args: argparse.Namespace) -> int:
             changes[key] = value
     if args.cv is not None:
         at_least("--cv", args.cv, 2, "GroupKFold needs at least two folds")
-    if args.scheduler and args.n_jobs is None:
-        changes["n_jobs"] = -1  # one chunk per worker thread
+    if args.n_jobs is None and (args.scheduler or not args.quick):
+        # Every core (with --scheduler: one chunk per worker thread); --quick's
+        # networks train faster than worker processes start.
+        changes["n_jobs"] = -1
     config = StudyConfig.quick(**changes) if args.quick else StudyConfig(**changes)
     outputs = ("report.md", "results.json", *(() if args.no_figures else FIGURES))
     for name in outputs:  # checked before the study runs

@@ -31,6 +31,10 @@ class Numpy:
     def index(self, idx: np.ndarray) -> Any:
         return idx
 
+    def contiguous(self, a: Any) -> Any:
+        """A C-contiguous copy of a view (a transposed matrix multiplies faster so)."""
+        return np.ascontiguousarray(a)
+
     def mm(self, a: Any, b: Any, out: Any = None) -> Any:
         return np.matmul(a, b, out=out)
 
@@ -132,6 +136,9 @@ class Torch:
 
     def index(self, idx: np.ndarray) -> Any:
         return self.torch.as_tensor(idx, device=self.device)
+
+    def contiguous(self, a: Any) -> Any:
+        return a.contiguous()
 
     def mm(self, a: Any, b: Any, out: Any = None) -> Any:
         r = self.torch.matmul(a, b)

@@ -9,6 +9,7 @@ call, so the jobs can be grouped into stacked models.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from contextvars import ContextVar
@@ -116,8 +117,8 @@ def fit_pending(
     Jobs of one kind (DFNN or LSTM) that share depth, input and output
     widths, activation, dropout, batch size, window length, device and
     whether they validate are trained together as one stacked model
-    (:mod:`handtool.estimators._stacked`), widths within a factor of two of
-    each other padded to the widest; each network keeps its own data, order,
+    (:mod:`handtool.estimators._stacked`), narrower networks padded to the
+    widest where a cost model says that is faster than a stack of their own; each network keeps its own data, order,
     validation set, early stopping and learning rate, and ends as its own
     fit would have ended it.
 
@@ -180,8 +181,8 @@ def fit_pending(
     for chunk in (c for _, c in stacks):
         for _, spec in chunk:
             spec.on_epoch = None  # callbacks do not travel to the workers
-    # Largest stacks first, so that the last one to finish is a small one.
-    stacks.sort(key=lambda s: -sum(sp.max_epochs * len(sp.X) for _, sp in s[1]))
+    # Costliest stacks first, so that the last one to finish is a small one.
+    stacks.sort(key=lambda s: -_stack_cost([sp for _, sp in s[1]]))
     out = Parallel(n_jobs=n_jobs)(
         delayed(_train_stack)(device, [spec for _, spec in chunk])
         for device, chunk in stacks
@@ -209,25 +210,69 @@ def _one_blas_thread() -> Any:
     return _CONTROLLER[0].limit(limits=1, user_api="blas")
 
 
-# Stacks: widths within this factor of the widest, and at most this many
-# bytes of stacked training data (each network's rows are copied per epoch).
-_WIDTH_FACTOR = 2
+# Stacks: at most this many bytes of stacked training data (each network's
+# rows are copied per epoch).
 _STACK_BYTES = 256 * 2**20
+# The cost model that decides which widths share a stack, per optimizer step
+# of one thread (measured on a 2-core machine): a fixed overhead per layer
+# (per layer and time step for the LSTM) plus each network's arithmetic at
+# the stack's width. Padding a narrow network to a wide one costs the
+# arithmetic of the wide one; a stack of its own costs another overhead.
+_OVERHEAD_S = {"mlp": (1.5e-4, 0.6e-4), "lstm": (0.0, 1.5e-4)}
+_FLOPS_PER_S = 8e9
+
+
+def _step_cost(specs: list[Any]) -> float:
+    """Seconds per optimizer step of a stack of ``specs`` (the cost model)."""
+    first = specs[0]
+    width = max(s.n_units for s in specs)
+    fixed, per_layer = _OVERHEAD_S.get(first.kind, _OVERHEAD_S["mlp"])
+    if first.kind == "lstm":
+        steps = first.X.shape[1]  # time steps of a window
+        inner = 4 * width * (first.n_in + width)
+        inner += (first.n_layers - 1) * 4 * width * 2 * width
+        flops = 6 * first.batch_size * steps * (inner + width * first.n_out)
+        overhead = fixed + per_layer * steps * first.n_layers
+    else:
+        inner = first.n_in * width + (first.n_layers - 1) * width * width
+        flops = 6 * first.batch_size * (inner + width * first.n_out)
+        overhead = fixed + per_layer * (first.n_layers + 1)
+    return overhead + len(specs) * flops / _FLOPS_PER_S
+
+
+def _stack_cost(specs: list[Any]) -> float:
+    """Seconds to train a stack of ``specs`` (the cost model)."""
+    steps = math.ceil(max(len(s.X) for s in specs) / specs[0].batch_size)
+    return _step_cost(specs) * steps * max(s.max_epochs for s in specs)
 
 
 def _chunks(members: list[tuple[FitJob, Any]]) -> Iterator[list[tuple[FitJob, Any]]]:
-    """Split one group into stacks of similar widths and bounded memory."""
-    members = sorted(members, key=lambda m: m[1].n_units)
+    """Split one group into stacks of widths worth padding together, of bounded memory.
+
+    Widths are taken narrowest first; the networks of the next width join
+    the stack when training them padded in it costs less (by
+    :func:`_step_cost`) than training them as a stack of their own.
+    """
+    by_width: dict[int, list[tuple[FitJob, Any]]] = {}
+    for member in sorted(members, key=lambda m: m[1].n_units):
+        by_width.setdefault(member[1].n_units, []).append(member)
     chunk: list[tuple[FitJob, Any]] = []
-    for member in members:
-        spec = member[1]
+    for group in by_width.values():
         if chunk:
-            narrowest = chunk[0][1].n_units
-            rows = max(len(s.X) for _, s in [*chunk, member])
-            size = (len(chunk) + 1) * rows * (spec.n_in + spec.n_out) * 4 * 2
-            if spec.n_units > _WIDTH_FACTOR * narrowest or size > _STACK_BYTES:
+            specs = [s for _, s in chunk]
+            new = [s for _, s in group]
+            merged = _step_cost(specs + new)
+            if merged > _step_cost(specs) + _step_cost(new):
                 yield chunk
                 chunk = []
-        chunk.append(member)
+        for member in group:
+            spec = member[1]
+            if chunk:
+                rows = max(len(s.X) for _, s in [*chunk, member])
+                size = (len(chunk) + 1) * rows * (spec.n_in + spec.n_out) * 4 * 2
+                if size > _STACK_BYTES:
+                    yield chunk
+                    chunk = []
+            chunk.append(member)
     if chunk:
         yield chunk

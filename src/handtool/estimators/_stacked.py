@@ -333,7 +333,7 @@ class _MLPStack(FlatStack):
             xp.mm(hs[layer].swapaxes(1, 2), g, out=self.G[layer])
             if layer == 0:
                 break
-            g = xp.mm(g, self.W[layer][:, :-1, :].swapaxes(1, 2))
+            g = xp.mm(g, xp.contiguous(self.W[layer][:, :-1, :].swapaxes(1, 2)))
             if keep is not None:
                 g *= keep[layer - 1]
             h = acts[layer - 1]

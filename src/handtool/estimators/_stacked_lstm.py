@@ -235,7 +235,7 @@ class LSTMStack(FlatStack):
         windows = np.full(K, B) if counts is None else counts
         g *= xp.asarray((2.0 / cnt)[:, None, None].astype(np.float32))
         xp.mm(xp.k_major(head_in).swapaxes(1, 2), xp.k_major(g), out=self.G[-1])
-        dA = xp.mm(g, self.W[-1][:, :H, :].swapaxes(1, 2))
+        dA = xp.mm(g, xp.contiguous(self.W[-1][:, :H, :].swapaxes(1, 2)))
         for layer in range(self.depth - 1, -1, -1):
             A, gates, C, TC, hseq = caches[layer]
             wx, wh = self.W[2 * layer], self.W[2 * layer + 1]
@@ -253,7 +253,7 @@ class LSTMStack(FlatStack):
             oD *= gates[:, 2]
             oD *= -1
             DZ = xp.zeros((T, 4, K, B, H))
-            wh_t = wh.swapaxes(1, 2)
+            wh_t = xp.contiguous(wh.swapaxes(1, 2))
             dh_next = dc_next = None
             for t in range(T - 1, -1, -1):
                 dh = dH[t] if dh_next is None else dH[t] + dh_next
@@ -282,7 +282,8 @@ class LSTMStack(FlatStack):
             else:
                 self.G[2 * layer + 1][...] = 0
             if layer:
-                dA = xp.time_major_rows(xp.mm(DZk, wx[:, :H, :].swapaxes(1, 2)), T, B)
+                wx_t = xp.contiguous(wx[:, :H, :].swapaxes(1, 2))
+                dA = xp.time_major_rows(xp.mm(DZk, wx_t), T, B)
         return loss * windows  # batch mean loss x windows, summed over the epoch
 
     def evaluate(self, data: tuple, counts: np.ndarray) -> np.ndarray:

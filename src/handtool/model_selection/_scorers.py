@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from inspect import signature
+from typing import Any
 
 import numpy as np
 import sklearn
@@ -23,6 +24,7 @@ __all__ = [
 
 def _predict_takes_groups(estimator) -> bool:
     """Whether ``estimator.predict(X, groups=...)`` hands the groups to a consumer."""
+    estimator = _unwrapped(estimator)
     if sklearn.get_config()["enable_metadata_routing"]:
         try:
             return bool(
@@ -47,6 +49,68 @@ class _WithGroups:
 
     def __getattr__(self, name):
         return getattr(self._estimator, name)
+
+
+class CachedPredictions:
+    """``estimator`` whose ``predict`` runs once per input (private to the search).
+
+    A search scores each fold with several scorers, each calling
+    ``predict`` on the same test rows; for an LSTM that is most of the
+    scoring time. The first call per (X, keyword arguments) is run and
+    timed, later ones get a copy of its result; :class:`PredictTimeScorer`
+    reports the timed call.
+    """
+
+    def __init__(self, estimator):
+        self._estimator = estimator
+        self._calls: list[tuple[Any, dict, np.ndarray, float]] = []
+
+    def _find(self, X, kwargs) -> tuple[Any, dict, np.ndarray, float] | None:
+        for call in self._calls:
+            X0, kw0 = call[0], call[1]
+            if (
+                X0 is X
+                and kw0.keys() == kwargs.keys()
+                and all(_same(kw0[k], kwargs[k]) for k in kwargs)
+            ):
+                return call
+        return None
+
+    def predict(self, X, **kwargs):
+        call = self._find(X, kwargs)
+        if call is None:
+            start = time.perf_counter()
+            pred = self._estimator.predict(X, **kwargs)
+            call = (X, kwargs, pred, time.perf_counter() - start)
+            self._calls.append(call)
+        return np.array(call[2], copy=True)
+
+    def predict_seconds(self, X, kwargs) -> float | None:
+        """Seconds the real ``predict`` on X took, None if it has not run."""
+        call = self._find(X, kwargs)
+        return None if call is None else call[3]
+
+    def __getattr__(self, name):
+        return getattr(self._estimator, name)
+
+
+def _same(a, b) -> bool:
+    if a is b:
+        return True
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return (
+            np.shape(a) == np.shape(b)
+            and np.asarray(a).dtype == np.asarray(b).dtype
+            and bool(np.array_equal(a, b))
+        )
+    return False
+
+
+def _unwrapped(estimator):
+    """The estimator inside the search's and the scorers' wrappers."""
+    while isinstance(estimator, CachedPredictions | _WithGroups):
+        estimator = estimator._estimator
+    return estimator
 
 
 def _request_groups(owner: str) -> MetadataRequest:
@@ -116,11 +180,15 @@ class PredictTimeScorer:
     """
 
     def __call__(self, estimator, X, y=None, groups=None, **kwargs):
+        cached = estimator if isinstance(estimator, CachedPredictions) else None
+        kw = {}
         if groups is not None and _predict_takes_groups(estimator):
-            estimator = _WithGroups(estimator, groups)
+            estimator, kw = _WithGroups(estimator, groups), {"groups": groups}
         start = time.perf_counter()
         estimator.predict(X)
         elapsed = time.perf_counter() - start
+        if cached is not None:  # the predictions may have been made before
+            elapsed = cached.predict_seconds(X, kw)
         return -1e6 * elapsed / max(len(X), 1)
 
     def get_metadata_routing(self):
@@ -165,7 +233,8 @@ class StepTimeScorer:
     def __call__(self, estimator, X, y=None, **kwargs):
         from ..streaming import make_stepper
 
-        return -step_time_us(make_stepper(estimator), X, self.n_steps, self.warmup)
+        stepper = make_stepper(_unwrapped(estimator))
+        return -step_time_us(stepper, X, self.n_steps, self.warmup)
 
     def _accept_sample_weight(self) -> bool:
         return False

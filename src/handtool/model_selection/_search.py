@@ -25,6 +25,7 @@ from sklearn.utils.parallel import Parallel, delayed
 from sklearn.utils.validation import _check_method_params, indexable
 
 from ..estimators import collect_fits, final_estimator, fit_pending
+from ._scorers import CachedPredictions
 
 __all__ = ["ArchitectureSearchCV"]
 
@@ -68,6 +69,19 @@ def _chunks(tasks: list[_Task], n_chunks: int) -> list[list[_Task]]:
     return [tasks[a:b] for a, b in pairwise(bounds) if b > a]
 
 
+def _local() -> bool:
+    """Whether joblib's active backend runs on this machine's processes (loky's).
+
+    Then a search trains one batch here and spreads its stacks over the
+    worker processes; other backends (dask) get chunks of the tasks, each
+    fitted, trained and scored where it runs.
+    """
+    from joblib.parallel import get_active_backend
+
+    backend, _ = get_active_backend()
+    return type(backend).__name__ in ("LokyBackend", "MultiprocessingBackend")
+
+
 def _fit_tasks(tasks, X, y, fit_params, error_score) -> list[Any]:
     """Fit every task inside collect_fits: preprocessing done, networks pending."""
     with collect_fits() as jobs:
@@ -92,17 +106,27 @@ def _fit_tasks(tasks, X, y, fit_params, error_score) -> list[Any]:
 
 
 def _run_chunk(
-    tasks, X, y, fit_params, scorer, score_params, return_train_score, error_score
+    tasks,
+    X,
+    y,
+    fit_params,
+    scorer,
+    score_params,
+    return_train_score,
+    error_score,
+    n_jobs=None,
 ) -> list[dict[str, Any]]:
     """Fit a chunk's tasks, train their networks together, score every task.
 
     Runs where the chunk was sent (this process, a joblib worker, a dask
-    worker); only the scores come back.
+    worker); only the scores come back. ``n_jobs``: the chunk's stacks are
+    trained in that many worker processes (:func:`fit_pending`).
     """
     jobs = _fit_tasks(tasks, X, y, fit_params, error_score)
     start = time.perf_counter()
     # errors="record": a network that fails keeps its exception, the others train.
-    fit_pending(jobs, errors="raise" if error_score == "raise" else "record")
+    errors = "raise" if error_score == "raise" else "record"
+    fit_pending(jobs, errors=errors, n_jobs=n_jobs)
     for task in tasks:
         failed = [job.error for job in task.jobs if job.error is not None]
         if failed and task.error is None:
@@ -145,18 +169,19 @@ def _score_task(
             result["train_scores"] = _error_scores(scorer, error_score)
         return result
     estimator = task.estimator
+    # The scorers share one predict per fold (an LSTM's costs what training a
+    # few epochs does).
+    cached = CachedPredictions(estimator)
     start = time.perf_counter()
     X_test, y_test = _safe_split(estimator, X, y, task.test, task.train)
     params = _check_method_params(X, params=score_params, indices=task.test)
-    result["test_scores"] = _score(
-        estimator, X_test, y_test, scorer, params, error_score
-    )
+    result["test_scores"] = _score(cached, X_test, y_test, scorer, params, error_score)
     result["score_time"] = time.perf_counter() - start
     if return_train_score:
         X_train, y_train = _safe_split(estimator, X, y, task.train)
         params = _check_method_params(X, params=score_params, indices=task.train)
         result["train_scores"] = _score(
-            estimator, X_train, y_train, scorer, params, error_score
+            cached, X_train, y_train, scorer, params, error_score
         )
     return result
 
@@ -190,10 +215,13 @@ class ArchitectureSearchCV(BaseSearchCV):
     scoring : str, callable, list, tuple, dict or None, default=None
         As GridSearchCV's; :func:`study_scoring` gives the study's scores.
     n_jobs : int or None, default=None
-        Chunks of the batch trained at once: the jobs are cut into this
-        many groups (``-1``: one per core, or per dask worker thread under
-        ``joblib.parallel_config(backend="dask")``), each trained and
-        scored by a joblib worker. ``None``: one batch, in this process.
+        Parallel training. With joblib's default (process) backend, the
+        batch's stacks are trained in this many worker processes (``-1``:
+        one per core), the costliest first; preprocessing and scoring run
+        here. Under another backend, e.g.
+        ``joblib.parallel_config(backend="dask")``, the tasks are cut into
+        this many chunks (``-1``: one per dask worker thread), each fitted,
+        trained and scored by a worker. ``None``: one batch, in this process.
     refit : bool, str or callable, default=True
         As GridSearchCV's: refit the best candidate on all the data (a
         scorer's name for multi-metric scoring; a callable picks the index).
@@ -314,8 +342,21 @@ class ArchitectureSearchCV(BaseSearchCV):
                 enumerate(candidates), enumerate(splits)
             )
         ]
-        n_chunks = 1 if self.n_jobs is None else effective_n_jobs(self.n_jobs)
-        chunks = _chunks(tasks, n_chunks)
+        if self.n_jobs is None or effective_n_jobs(self.n_jobs) == 1 or _local():
+            # One batch here; its stacks (not chunks of tasks) go to the
+            # worker processes, the costliest first, so the cores stay busy.
+            return _run_chunk(  # per task, in the tasks' (candidate-major) order
+                tasks,
+                X,
+                y,
+                routed.estimator.fit,
+                scorer,
+                routed.scorer.score,
+                self.return_train_score,
+                self.error_score,
+                n_jobs=self.n_jobs,
+            )
+        chunks = _chunks(tasks, effective_n_jobs(self.n_jobs))
         parallel = Parallel(n_jobs=self.n_jobs, pre_dispatch=self.pre_dispatch)
         scored = parallel(
             delayed(_run_chunk)(

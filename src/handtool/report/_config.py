@@ -86,9 +86,10 @@ class StudyConfig:
     random_state : int, default=0
         Seeds every model and split.
     n_jobs : int or None, default=None
-        Chunks of the sweep's batch trained at once (joblib; ``-1``: every
-        core). Under ``joblib.parallel_config(backend="dask")`` the chunks go
-        to the dask cluster's workers.
+        Stacks of networks trained at once in joblib's worker processes
+        (``-1``: every core; ``handtool reproduce`` uses -1), in the sweep
+        and the final fits. Under ``joblib.parallel_config(backend="dask")``
+        the sweep's chunks go to the dask cluster's workers.
 
     Examples
     --------

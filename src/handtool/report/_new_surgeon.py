@@ -188,7 +188,7 @@ def new_surgeon_study(
             fresh.set_params(**{f"regressor__model__{k}": v for k, v in extra.items()})
             fit_model(fresh, Xr[:n], recording.y[:n], None)
             scratch[s] = fresh
-    fit_pending(jobs)
+    fit_pending(jobs, n_jobs=config.n_jobs)
     return {
         "seconds": seconds,
         "rows": [rows[s] for s in seconds],

@@ -450,7 +450,7 @@ def run_study(
         bar.update(1)
         bar.set_postfix_str(f"training {len(jobs)} networks")
         f0 = clock()
-        fit_pending(jobs)
+        fit_pending(jobs, n_jobs=config.n_jobs)
         share = (clock() - f0) / max(len(jobs), 1)
         for key in fit_s:  # a network's fit time: its share of the batch
             fit_s[key] += share * owned[key]
