@@ -249,8 +249,8 @@ class _CountingRidge(Ridge):
         return super().predict(X)
 
 
-def test_the_scorers_of_a_fold_share_one_predict(data):
-    X, y, groups = data
+def test_the_scorers_of_a_fold_share_one_predict(search_data):
+    X, y, groups = search_data
     _CountingRidge.calls = 0
     grid, kw = {"alpha": [0.1, 1.0]}, {"refit": False, "cv": GroupKFold(n_splits=2)}
     kw["scoring"] = study_scoring(step_time=False)
@@ -262,8 +262,8 @@ def test_the_scorers_of_a_fold_share_one_predict(data):
         np.testing.assert_allclose(ours.cv_results_[key], theirs.cv_results_[key])
 
 
-def test_process_workers_train_the_stacks_as_one_process_does(data):
-    X, y, groups = data
+def test_process_workers_train_the_stacks_as_one_process_does(search_data):
+    X, y, groups = search_data
     kw = {"scoring": "neg_mean_squared_error", "refit": False, "cv": GroupKFold(2)}
     serial = ArchitectureSearchCV(_dfnn(), GRID, **kw).fit(X, y, groups=groups)
     parallel = ArchitectureSearchCV(_dfnn(), GRID, n_jobs=2, **kw)
