@@ -31,6 +31,8 @@ _COMMAND_MODULES = (
     "_import",
     "_align",
     "_train",
+    "_evaluate",
+    "_sweep",
     "_reproduce",
     "_teleop",
     "_view",

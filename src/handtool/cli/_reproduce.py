@@ -118,7 +118,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..estimators import one_torch_thread
     from ..report import FIGURES, StudyConfig, reproduce
-    from ._train import dask_backend
+    from ._sweep import dask_backend
 
     changes = {"random_state": args.seed}
     for flag, key in (

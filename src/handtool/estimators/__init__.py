@@ -47,7 +47,7 @@ from ._pipeline import (
     make_study_pipeline,
 )
 from ._sequences import session_indices
-from ._torch import fit_progress, one_torch_thread
+from ._torch_support import fit_progress, one_torch_thread
 
 __all__ = [
     "ESTIMATORS",

@@ -35,6 +35,12 @@ class Numpy:
         """A C-contiguous copy of a view (a transposed matrix multiplies faster so)."""
         return np.ascontiguousarray(a)
 
+    def flat_tensor(self, a: Any) -> Any:
+        """A 1-D torch tensor sharing the memory of contiguous rows ``a``."""
+        import torch
+
+        return torch.from_numpy(a.reshape(-1))
+
     def mm(self, a: Any, b: Any, out: Any = None) -> Any:
         return np.matmul(a, b, out=out)
 
@@ -139,6 +145,9 @@ class Torch:
 
     def contiguous(self, a: Any) -> Any:
         return a.contiguous()
+
+    def flat_tensor(self, a: Any) -> Any:
+        return a.view(-1)
 
     def mm(self, a: Any, b: Any, out: Any = None) -> Any:
         r = self.torch.matmul(a, b)

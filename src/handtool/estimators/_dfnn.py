@@ -7,10 +7,10 @@ import torch
 from sklearn.utils._param_validation import StrOptions
 from sklearn.utils.validation import validate_data
 
-from ._engine import FitJob
 from ._modules import ACTIVATIONS, MLP
 from ._steppers import MLPStepper
-from ._torch import TorchRegressorBase, one_torch_thread
+from ._torch import TorchRegressorBase
+from ._torch_support import one_torch_thread
 
 __all__ = ["DFNNRegressor"]
 
@@ -199,30 +199,8 @@ class DFNNRegressor(TorchRegressorBase):
         y_1d = y.ndim == 1
         X32 = np.array(X, dtype=np.float32, order="C")
         y32 = np.array(y.reshape(len(y), -1), dtype=np.float32, order="C")
-        if incremental and warm is not None and y32.shape[1] != self.n_outputs_:
-            raise ValueError(
-                f"y has {y32.shape[1]} outputs, but {type(self).__name__} was "
-                f"fitted on {self.n_outputs_}."
-            )
-        self._check_warm(warm, X32.shape[1], y32.shape[1])
-        seed = self._seed()
-        train, valid = self._split(len(X32), seed)
-        if valid is None:
-            fit_data, valid_data = (X32, y32), None
-        else:
-            fit_data, valid_data = (X32[train], y32[train]), (X32[valid], y32[valid])
-        self._torch_device()
-        self.n_outputs_ = y32.shape[1]
-        self._y_1d_ = y_1d
-        return FitJob(
-            estimator=self,
-            fit_data=fit_data,
-            valid_data=valid_data,
-            seed=seed,
-            order_seed=self._order_seed(seed, warm),
-            max_epochs=1 if incremental else self.max_epochs,
-            warm=warm,
-        )
+        self._check_widths(warm, incremental, X32.shape[1], y32.shape[1])
+        return self._job(X32, y32, y_1d=y_1d, warm=warm, incremental=incremental)
 
     def _module_spec(self, n_in, n_out):
         kwargs = {

@@ -193,8 +193,9 @@ def fit_pending(
 
 def _train_stack(device: str, specs: list) -> list:
     from ._stacked import train_stack
+    from ._torch_support import one_torch_thread
 
-    with _one_blas_thread():
+    with _one_blas_thread(), one_torch_thread():
         return train_stack(specs, device)
 
 

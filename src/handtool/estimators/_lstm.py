@@ -10,11 +10,11 @@ import torch
 from sklearn.utils._param_validation import Interval
 from sklearn.utils.validation import validate_data
 
-from ._engine import FitJob
 from ._modules import LSTMNet, MaskedMSELoss
 from ._sequences import session_indices, training_windows
 from ._steppers import LSTMStepper
-from ._torch import TorchRegressorBase, one_torch_thread
+from ._torch import TorchRegressorBase
+from ._torch_support import one_torch_thread
 
 __all__ = ["LSTMRegressor"]
 
@@ -224,12 +224,7 @@ class LSTMRegressor(TorchRegressorBase):
         sessions = session_indices(groups, len(X), owner=name)
         y_1d = y.ndim == 1
         y2 = y.reshape(len(y), -1)
-        if incremental and warm is not None and y2.shape[1] != self.n_outputs_:
-            raise ValueError(
-                f"y has {y2.shape[1]} outputs, but {name} was fitted on "
-                f"{self.n_outputs_}."
-            )
-        self._check_warm(warm, X.shape[1], y2.shape[1])
+        self._check_widths(warm, incremental, X.shape[1], y2.shape[1])
         Xw, yw = training_windows(
             X.astype(np.float32),
             y2.astype(np.float32),
@@ -237,25 +232,11 @@ class LSTMRegressor(TorchRegressorBase):
             self.sequence_length,
             self.burn_in,
         )
-        seed = self._seed()
-        train, valid = self._split(len(Xw), seed, unit="windows")
-        if valid is None:
-            fit_data, valid_data = (Xw, yw), None
-        else:
-            fit_data, valid_data = (Xw[train], yw[train]), (Xw[valid], yw[valid])
-        self._torch_device()
-        self.n_outputs_ = y2.shape[1]
-        self.n_sessions_ = len(sessions)
-        self._y_1d_ = y_1d
-        return FitJob(
-            estimator=self,
-            fit_data=fit_data,
-            valid_data=valid_data,
-            seed=seed,
-            order_seed=self._order_seed(seed, warm),
-            max_epochs=1 if incremental else self.max_epochs,
-            warm=warm,
+        job = self._job(
+            Xw, yw, y_1d=y_1d, warm=warm, incremental=incremental, unit="windows"
         )
+        self.n_sessions_ = len(sessions)
+        return job
 
     def _module_spec(self, n_in, n_out):
         kwargs = {

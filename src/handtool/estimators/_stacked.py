@@ -2,8 +2,9 @@
 
 K feed-forward networks of one depth are held as stacked weights
 ``W[l]: (K, a, b)`` (each network's ``x @ W + b``), every parameter of a
-network a view of one row of one flat ``(K, P)`` buffer, so Adam is about a
-dozen array operations per step for all K networks together. Forward and
+network a view of one row of one flat ``(K, P)`` buffer, so Adam is one
+call of torch's fused Adam kernel per step for all K networks together
+(networks with as many rows are neighbours, and step as one run). Forward and
 backward (MSE loss; relu, tanh, sigmoid or identity; dropout) are written
 out by hand: at the study's sizes a step is a handful of tiny matrix
 products, and the cost is per-operation overhead, which autograd and
@@ -23,7 +24,7 @@ set, early stopping, learning rate and Adam step count. Networks of
 different widths share a stack padded to the widest: the padded weights
 start at zero and their gradients are masked to zero, so Adam (whose
 moments stay zero) never moves them. Networks with fewer rows finish their
-epoch's batches early; the steps after that are masked per network (Adam's
+epoch's batches early; Adam leaves them out of the steps after that (their
 moments and step count do not move, not only the gradient), and a network
 that stops early leaves the stack at the end of that epoch.
 """
@@ -37,6 +38,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import torch
 
 from ._backends import Numpy, Torch, backend
 
@@ -129,9 +131,8 @@ class FlatStack:
         self.grad = xp.zeros((K, self.P))
         self.m = xp.zeros((K, self.P))
         self.v = xp.zeros((K, self.P))
-        self.tmp = xp.zeros((K, self.P))
-        self.tmp2 = xp.zeros((K, self.P))
         self.gmask = None if same else xp.asarray(mask)
+        self._rows: dict[tuple[int, int], tuple] = {}
         self._bind()
 
     def _bind(self) -> None:
@@ -141,37 +142,61 @@ class FlatStack:
         """Keep only the networks ``rows`` (the others have finished)."""
         self.specs = [self.specs[i] for i in rows]
         idx = self.xp.index(rows)
-        for name in ("flat", "grad", "m", "v", "tmp", "tmp2", "gmask"):
+        for name in ("flat", "grad", "m", "v", "gmask"):
             value = getattr(self, name)
             if value is not None:
                 setattr(self, name, value[idx])
+        self._rows = {}
         self._bind()
 
-    def adam(self, a1: Any, c1: Any, a2: Any, c2: Any, e: Any, s: Any) -> None:
-        """One masked Adam step: per-network coefficients, shape (K, 1) or scalars.
+    def adam(self, runs: list[tuple[int, int, float, int]]) -> None:
+        """One Adam step of the networks in ``runs``; the others do not move.
 
-        torch's ``p -= lr / bc1 * m / (sqrt(v) / sqrt(bc2) + eps)`` as
-        ``p -= s * m / (sqrt(v) + e)`` with ``s = lr sqrt(bc2) / bc1`` and
-        ``e = eps sqrt(bc2)``: two array operations fewer. For a network
-        that does not step, a1 = a2 = 1 and c1 = c2 = s = 0, so its
-        weights, moments and step count stay as they are.
+        ``runs``: ``(first, stop, lr, step)`` for consecutive rows that share
+        a learning rate and a step count (``step``: counting this one). One
+        call of torch's fused Adam kernel (what ``torch.optim.Adam(...,
+        fused=True)`` runs) per learning rate, each run of rows one flat
+        tensor: a single pass over the buffers instead of a dozen array
+        operations, which at the study's wide networks were a third of a
+        step.
         """
-        xp = self.xp
-        g, m, v, t, t2 = self.grad, self.m, self.v, self.tmp, self.tmp2
         if self.gmask is not None:
-            g *= self.gmask
-        m *= a1
-        xp.mul(g, c1, out=t2)
-        m += t2
-        v *= a2
-        xp.mul(g, g, out=t2)
-        t2 *= c2
-        v += t2
-        xp.sqrt(v, out=t)
-        t += e
-        xp.div(m, t, out=t2)
-        t2 *= s
-        self.flat -= t2
+            self.grad *= self.gmask
+        by_lr: dict[float, list[tuple[int, int, int]]] = {}
+        for first, stop, lr, step in runs:
+            by_lr.setdefault(lr, []).append((first, stop, step))
+        for lr, items in by_lr.items():
+            views = [self._row_tensors(first, stop) for first, stop, _ in items]
+            torch._fused_adam_(
+                [v[0] for v in views],
+                [v[1] for v in views],
+                [v[2] for v in views],
+                [v[3] for v in views],
+                [],
+                [
+                    torch.tensor(float(step), device=v[0].device)
+                    for v, (_, _, step) in zip(views, items, strict=True)
+                ],
+                lr=lr,
+                beta1=_BETA1,
+                beta2=_BETA2,
+                weight_decay=0.0,
+                eps=_EPS,
+                amsgrad=False,
+                maximize=False,
+            )
+
+    def _row_tensors(self, first: int, stop: int) -> tuple:
+        """Rows ``first:stop`` of the weights, gradients and moments, flat torch tensors."""
+        key = (first, stop)
+        views = self._rows.get(key)
+        if views is None:
+            views = tuple(
+                self.xp.flat_tensor(a[first:stop])
+                for a in (self.flat, self.grad, self.m, self.v)
+            )
+            self._rows[key] = views
+        return views
 
     def arrange(self, permuted: tuple) -> tuple:
         """An epoch's permuted data, laid out for :meth:`batch` (as they are)."""
@@ -402,6 +427,20 @@ def _padded(arrays: list[np.ndarray], n: int, ones: int = 0) -> np.ndarray:
     return out
 
 
+def _runs(
+    active: np.ndarray, steps: np.ndarray, lr: np.ndarray
+) -> list[tuple[int, int, float, int]]:
+    """Runs of consecutive active rows with one learning rate and step count."""
+    runs: list[tuple[int, int, float, int]] = []
+    for row in np.flatnonzero(active):
+        key = (float(lr[row]), int(steps[row]))
+        if runs and runs[-1][1] == row and runs[-1][2:] == key:
+            runs[-1] = (runs[-1][0], row + 1, *key)
+        else:
+            runs.append((int(row), int(row) + 1, *key))
+    return runs
+
+
 def train_stack(specs: Sequence[NetSpec], device: str = "cpu") -> list[NetResult]:
     """Train the networks of one stack together; one result per spec, in order.
 
@@ -409,8 +448,15 @@ def train_stack(specs: Sequence[NetSpec], device: str = "cpu") -> list[NetResult
     becomes NaN or infinite gets a ``FloatingPointError`` as its result's
     ``error`` and leaves the stack; the others go on.
     """
+    # Networks with as many rows (and one learning rate) next to each other:
+    # they step together, so Adam takes them as one run of rows.
+    order = sorted(range(len(specs)), key=lambda k: (len(specs[k].X), specs[k].lr))
     with np.errstate(over="ignore", invalid="ignore"):
-        return _train(list(specs), backend(device))
+        trained = _train([specs[k] for k in order], backend(device))
+    results: list[NetResult] = [None] * len(specs)  # type: ignore[list-item]
+    for k, result in zip(order, trained, strict=True):
+        results[k] = result
+    return results
 
 
 def _train(specs: list[NetSpec], xp: Numpy | Torch) -> list[NetResult]:
@@ -454,30 +500,23 @@ def _train(specs: list[NetSpec], xp: Numpy | Torch) -> list[NetResult]:
         permuted = stack.arrange(tuple(a[rows, idx] for a in data))
         n_steps = math.ceil(nl.max() / bs)
         full_steps = int(nl.min() // bs)
-        # Per-step, per-network Adam coefficients for the whole epoch at once.
         counts = np.clip(nl[None, :] - bs * np.arange(n_steps)[:, None], 0, bs)
         active = counts > 0
         t = steps_done[live][None, :] + np.cumsum(active, axis=0)
-        bc1 = 1 - _BETA1**t
-        bc2 = 1 - _BETA2**t
-        coef = [
-            np.where(active, _BETA1, 1.0),
-            np.where(active, 1 - _BETA1, 0.0),
-            np.where(active, _BETA2, 1.0),
-            np.where(active, 1 - _BETA2, 0.0),
-            _EPS * np.sqrt(bc2),
-            np.where(active, lr[live][None, :] * np.sqrt(bc2) / bc1, 0.0),
-        ]
-        coef_x = [xp.asarray(c[:, :, None]) for c in coef]
         rngs = [drop_rngs[k] for k in live]
         contribs = []
+        runs = None
         for s in range(n_steps):
             lo = s * bs
             batch = stack.batch(permuted, lo, bs)
             keeps = stack.keeps(min(bs, n_max - lo), rngs, active[s], bs)
             step_counts = None if s < full_steps else counts[s]
             contribs.append(stack.step(batch, step_counts, keeps))
-            stack.adam(*(cx[s] for cx in coef_x))
+            if runs is None or s >= full_steps:
+                runs = _runs(active[s], t[s], lr[live])
+            else:  # the same rows and groups as the step before, one step on
+                runs = [(a, b, r, n + 1) for a, b, r, n in runs]
+            stack.adam(runs)
         steps_done[live] += active.sum(axis=0)
         train_loss = sum(xp.numpy(v) for v in contribs) / nl
         if has_valid:
