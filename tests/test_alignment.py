@@ -72,6 +72,30 @@ def test_clock_recovers_drift_and_offset_despite_jitter(drift_ppm):
     assert np.abs(s.host_ns - true).max() / 1e6 > 20
 
 
+@pytest.mark.parametrize("seed", range(12))
+def test_a_polled_clock_keeps_its_rate_while_the_load_comes_and_goes(seed):
+    """The camera's frames as a busy host receives them: any reply can be
+    prompt, but from second to second half or nearly all of them are held
+    back (by up to a frame period) as the machine's load comes and goes.
+    How many are held moves any quantile of the delays (a 10 % quantile read
+    up to 75 ppm of drift in these 12 takes); the prompt ones stay on the
+    clock's line."""
+    rng = np.random.default_rng(seed)
+    n = 60 * 14  # 14 s at 60 Hz, the end-to-end recording's take
+    true = 50.0 + np.arange(n) / 60.0
+    busy = np.repeat(rng.uniform(0.5, 0.97, 14), 60)  # share held, per second
+    late = rng.uniform(0.0, 0.3e-3, n)
+    held = rng.uniform(size=n) < busy
+    late[held] += rng.uniform(1e-3, 1 / 60, held.sum())
+    s = Stream(
+        name="polaris",
+        host_ns=np.round((true + late) * 1e9).astype(np.int64),
+        counter=np.arange(n),
+    )
+    model = fit_clock(s)
+    assert abs(model.drift_ppm) < 10.0
+
+
 def test_clock_splits_at_a_device_restart_and_at_a_lasting_jump():
     a, ta = _clock_stream(3000, drift_ppm=40, offset_s=100.0, seed=1)
     b, tb = _clock_stream(2000, drift_ppm=40, offset_s=135.0, seed=2)  # restarted at 0

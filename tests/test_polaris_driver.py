@@ -176,6 +176,26 @@ def test_polling_faster_than_the_camera_gives_each_frame_once(tools):
     assert all(b > a for a, b in itertools.pairwise(counters))
 
 
+@pytest.mark.parametrize("transport", ["tcp", "pty"])
+def test_a_wait_for_bytes_ends_when_asked_not_at_a_read_slice(transport, tools):
+    """Polls are paced by these waits: one that ran on to the end of a 5 ms
+    read slice sent each poll up to 5 ms late, so polls stopped locking on
+    just after the camera's frames and the receipt times of the frames
+    spread over a whole frame period (a recorded clock then read tens of
+    ppm of drift that is not there)."""
+    emu = make_emulator()
+    with emu.serve(transport):
+        url = emu.server.device_url("polaris")
+        with Polaris(url, tools=tools, **FAST) as dev:
+            wait = 0.0124  # 2.5 read slices: a slice-bound read takes 15 ms
+            took = []
+            for _ in range(20):  # the best of 20: load only makes one longer
+                t0 = time.monotonic()
+                assert dev._read_some(wait) == b""  # nothing polled, none due
+                took.append(time.monotonic() - t0)
+    assert wait - 0.0005 <= min(took) < wait + 0.0015, took
+
+
 def test_read_nowait_never_waits_for_a_reply(tools):
     emu = make_emulator()
     with (

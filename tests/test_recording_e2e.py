@@ -177,15 +177,6 @@ def test_killed_recording_reads_back_all_but_the_last_second(killed):
     assert rec.calibration("jaw")["angles_deg"] == [0.0, 10.0, 20.0, 30.0]
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason=(
-        "open regression (stop 17): on a quiet fresh-clone CI run the recorded "
-        "Polaris clock reads 74 ppm of drift against the exact camera clock and "
-        "its model misses the true instants by 1.8 ms (< 1 ms before); under "
-        "investigation, see the stop's closing note"
-    ),
-)
 def test_aligned_recording_recovers_drift_lag_and_targets(killed):
     path, _, sim = killed
     truth = sim.truth

@@ -9,10 +9,9 @@ the device does. :func:`fit_clock` fits ``host = offset + slope * device``
 robustly in every stretch between restarts, so each sample gets a time on the
 host clock with the device's precision instead of the transport's jitter.
 
-The fit works on windows of samples: in each window a low quantile of
-``host - device`` (the fast deliveries) follows the clock, whatever bursts
-of late deliveries do; a Theil-Sen line through the windows gives the
-drift, from pairs of windows on the same level when the delay floor moved
+The fit works on windows of samples: in each window the fastest delivery
+(the least ``host - device``) follows the clock, whatever bursts of late
+deliveries do; a Theil-Sen line through the windows gives the drift, from pairs of windows on the same level when the delay floor moved
 in a step during the session (a transport change, not a clock drift). The offset is the mean
 delivery delay once gross outliers (a stalled transport) are set aside, so
 that two streams whose transports have the same mean latency but different
@@ -40,10 +39,6 @@ __all__ = ["DEFAULT_RATES", "ClockModel", "ClockSegment", "device_time", "fit_cl
 #: number counts camera frames at 60 Hz.
 DEFAULT_RATES: dict[str, float] = {"polaris": 60.0}
 SOURCES = ("auto", "device_time_us", "counter", "host")
-#: Quantile of the delivery delays each window gives the drift fit: the fast
-#: deliveries, whose delay is the steadiest thing a transport has (frames
-#: held one USB poll or one scheduler tick longer move the median, not this).
-_ENVELOPE = 0.1
 
 
 def _estimate_period(host_ns: NDArray[np.int64], x: NDArray[np.float64]) -> float:
@@ -345,8 +340,14 @@ def _fit_line(
             xm, dq = [], []
             for a, b in itertools.pairwise(idx):
                 if b - a >= 5:
+                    # The window's fastest delivery: the transport's floor,
+                    # the steadiest delay there is. How many deliveries are
+                    # held back (a USB poll, a scheduler tick, a busy
+                    # machine's load coming and going) moves the median and
+                    # any quantile, not the floor; a window that had no
+                    # prompt one is outvoted in the Theil-Sen line.
                     xm.append(np.median(x[a:b]))
-                    dq.append(np.quantile(d[a:b], _ENVELOPE))
+                    dq.append(d[a:b].min())
             dq_a = np.array(dq)
             s = _theil_sen(np.array(xm), dq_a, _levels(dq_a))
         else:

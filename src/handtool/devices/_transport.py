@@ -5,6 +5,8 @@ from __future__ import annotations
 import array
 import contextlib
 import fcntl
+import io
+import select
 import socket
 import termios
 from typing import Any
@@ -15,7 +17,7 @@ from serial.urlhandler.protocol_socket import Serial as _SocketSerial
 from ..exceptions import DeviceError
 from ._url import DeviceURL
 
-__all__ = ["PORT_CHECKLIST", "open_transport"]
+__all__ = ["PORT_CHECKLIST", "open_transport", "selectable_fd"]
 
 PORT_CHECKLIST = (
     "Check that:\n"
@@ -131,3 +133,27 @@ def open_transport(
             f"cannot open {url.plugin} {where} {url.target!r} ({err}).\n"
             + PORT_CHECKLIST
         ) from err
+
+
+def selectable_fd(port: serial.SerialBase) -> int | None:
+    """The port's file descriptor where :func:`select.select` works on it.
+
+    Serial ports, ptys and TCP have one; in-process pyserial URLs
+    (``loop://``, ``handtool://``) do not, and give None. A driver waits on
+    the descriptor for its next bytes, which returns the moment they come
+    and no later than asked (a blocking read returns at the end of its read
+    timeout at the earliest).
+
+    Examples
+    --------
+    >>> port = serial.serial_for_url("loop://")
+    >>> selectable_fd(port) is None
+    True
+    >>> port.close()
+    """
+    try:
+        fd = port.fileno()
+        select.select([fd], [], [], 0)
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+        return None
+    return fd

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import io
 import select
 import threading
 import time
@@ -14,7 +13,7 @@ import serial
 
 from ...exceptions import DeviceError
 from .._base import Device, DeviceInfo
-from .._transport import open_transport
+from .._transport import open_transport, selectable_fd
 from .._url import DeviceURL
 from ._codec import PROTOCOL_VERSION
 from ._frame import BoardFrame
@@ -244,11 +243,8 @@ class IMUBoard(Device):
         port = open_transport(
             self.url, baudrate=self.baud, timeout=0, write_timeout=1.0
         )
-        try:
-            fd = port.fileno()
-            select.select([fd], [], [], 0)
-        except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
-            fd = None
+        fd = selectable_fd(port)
+        if fd is None:
             port.timeout = self.read_timeout
         self._port, self._fd, self._lost = port, fd, None
         if self.request_info:

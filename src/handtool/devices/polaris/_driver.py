@@ -6,6 +6,7 @@ import contextlib
 import logging
 import numbers
 import os
+import select
 import threading
 import time
 from collections import deque
@@ -16,7 +17,7 @@ import serial
 
 from ...exceptions import DeviceError
 from .._base import Device, DeviceInfo, Frame
-from .._transport import PORT_CHECKLIST, open_transport
+from .._transport import PORT_CHECKLIST, open_transport, selectable_fd
 from .._url import DeviceURL
 from ._codec import (
     COMM_CODES,
@@ -288,6 +289,7 @@ class Polaris(SetupSession, Polling, Device):
             self.url.transport == "pyserial" and not target.startswith("socket://")
         )
         self._port: serial.SerialBase | None = None
+        self._fd: int | None = None  # the port's, where select() works on it
         self._left_at = (
             9600  # the baud rate a session of this driver left the device at
         )
@@ -350,6 +352,7 @@ class Polaris(SetupSession, Polling, Device):
         self._reset_session()
         self._reader = ReplyReader(on_corrupt=self._record_corrupt)
         self._port = open_transport(self.url, baudrate=9600, timeout=_READ_SLICE)
+        self._fd = selectable_fd(self._port)
         try:
             self._start_session()
         except BaseException:
@@ -379,7 +382,7 @@ class Polaris(SetupSession, Polling, Device):
                 self._close_port()
 
     def _close_port(self) -> None:
-        port, self._port = self._port, None
+        port, self._port, self._fd = self._port, None, None
         if port is not None:
             with contextlib.suppress(serial.SerialException, OSError):
                 port.close()
@@ -416,6 +419,14 @@ class Polaris(SetupSession, Polling, Device):
             raise self._lose(err) from err
 
     def _read_some(self, wait: float) -> bytes:
+        """What has arrived, waiting up to ``wait`` s (not longer) for a first byte.
+
+        Not longer: polls are paced by these waits, and one that ends a read
+        slice late sends the next poll late, so that it no longer locks on
+        just after the camera's frames (their receipt times then spread over a
+        whole frame period). Where the port has a descriptor, ``select``
+        returns the moment bytes come, and no later than asked.
+        """
         port = self._port
         try:
             n = port.in_waiting
@@ -423,18 +434,25 @@ class Polaris(SetupSession, Polling, Device):
                 return port.read(n)
             if wait <= 0:
                 return b""
-            if wait < _READ_SLICE:  # a read would block a whole slice
-                time.sleep(wait)
-                n = port.in_waiting
-                return port.read(n) if n else b""
+            if self._fd is not None:
+                ready, _, _ = select.select([self._fd], [], [], wait)
+                if not ready:
+                    return b""
+                # readable with nothing queued: the peer is gone, which
+                # read() raises
+                return port.read(port.in_waiting or 1)
             end = time.monotonic() + wait
             while True:
+                left = end - time.monotonic()
+                if left < _READ_SLICE:  # a read would block past the end
+                    if left > 0:
+                        time.sleep(left)
+                    n = port.in_waiting
+                    return port.read(n) if n else b""
                 first = port.read(1)
                 if first:
                     n = port.in_waiting
                     return first + port.read(n) if n else first
-                if time.monotonic() >= end:
-                    return b""
         except (serial.SerialException, OSError) as err:
             raise self._lose(err) from err
 
