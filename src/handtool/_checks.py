@@ -17,6 +17,7 @@ frame.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable
 from numbers import Integral, Real
@@ -36,6 +37,7 @@ __all__ = [
 ]
 
 
+@functools.lru_cache(maxsize=256)  # a few bounds, checked in many constructors
 def _interval(
     low: float | None,
     high: float | None,
@@ -172,7 +174,8 @@ def check_numbers(
     inclusive : bool, default=False
         Whether ``low`` itself is allowed.
     shape : tuple of int or None, default=None
-        The shape the values must have; None for any.
+        The shape the values must have, -1 for any length on an axis; None
+        for any shape.
     what : str, default="finite numbers"
         What the values are, for the message ("4 finite numbers").
     why : str, default=""
@@ -191,6 +194,8 @@ def check_numbers(
     --------
     >>> check_numbers("max_rate", [360, 120], shape=(2,))
     array([360., 120.])
+    >>> check_numbers("seconds", [0, 15], inclusive=True, shape=(-1,))
+    array([ 0., 15.])
     >>> check_numbers("max_rate", [360, 0])
     Traceback (most recent call last):
     ...
@@ -204,7 +209,11 @@ def check_numbers(
         arr = np.asarray(values, dtype=np.float64)
     except (TypeError, ValueError):
         arr = np.full(1, np.nan)
-    ok = (shape is None or arr.shape == shape) and np.isfinite(arr).all()
+    ok = shape is None or (
+        arr.ndim == len(shape)
+        and all(n in (-1, m) for n, m in zip(shape, arr.shape, strict=True))
+    )
+    ok = ok and bool(np.isfinite(arr).all())
     if low is not None:
         ok = ok and bool(np.all(arr >= low if inclusive else arr > low))
     if not ok:

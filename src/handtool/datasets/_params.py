@@ -87,10 +87,8 @@ def _draw_clocks(
         ):
             if name in over:
                 p[key] = over[name]
-        if p["latency_s"] < 0 or p["jitter_s"] < 0:
-            raise ValueError(
-                f"latency_s and jitter_s of {name!r} must be >= 0, got {p['latency_s']!r} and {p['jitter_s']!r}."
-            )
+        for key in ("latency_s", "jitter_s"):
+            check_number(f"{key}[{name!r}]", p[key], inclusive=True)
         if p["jitter_s"] > p["latency_s"] and name != "hx711":
             raise ValueError(
                 f"jitter_s[{name!r}]={p['jitter_s']!r} exceeds latency_s[{name!r}]={p['latency_s']!r}; "

@@ -282,29 +282,16 @@ def mounts_from_static_pose(static_pose: Any, hand_model: HandModel | None) -> A
     """Skeleton mounts that make the static pose a straight hand, or None.
 
     With a segment = sensor * mount, ``mount = inv(static orientation)``
-    puts every segment at identity in the static pose. A
-    :class:`~handtool.calibration.StaticPose` is put in the hand model's
-    sensor order first (by name; CalibrationError if it lacks a sensor);
-    a plain mapping with ``sensor_names`` is read the same way.
+    puts every segment at identity in the static pose. The pose is read by
+    :func:`~handtool.calibration.static_pose_reference`, the one converter of
+    static poses: a :class:`~handtool.calibration.StaticPose` or its dict is
+    put in the hand model's sensor order by name (CalibrationError if it
+    lacks a sensor); None where the pose has not one quaternion per sensor.
     """
-    model = hand_model or default_hand_model()
-    if isinstance(static_pose, Mapping) and "sensor_names" in static_pose:
-        from ..calibration import StaticPose
+    from ..calibration import static_pose_reference
 
-        static_pose = StaticPose(
-            quaternions=static_pose["quaternions"],
-            sensor_names=static_pose["sensor_names"],
-        )
-    for_model = getattr(static_pose, "for_model", None)
-    if callable(for_model):
-        q = np.asarray(for_model(model), dtype=np.float64).reshape(-1, 4)
-    else:
-        given = getattr(static_pose, "quaternions", None)
-        if given is None and isinstance(static_pose, Mapping):
-            given = static_pose.get("quaternions")
-        if given is None:
-            return None
-        q = np.asarray(given, dtype=np.float64)  # taken as in the model's order
-    if q.shape != (model.n_sensors, 4):
+    model = hand_model or default_hand_model()
+    reference = static_pose_reference(static_pose, model)
+    if reference is None or reference.size != 4 * model.n_sensors:
         return None
-    return qconj(q)
+    return qconj(reference.reshape(-1, 4))

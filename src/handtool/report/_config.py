@@ -7,9 +7,7 @@ from dataclasses import dataclass, field
 from numbers import Integral
 from typing import Any
 
-import numpy as np
-
-from .._checks import check_number
+from .._checks import check_number, check_numbers
 
 __all__ = ["BASELINES", "StudyConfig"]
 
@@ -154,16 +152,16 @@ class StudyConfig:
                 integer=True,
                 why="or None for all rows",
             )
-        try:
-            seconds = tuple(sorted({float(v) for v in self.new_surgeon_seconds}))
-        except (TypeError, ValueError):
-            seconds = (-1.0,)
-        if any(not np.isfinite(v) or v < 0 for v in seconds):
-            raise ValueError(
-                "new_surgeon_seconds must be a sequence of seconds >= 0, got "
-                f"{self.new_surgeon_seconds!r}."
-            )
-        object.__setattr__(self, "new_surgeon_seconds", seconds)
+        seconds = check_numbers(
+            "new_surgeon_seconds",
+            self.new_surgeon_seconds,
+            inclusive=True,
+            shape=(-1,),
+            what="a sequence of seconds",
+        )
+        object.__setattr__(
+            self, "new_surgeon_seconds", tuple(sorted({float(v) for v in seconds}))
+        )
         check_number("new_surgeon_test_s", self.new_surgeon_test_s)
         check_number("stretch_s", self.stretch_s)
         check_number(
