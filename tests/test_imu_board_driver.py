@@ -226,6 +226,18 @@ def test_emulator_frames_match_the_streams(streams, transport, dialect):
             assert hx["device_time_us"][k[0]] == f.hx711_time_us
 
 
+@pytest.mark.parametrize(
+    ("rate_hz", "tick_s"), [(50.0, 0.0025), (100.0, 0.0025), (1000.0, 0.001)]
+)
+def test_emulator_sends_each_line_within_a_short_tick_of_its_time(rate_hz, tick_s):
+    """A line leaves at the first tick after it is due. With 10 ms ticks a
+    100 Hz board held every line back by a steady phase of up to 10 ms, and
+    a late tick sent the next line early against it: receipt times in two
+    bands, which read as clock drift in a 14 s recording."""
+    emu = BoardEmulator(rate_hz=rate_hz)
+    assert emu.tick_interval == pytest.approx(tick_s)
+
+
 def test_emulator_faults_are_counted_never_hidden(streams):
     imu, hx = streams
     emu = BoardEmulator(imu=imu, hx711=hx, rate_hz=2000.0, seed=1)

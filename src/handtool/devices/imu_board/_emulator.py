@@ -250,7 +250,11 @@ class BoardEmulator(Emulator):
         if banner is None:
             banner = LEGACY_BANNER if dialect == "legacy" else ()
         self.banner = tuple(str(line) for line in banner)
-        self.tick_interval = min(1.0 / self.rate_hz, 0.01)
+        # A line leaves at the first tick after it is due: ticks of 2.5 ms
+        # at most keep it within that of the board's clock, as a board's
+        # timer would (10 ms ticks held a 100 Hz line back by a steady
+        # phase, and a late tick sent the next one early against it).
+        self.tick_interval = min(1.0 / self.rate_hz, 0.0025)
         self.missing: set[int] = set()
         self.garbage_rate = 0.0
         self.sent = 0
