@@ -37,8 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "cross-validated over the sessions (GroupKFold), every candidate and fold "
             "in one batch, and report the normalised MSE (mean and standard deviation "
             "over the folds) and the prediction time per sample (batch and real-time "
-            "step) per cell. --n-jobs cuts the batch into chunks trained at once; "
-            "--scheduler sends the chunks to a dask cluster's workers."
+            "step) per cell. --n-jobs trains the batch's stacks in worker processes; "
+            "--scheduler sends chunks of the batch to a dask cluster's workers."
         ),
         example=SWEEP_EXAMPLE,
     )
@@ -77,7 +77,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--n-jobs",
         type=int,
         default=None,
-        help="chunks of the batch trained at once (-1: every core / dask worker thread; default: one, or -1 with --scheduler)",
+        help=(
+            "worker processes training the batch's stacks, or with --scheduler chunks "
+            "sent to the dask workers (-1: every core / dask worker thread; default: "
+            "all in this process, or -1 with --scheduler)"
+        ),
     )
     s.add_argument(
         "--scheduler",
