@@ -126,17 +126,6 @@ def test_the_search_pieces_architecturesearchcv_borrows():
     assert scorer._scorers == {"a": len}
 
 
-# Modules that still import the constraint objects from scikit-learn's private
-# module instead of from handtool._checks; delete an entry once it does.
-_CONSTRAINTS_FROM_SKLEARN = frozenset(
-    {
-        "estimators/_torch.py",
-        "estimators/_dfnn.py",
-        "estimators/_lstm.py",
-    }
-)
-
-
 def test_one_module_borrows_the_parameter_constraints():
     # One way to validate parameters: everything takes scikit-learn's
     # constraint objects, and check_number & co., from handtool._checks, so a
@@ -147,7 +136,7 @@ def test_one_module_borrows_the_parameter_constraints():
         for path in src.rglob("*.py")
         if "sklearn.utils._param_validation" in path.read_text(encoding="utf-8")
     }
-    assert borrowers - _CONSTRAINTS_FROM_SKLEARN == {"_checks.py"}
+    assert borrowers == {"_checks.py"}
 
 
 def test_check_number_uses_the_constraints_estimators_declare():

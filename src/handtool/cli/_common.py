@@ -18,6 +18,7 @@ __all__ = [
     "LineProgress",
     "add_command",
     "at_least",
+    "check_study_flags",
     "load_dataset",
     "load_model",
     "make_device",
@@ -103,6 +104,37 @@ def at_least(flag: str, value: Any, low: float, what: str = "") -> Any:
                 f"{flag} {value!r} must be >= {low:g}" + (f": {what}." if what else ".")
             ) from None
     return value
+
+
+def check_study_flags(args: argparse.Namespace) -> None:
+    """Check a sweep's sizes (``--layers``, ``--units``, ``--epochs``, ``--cv``,
+    ``--n-jobs``) before any work starts, naming the flag; absent ones pass.
+
+    Examples
+    --------
+    >>> check_study_flags(argparse.Namespace(layers=[1, 2], units=[10], epochs=5))
+    >>> check_study_flags(argparse.Namespace(units=[10, 0]))
+    Traceback (most recent call last):
+    ...
+    ValueError: --units 0 must be >= 1: each value is a count of units.
+    >>> check_study_flags(argparse.Namespace(n_jobs=0))
+    Traceback (most recent call last):
+    ...
+    ValueError: --n-jobs 0 starts no worker: give a count >= 1, or -1 for every core.
+    """
+    for flag, what in (("layers", "hidden layers"), ("units", "units")):
+        for value in getattr(args, flag, None) or ():
+            at_least(f"--{flag}", value, 1, f"each value is a count of {what}")
+    at_least(
+        "--epochs", getattr(args, "epochs", None), 1, "train for at least one epoch"
+    )
+    at_least(
+        "--cv", getattr(args, "cv", None), 2, "GroupKFold needs at least two folds"
+    )
+    if getattr(args, "n_jobs", None) == 0:
+        raise ValueError(
+            "--n-jobs 0 starts no worker: give a count >= 1, or -1 for every core."
+        )
 
 
 def positive(flag: str, value: Any, what: str = "") -> Any:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ._common import (
     add_command,
-    at_least,
+    check_study_flags,
     load_dataset,
     progress,
     refuse_overwrite,
@@ -131,8 +131,7 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, flag)
         if value is not None:
             changes[key] = value
-    if args.cv is not None:
-        at_least("--cv", args.cv, 2, "GroupKFold needs at least two folds")
+    check_study_flags(args)
     if args.n_jobs is None and (args.scheduler or not args.quick):
         # Every core (with --scheduler: one chunk per worker thread); --quick's
         # networks train faster than worker processes start.

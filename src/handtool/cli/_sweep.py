@@ -10,7 +10,7 @@ from typing import Any
 
 from ._common import (
     add_command,
-    at_least,
+    check_study_flags,
     progress,
     refuse_overwrite,
     status,
@@ -143,7 +143,7 @@ def run_sweep(args: argparse.Namespace) -> int:
     from ..report import StudyConfig, study_arrays, sweep_architectures
 
     check_data_arguments(args)
-    at_least("--cv", args.cv, 2, "GroupKFold needs at least two folds")
+    check_study_flags(args)
     refuse_overwrite("-o", args.output, args.overwrite)
     refuse_overwrite("--figure", args.figure, args.overwrite)
     n_jobs = -1 if args.scheduler and args.n_jobs is None else args.n_jobs

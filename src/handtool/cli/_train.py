@@ -227,12 +227,6 @@ def _param(item: str) -> tuple[str, Any]:
         return key, value
 
 
-def _is_sequence(model: Any) -> bool:
-    from ..estimators import is_sequence_model
-
-    return is_sequence_model(model)
-
-
 _NETWORK_FLAGS = (
     ("layers", "n_layers"),
     ("units", "n_units"),

@@ -44,9 +44,6 @@ class Numpy:
     def mm(self, a: Any, b: Any, out: Any = None) -> Any:
         return np.matmul(a, b, out=out)
 
-    def rowsum(self, g: Any, out: Any) -> None:
-        np.sum(g, axis=1, keepdims=True, out=out)
-
     def sumsq(self, d: Any) -> np.ndarray:
         return np.einsum("kbo,kbo->k", d, d)
 
@@ -155,9 +152,6 @@ class Torch:
             return r
         out.copy_(r)
         return out
-
-    def rowsum(self, g: Any, out: Any) -> None:
-        out.copy_(g.sum(dim=1, keepdim=True))
 
     def sumsq(self, d: Any) -> np.ndarray:
         return d.square().sum(dim=(1, 2))

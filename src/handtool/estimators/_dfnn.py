@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from sklearn.utils._param_validation import StrOptions
 from sklearn.utils.validation import validate_data
 
+from .._checks import StrOptions
 from ._modules import ACTIVATIONS, MLP
 from ._steppers import MLPStepper
 from ._torch import TorchRegressorBase

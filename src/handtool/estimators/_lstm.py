@@ -7,9 +7,9 @@ from numbers import Integral
 
 import numpy as np
 import torch
-from sklearn.utils._param_validation import Interval
 from sklearn.utils.validation import validate_data
 
+from .._checks import Interval
 from ._modules import LSTMNet, MaskedMSELoss
 from ._sequences import session_indices, training_windows
 from ._steppers import LSTMStepper

@@ -32,7 +32,6 @@ import numpy as np
 import torch
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.utils import check_random_state
-from sklearn.utils._param_validation import Interval
 from sklearn.utils.validation import check_is_fitted
 from skorch.callbacks import (
     Callback,
@@ -41,6 +40,7 @@ from skorch.callbacks import (
 from skorch.dataset import Dataset
 from skorch.helper import predefined_split
 
+from .._checks import Interval
 from ._engine import FitJob, WarmStart, collecting
 from ._stacked import NetResult, NetSpec
 from ._torch_support import (
