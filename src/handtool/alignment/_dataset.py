@@ -10,9 +10,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
-from .._quaternion import qcanonical, qconj, qmul
+from .._quaternion import qcanonical, qconj, qmul, qto_euler
 from ..calibration import static_pose_reference
 from ..dataset import TARGET_NAMES, TOOL_EULER_SEQ, Dataset
 from ..exceptions import AlignmentError, CalibrationError
@@ -97,9 +96,7 @@ def _truth_targets(session: Any, aligned: AlignedSession) -> NDArray[np.float64]
     )
     out = np.full((len(aligned), 4), np.nan)
     ok = mask & jmask
-    out[ok, :3] = Rotation.from_quat(rel[ok], scalar_first=True).as_euler(
-        TOOL_EULER_SEQ, degrees=True
-    )
+    out[ok, :3] = qto_euler(rel[ok], TOOL_EULER_SEQ)
     out[ok, 3] = jaw[ok]
     return out
 
@@ -188,9 +185,7 @@ def to_dataset(
 
     jaw = _jaw_function(jaw_calibration, f"session {aligned.name!r}")
     rel = qmul(qconj(W["quaternion"][keep]), T["quaternion"][keep])
-    angles = Rotation.from_quat(rel, scalar_first=True).as_euler(
-        TOOL_EULER_SEQ, degrees=True
-    )
+    angles = qto_euler(rel, TOOL_EULER_SEQ)
     y = np.column_stack(
         [angles, np.asarray(jaw(aligned.hx711_counts[keep]), dtype=np.float64)]
     )
