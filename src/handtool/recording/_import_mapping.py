@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from .._checks import check_number
+from .._quaternion import qfrom_euler
 from ..hand import HandModel, default_hand_model
 from ..timeseries import Stream
 from ._import_quality import ChannelQuality, ImportReport, sample_mask
@@ -112,9 +112,8 @@ def logged_euler_to_quaternion(
     out = np.full((len(flat), 4), np.nan)
     ok = np.isfinite(flat).all(axis=1)
     if ok.any():
-        out[ok] = Rotation.from_euler(
-            euler_sequence(convention), flat[ok], degrees=unit == "deg"
-        ).as_quat(scalar_first=True)
+        rad = np.radians(flat[ok]) if unit == "deg" else flat[ok]
+        out[ok] = qfrom_euler(euler_sequence(convention), rad)
     return out.reshape(*a.shape[:-1], 4)
 
 
