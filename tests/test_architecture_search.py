@@ -20,6 +20,7 @@ from sklearn.preprocessing import StandardScaler
 from handtool.estimators import make_study_pipeline
 from handtool.model_selection import (
     ArchitectureSearchCV,
+    PredictTimeScorer,
     SessionScorer,
     search_grid,
     study_scoring,
@@ -117,7 +118,10 @@ def test_refit_false_str_and_callable(search_data):
     assert not single.multimetric_ and "mean_test_score" in single.cv_results_
 
 
-def test_groups_reach_the_splitter_the_lstm_and_the_scorers(search_data):
+@pytest.mark.parametrize("search_class", [ArchitectureSearchCV, GridSearchCV])
+def test_groups_reach_the_splitter_the_lstm_and_the_scorers(search_data, search_class):
+    # The same routing through the engine's batch and through sklearn's own
+    # search (one fit per candidate and fold), timing scorer included.
     X, y, groups = search_data
     seen = []
 
@@ -136,10 +140,10 @@ def test_groups_reach_the_splitter_the_lstm_and_the_scorers(search_data):
             max_epochs=1,
             random_state=0,
         )
-        search = ArchitectureSearchCV(
+        search = search_class(
             model,
             {"regressor__model__n_units": [2, 4]},
-            scoring={"rmse": Recording()},
+            scoring={"rmse": Recording(), "predict_us": PredictTimeScorer()},
             refit="rmse",
             cv=GroupKFold(n_splits=2),
         ).fit(X, y, groups=groups)
@@ -148,7 +152,7 @@ def test_groups_reach_the_splitter_the_lstm_and_the_scorers(search_data):
     assert sorted(np.concatenate(seen[:2]).tolist()) == [0, 1, 2, 3]
     assert search.best_estimator_.regressor_.named_steps["model"].n_sessions_ == 4
     with pytest.raises(ValueError, match="groups"):
-        ArchitectureSearchCV(_dfnn(), GRID, cv=GroupKFold(2)).fit(X, y)
+        search_class(_dfnn(), GRID, cv=GroupKFold(2)).fit(X, y)
 
 
 def test_bad_parameters_raise_or_score_as_error_score(search_data):

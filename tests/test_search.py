@@ -7,7 +7,6 @@ import threading
 import joblib
 import numpy as np
 import pytest
-import sklearn
 import torch
 from sklearn.model_selection import GridSearchCV, GroupKFold
 
@@ -112,35 +111,6 @@ def test_session_scorer_passes_groups_to_the_lstm(search_data):
     # A model that takes no groups at predict is scored plainly.
     dfnn = make_study_pipeline("dfnn", max_epochs=1, random_state=0).fit(X, y)
     assert scorer(dfnn, X, y, groups=groups) == pytest.approx(scorer(dfnn, X, y))
-
-
-def test_lstm_search_routes_groups_to_fit_and_scoring(search_data):
-    X, y, groups = search_data
-    seen = []
-
-    class Recording(SessionScorer):
-        def __call__(self, estimator, X, y, groups=None, **kwargs):
-            seen.append(None if groups is None else len(np.unique(groups)))
-            return super().__call__(estimator, X, y, groups=groups, **kwargs)
-
-    with sklearn.config_context(enable_metadata_routing=True):
-        model = make_study_pipeline(
-            "lstm",
-            n_units=4,
-            sequence_length=10,
-            burn_in=2,
-            max_epochs=1,
-            random_state=0,
-        )
-        search = GridSearchCV(
-            model,
-            {"regressor__model__n_units": [2, 4]},
-            scoring={"rmse": Recording(), "predict_us": PredictTimeScorer()},
-            refit="rmse",
-            cv=GroupKFold(n_splits=2),
-        ).fit(X, y, groups=groups)
-    assert seen == [2, 2, 2, 2]  # every test fold: two whole sessions, with their ids
-    assert search.best_estimator_.regressor_.named_steps["model"].n_sessions_ == 4
 
 
 def test_timing_scorers(search_data):
