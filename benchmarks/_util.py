@@ -46,14 +46,24 @@ def plain_torch_fit(
     seed: int = 0,
     batch: int = 32,
     record_loss: bool = False,
+    init: dict[str, np.ndarray] | None = None,
+    order_seed: int | None = None,
 ) -> tuple[Any, float]:
     """The study's 2 x 20 net in a plain eager torch loop, the peer of the fits.
 
     The tightest idiomatic loop: the tensors held once, mini-batches sliced
-    from a fresh permutation each epoch, ``zero_grad / forward / MSE /
-    backward / step`` with fused Adam (lr 1e-3). With ``record_loss``, also
-    ``loss.item()`` per batch, as skorch records it. Returns the trained net
-    and the final epoch's mean training loss (NaN without ``record_loss``).
+    from a fresh permutation each epoch (the last, partial batch kept),
+    ``zero_grad / forward / MSE / backward / step`` with fused Adam (lr
+    1e-3). With ``record_loss``, also ``loss.item()`` per batch, as skorch
+    records it. Returns the trained net and the final epoch's mean training
+    loss (NaN without ``record_loss``).
+
+    By default ``seed`` draws torch's default initialisation and a
+    ``torch.randperm`` order. For a paired comparison with handtool's
+    kernel, ``init`` (a state dict named as handtool's ``MLP``,
+    ``layers.<i>.weight``) replaces the initialisation and ``order_seed``
+    draws each epoch's order as the kernel does
+    (``numpy.random.default_rng(order_seed).permutation``).
     """
     import torch
     from torch import nn
@@ -66,6 +76,10 @@ def plain_torch_fit(
         nn.ReLU(),
         nn.Linear(20, y.shape[1]),
     )
+    if init is not None:
+        net.load_state_dict(
+            {k.removeprefix("layers."): torch.as_tensor(v) for k, v in init.items()}
+        )
     try:
         opt = torch.optim.Adam(net.parameters(), lr=1e-3, fused=True)
     except (RuntimeError, TypeError):
@@ -74,10 +88,14 @@ def plain_torch_fit(
     Xt = torch.from_numpy(X.astype(np.float32))
     yt = torch.from_numpy(y.astype(np.float32))
     gen = torch.Generator().manual_seed(seed)
+    rng = None if order_seed is None else np.random.default_rng(order_seed)
     n = len(Xt)
     last = float("nan")
     for _ in range(epochs):
-        order = torch.randperm(n, generator=gen)
+        if rng is None:
+            order = torch.randperm(n, generator=gen)
+        else:
+            order = torch.from_numpy(rng.permutation(n))
         total = 0.0
         for start in range(0, n, batch):
             idx = order[start : start + batch]

@@ -203,6 +203,28 @@ def test_the_kernel_trains_as_torch_autograd_and_adam_do(activation, data):
         )
 
 
+def test_the_initialisation_is_torch_s_default_nn_linear_init(data):
+    """A seed's initial weights are what torch's default ``nn.Linear`` draws
+    (kaiming-uniform weights, uniform biases) under the fit's torch seed."""
+    X, y, _ = data
+    model = DFNNRegressor(**FAST["dfnn"])
+    with collect_fits() as jobs:
+        model.fit(X, y)
+    (job,) = jobs
+    init = model._net_spec(job).init
+    torch.manual_seed(job.seed)
+    plain = torch.nn.Sequential(
+        torch.nn.Linear(3, 8),
+        torch.nn.ReLU(),
+        torch.nn.Linear(8, 8),
+        torch.nn.ReLU(),
+        torch.nn.Linear(8, 2),
+    ).state_dict()
+    assert sorted(init) == sorted(f"layers.{k}" for k in plain)
+    for key, value in plain.items():
+        np.testing.assert_array_equal(init[f"layers.{key}"], value.numpy())
+
+
 def test_a_stack_ends_each_network_as_its_own_fit(data):
     """Widths, rows, seeds, learning rates, early stopping and dropout differ."""
     X, y, _ = data
