@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import torch
 from scipy.special import expit
 
 __all__ = ["Numpy", "Torch", "backend"]
@@ -37,9 +38,59 @@ class Numpy:
 
     def flat_tensor(self, a: Any) -> Any:
         """A 1-D torch tensor sharing the memory of contiguous rows ``a``."""
-        import torch
-
         return torch.from_numpy(a.reshape(-1))
+
+    def gather(self, a: Any, idx: np.ndarray, out: Any) -> Any:
+        """``out[k, i] = a.reshape(K * n, ...)[idx[k, i]]``: rows of every network.
+
+        One ``take`` over the first two axes flattened, into ``out``:
+        indexing with a row and a column index array took 4.5x longer.
+        """
+        K, n = idx.shape
+        flat_out = out.reshape(K * n, -1)
+        np.take(
+            a.reshape(K * n, -1), idx.reshape(-1), axis=0, out=flat_out, mode="clip"
+        )
+        return out
+
+    def relu_(self, a: Any) -> None:
+        """In place, with torch's kernel: numpy's ``maximum`` took 3-9x longer
+        on (K, 32, w + 1) blocks (K 1-25, w 10-80)."""
+        torch.from_numpy(a).relu_()
+
+    def relu_grad_(self, g: Any, h: Any) -> None:
+        """``g *= h > 0`` in place (``h`` a strided view).
+
+        torch's ``threshold_backward`` (one pass) where the rows are 40
+        wide or more and K > 1 (1.2-1.8x faster there); numpy's multiply by
+        the mask below that, where torch's per-call cost and its strided
+        loop over short rows lose (1.4x slower at K = 25, width 10).
+        """
+        if g.shape[0] > 1 and g.shape[-1] >= 40:
+            tg = torch.from_numpy(g)
+            torch.ops.aten.threshold_backward.grad_input(
+                tg, torch.from_numpy(h), 0, grad_input=tg
+            )
+        else:
+            np.multiply(g, h > 0, out=g)
+
+    def mm_t(self, a: Any, b: Any, out: Any) -> Any:
+        """``a @ b.T`` per network into ``out`` (``b`` a strided view).
+
+        torch's batched product (MKL) on the transposed view where ``b`` is
+        60 x 60 or more and K > 1 (1.1-1.7x faster than numpy's); below
+        that numpy's product of a contiguous transposed copy (OpenBLAS
+        multiplies a transposed view at half speed).
+        """
+        if b.shape[0] > 1 and b.shape[1] * b.shape[2] >= 3600:
+            torch.bmm(
+                torch.from_numpy(a),
+                torch.from_numpy(b).transpose(1, 2),
+                out=torch.from_numpy(out),
+            )
+        else:
+            np.matmul(a, np.ascontiguousarray(b.swapaxes(1, 2)), out=out)
+        return out
 
     def mm(self, a: Any, b: Any, out: Any = None) -> Any:
         return np.matmul(a, b, out=out)
@@ -145,6 +196,22 @@ class Torch:
 
     def flat_tensor(self, a: Any) -> Any:
         return a.view(-1)
+
+    def gather(self, a: Any, idx: np.ndarray, out: Any) -> Any:
+        K, n = idx.shape
+        flat = self.torch.as_tensor(idx.reshape(-1), device=self.device)
+        self.torch.index_select(a.reshape(K * n, -1), 0, flat, out=out.view(K * n, -1))
+        return out
+
+    def relu_(self, a: Any) -> None:
+        a.relu_()
+
+    def relu_grad_(self, g: Any, h: Any) -> None:
+        self.torch.ops.aten.threshold_backward.grad_input(g, h, 0, grad_input=g)
+
+    def mm_t(self, a: Any, b: Any, out: Any) -> Any:
+        self.torch.bmm(a, b.transpose(1, 2), out=out)
+        return out
 
     def mm(self, a: Any, b: Any, out: Any = None) -> Any:
         r = self.torch.matmul(a, b)

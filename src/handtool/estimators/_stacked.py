@@ -165,18 +165,21 @@ class FlatStack:
         by_lr: dict[float, list[tuple[int, int, int]]] = {}
         for first, stop, lr, step in runs:
             by_lr.setdefault(lr, []).append((first, stop, step))
+        used = 0
         for lr, items in by_lr.items():
             views = [self._row_tensors(first, stop) for first, stop, _ in items]
+            steps = self._step_tensors(used + len(items), views[0][0].device)
+            steps = steps[used : used + len(items)]
+            used += len(items)
+            for tensor, (_, _, step) in zip(steps, items, strict=True):
+                tensor.fill_(float(step))
             torch._fused_adam_(
                 [v[0] for v in views],
                 [v[1] for v in views],
                 [v[2] for v in views],
                 [v[3] for v in views],
                 [],
-                [
-                    torch.tensor(float(step), device=v[0].device)
-                    for v, (_, _, step) in zip(views, items, strict=True)
-                ],
+                steps,
                 lr=lr,
                 beta1=_BETA1,
                 beta2=_BETA2,
@@ -185,6 +188,13 @@ class FlatStack:
                 amsgrad=False,
                 maximize=False,
             )
+
+    def _step_tensors(self, n: int, device: Any) -> list:
+        """At least ``n`` scalar tensors for Adam's step counts, kept between steps."""
+        tensors = self.__dict__.setdefault("_steps", [])
+        while len(tensors) < n:
+            tensors.append(torch.zeros((), device=device))
+        return tensors
 
     def _row_tensors(self, first: int, stop: int) -> tuple:
         """Rows ``first:stop`` of the weights, gradients and moments, flat torch tensors."""
@@ -273,7 +283,12 @@ class _MLPStack(FlatStack):
                 block[0, -1, :b] = bias
                 mblock[0, :a, :b] = 1
                 mblock[0, -1, :b] = 1
-        self._allocate(flat, mask, all(s.n_units == self.width for s in specs))
+        # Padded units start at zero, and where the activation is zero at zero
+        # their weights' gradients are exactly zero (no input reaches them,
+        # their zero output moves nothing), so Adam never moves them: only
+        # sigmoid (0.5 at zero) needs the gradient mask.
+        same = all(s.n_units == self.width for s in specs)
+        self._allocate(flat, mask, same or self.activation != "sigmoid")
 
     def _names(self) -> list[tuple[str, str]]:
         # MLP's Sequential: Linear, activation[, Dropout] per hidden layer, then the head.
@@ -324,16 +339,27 @@ class _MLPStack(FlatStack):
             self._buffers[n] = bufs
         return bufs
 
+    def _grads(self, n: int) -> list:
+        """Per batch size: the gradients of the hidden layers' outputs."""
+        bufs = self._buffers.get(-n)
+        if bufs is None:
+            K = self.flat.shape[0]
+            bufs = [self.xp.zeros((K, n, self.width)) for _ in range(self.depth)]
+            self._buffers[-n] = bufs
+        return bufs
+
     def forward(self, x: Any, keep: list | None = None) -> tuple[list, list]:
         """Inputs of every layer (with their ones column), and the outputs last.
 
         ``x`` carries its ones column. Also returns the hidden activations
-        before dropout, for their derivative.
+        before dropout, for their derivative (for relu: after it, which
+        gives the same derivative where the gradient is not dropped).
         """
         xp = self.xp
         hs = [x]
         acts = []
         bufs = self._hidden(x.shape[1])
+        relu = self.activation == "relu"
         for layer, w in enumerate(self.W):
             if layer == self.depth:
                 hs.append(xp.mm(hs[-1], w))
@@ -341,11 +367,15 @@ class _MLPStack(FlatStack):
             out = bufs[layer]
             z = out[:, :, :-1]
             xp.mm(hs[-1], w, out=z)
-            xp.activate(self.activation, z)
-            if keep is None:
+            if relu:  # the whole buffer, contiguous: the ones column stays 1
+                xp.relu_(out)
+            else:
+                xp.activate(self.activation, z)
+            if keep is None or relu:
                 acts.append(z)
             else:
                 acts.append(z * 1)
+            if keep is not None:
                 z *= keep[layer]
             hs.append(out)
         return hs, acts
@@ -354,16 +384,17 @@ class _MLPStack(FlatStack):
         """Gradients of the loss whose output gradient is ``g`` into ``self.grad``."""
         xp = self.xp
         name = self.activation
+        grads = self._grads(g.shape[1])
         for layer in range(self.depth, -1, -1):
             xp.mm(hs[layer].swapaxes(1, 2), g, out=self.G[layer])
             if layer == 0:
                 break
-            g = xp.mm(g, xp.contiguous(self.W[layer][:, :-1, :].swapaxes(1, 2)))
+            g = xp.mm_t(g, self.W[layer][:, :-1, :], out=grads[layer - 1])
             if keep is not None:
                 g *= keep[layer - 1]
             h = acts[layer - 1]
             if name == "relu":
-                g *= h > 0
+                xp.relu_grad_(g, h)
             elif name == "tanh":
                 g *= 1 - h * h
             elif name == "sigmoid":
@@ -487,17 +518,24 @@ def _train(specs: list[NetSpec], xp: Numpy | Torch) -> list[NetResult]:
     misses = [0] * K
     best_flat: list[Any] = [None] * K
     live = np.arange(K)  # spec index of each stack row
+    gathered = tuple(xp.zeros(a.shape) for a in data)  # an epoch's permuted data
     epoch = 0
     while len(live):
         epoch += 1
         t0 = time.perf_counter()
         nl = n[live]
+        # Each network's rows in its own order, as indices into its stacked
+        # data's flattened first two axes (one take per array and epoch).
         order = np.zeros((len(live), n_max), dtype=np.int64)
         for row, k in enumerate(live):
             order[row, : n[k]] = order_rngs[k].permutation(n[k])
-        rows = xp.index(np.arange(len(live))[:, None])
-        idx = xp.index(order)
-        permuted = stack.arrange(tuple(a[rows, idx] for a in data))
+        order += n_max * np.arange(len(live))[:, None]
+        permuted = stack.arrange(
+            tuple(
+                xp.gather(a, order, out[: len(live)])
+                for a, out in zip(data, gathered, strict=True)
+            )
+        )
         n_steps = math.ceil(nl.max() / bs)
         full_steps = int(nl.min() // bs)
         counts = np.clip(nl[None, :] - bs * np.arange(n_steps)[:, None], 0, bs)
