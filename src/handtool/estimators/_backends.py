@@ -56,46 +56,29 @@ class Numpy:
     def tanh(self, a: Any, out: Any) -> None:
         np.tanh(a, out=out)
 
-    def time_major(self, a: Any) -> Any:
-        """(K, N, T, ...) -> contiguous (T, K, N, ...)."""
-        return np.ascontiguousarray(np.moveaxis(a, 2, 0))
+    def add(self, a: Any, b: Any, out: Any) -> None:
+        np.add(a, b, out=out)
 
-    def k_major(self, a: Any) -> Any:
-        """(T, K, B, c) -> contiguous (K, T * B, c), for sums over time and batch."""
-        T, K, B, c = a.shape
-        return np.ascontiguousarray(a.transpose(1, 0, 2, 3)).reshape(K, T * B, c)
+    def sub(self, a: Any, b: Any, out: Any) -> None:
+        np.subtract(a, b, out=out)
 
-    def gates_major(self, a: Any, T: int, B: int) -> Any:
-        """(K, T * B, 4H) -> contiguous (T, 4, K, B, H)."""
-        K = a.shape[0]
-        return np.ascontiguousarray(a.reshape(K, T, B, 4, -1).transpose(1, 3, 0, 2, 4))
+    def permute(self, a: Any, axes: tuple[int, ...]) -> Any:
+        return a.transpose(axes)
 
-    def split_gates(self, a: Any) -> Any:
-        """(K, B, 4H) -> a (4, K, B, H) view."""
-        K, B = a.shape[:2]
-        return a.reshape(K, B, 4, -1).transpose(2, 0, 1, 3)
+    def copy(self, a: Any, out: Any) -> None:
+        np.copyto(out, a)
 
-    def join_gates(self, a: Any) -> Any:
-        """(4, K, B, H) -> contiguous (K, B, 4H)."""
-        G, K, B, H = a.shape
-        return np.ascontiguousarray(a.transpose(1, 2, 0, 3)).reshape(K, B, G * H)
-
-    def k_major_gates(self, a: Any) -> Any:
-        """(T, 4, K, B, H) -> contiguous (K, T * B, 4H)."""
-        T, G, K, B, H = a.shape
-        return np.ascontiguousarray(a.transpose(2, 0, 3, 1, 4)).reshape(K, T * B, G * H)
-
-    def time_major_rows(self, a: Any, T: int, B: int) -> Any:
-        """(K, T * B, c) -> contiguous (T, K, B, c)."""
-        K = a.shape[0]
-        return np.ascontiguousarray(a.reshape(K, T, B, -1).transpose(1, 0, 2, 3))
+    def time_rows(self, a: Any) -> Any:
+        """(K, N, T, ...) -> contiguous (K, T, N, ...)."""
+        return np.ascontiguousarray(a.swapaxes(1, 2))
 
     def per_network_sum(self, a: Any) -> Any:
-        """Sum over every axis but the second (time-major arrays)."""
-        return a.sum(axis=(0, 2, 3))
+        """Sum over every axis but the first."""
+        return a.sum(axis=tuple(range(1, a.ndim)))
 
     def per_network_sumsq(self, a: Any) -> Any:
-        return np.einsum("tkbo,tkbo->k", a, a)
+        a = a.reshape(a.shape[0], -1)
+        return np.einsum("kn,kn->k", a, a)
 
     def div(self, a: Any, b: Any, out: Any) -> None:
         np.divide(a, b, out=out)
@@ -165,38 +148,26 @@ class Torch:
     def tanh(self, a: Any, out: Any) -> None:
         self.torch.tanh(a, out=out)
 
-    def time_major(self, a: Any) -> Any:
-        return self.torch.movedim(a, 2, 0).contiguous()
+    def add(self, a: Any, b: Any, out: Any) -> None:
+        self.torch.add(a, b, out=out)
 
-    def k_major(self, a: Any) -> Any:
-        T, K, B, c = a.shape
-        return a.transpose(0, 1).reshape(K, T * B, c)
+    def sub(self, a: Any, b: Any, out: Any) -> None:
+        self.torch.sub(a, b, out=out)
 
-    def gates_major(self, a: Any, T: int, B: int) -> Any:
-        K = a.shape[0]
-        return a.reshape(K, T, B, 4, -1).permute(1, 3, 0, 2, 4).contiguous()
+    def permute(self, a: Any, axes: tuple[int, ...]) -> Any:
+        return a.permute(axes)
 
-    def split_gates(self, a: Any) -> Any:
-        K, B = a.shape[:2]
-        return a.reshape(K, B, 4, -1).permute(2, 0, 1, 3)
+    def copy(self, a: Any, out: Any) -> None:
+        out.copy_(a)
 
-    def join_gates(self, a: Any) -> Any:
-        G, K, B, H = a.shape
-        return a.permute(1, 2, 0, 3).reshape(K, B, G * H)
-
-    def k_major_gates(self, a: Any) -> Any:
-        T, G, K, B, H = a.shape
-        return a.permute(2, 0, 3, 1, 4).reshape(K, T * B, G * H)
-
-    def time_major_rows(self, a: Any, T: int, B: int) -> Any:
-        K = a.shape[0]
-        return a.reshape(K, T, B, -1).permute(1, 0, 2, 3).contiguous()
+    def time_rows(self, a: Any) -> Any:
+        return a.transpose(1, 2).contiguous()
 
     def per_network_sum(self, a: Any) -> Any:
-        return a.sum(dim=(0, 2, 3))
+        return a.sum(dim=tuple(range(1, a.ndim)))
 
     def per_network_sumsq(self, a: Any) -> Any:
-        return a.square().sum(dim=(0, 2, 3))
+        return a.square().sum(dim=tuple(range(1, a.ndim)))
 
     def div(self, a: Any, b: Any, out: Any) -> None:
         self.torch.div(a, b, out=out)

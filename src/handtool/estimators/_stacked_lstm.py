@@ -12,6 +12,23 @@ every step, the loss the mean squared error over the finite targets.
 A padded hidden unit has zero weights and biases, so its gates are
 ``i = f = o = 1/2, g = 0`` and its cell and output stay exactly zero; its
 gradients are masked, so it never moves.
+
+Where the time goes. At the study's sizes (2 x 20, batch 16) a step is
+per-operation overhead: two Python loops over the window's time steps
+(forward and back), each step a handful of numpy calls on arrays of a few
+hundred numbers, about 2 us each. So the kernel does as few of them per
+step as it can (nine forward, seven back, against twenty-two before), on
+buffers made once per batch size with their per-step views, each operand
+one contiguous block (strided small operands cost numpy about three times
+as much); what can be done for every step at once (the input products,
+the derivative factors of the backward, the weight gradients) is done so.
+Measured on a loaded 2-core machine, one thread, the paired step time of
+the previous kernel over this one: 1.2-1.3x for one 2 x 20 network, 1.3x
+for a stack of 20 4 x 80 networks (where the matrix products are half the
+time). torch's (MKL) products were 1.3-1.8x faster than numpy's on the
+large ones, but a network's result then depends on how many share its
+stack (it rounds differently), so the products stay with numpy, and a
+network in a stack ends bitwise where its own fit ends.
 """
 
 from __future__ import annotations
@@ -25,9 +42,106 @@ from ._stacked import FlatStack, NetSpec, _padded
 
 __all__ = ["LSTMStack"]
 
-# Our gate blocks are (i, f, o, g), so one sigmoid covers the first three;
-# torch's are (i, f, g, o): our block p is torch's block _TORCH_GATE[p].
-_TORCH_GATE = (0, 1, 3, 2)
+# Our gate blocks are (o, i, f, g): the three sigmoids first (one pass each
+# of the activation covers them), then i, f next to g and the cell state
+# (one product gives i g and f c). Our block p is torch's block _TORCH_GATE[p]
+# (torch's order is i, f, g, o).
+_TORCH_GATE = (3, 0, 1, 2)
+
+
+def _mat(a: Any) -> Any:
+    """A matrix product's operand, its network axis dropped in a one-network
+    stack: numpy's 2-D product costs less than its stacked one."""
+    return a[0] if a.shape[0] == 1 else a
+
+
+class _Layer:
+    """One layer's forward arrays at one batch size, and their per-step views.
+
+    Time-major and block-major, so that every per-step operand is one
+    contiguous block (numpy's element-wise loops on small strided views cost
+    about three times their contiguous ones). ``Z`` (T, 5, K, B, H): the
+    gates o, i, f, g after their activation, then the cell state of the step
+    before (zero at the first), so ``[i, f] * [g, c_prev]`` is one product.
+    ``TC``: tanh of the cell state; ``hseq``: the output. ``out`` (K, T, B,
+    H + 2): the output network-major, after dropout, with the two ones
+    columns of the next layer's (or the head's) biases: the next input
+    product's rows.
+    """
+
+    def __init__(self, xp: Any, K: int, T: int, B: int, H: int, dropout: bool) -> None:
+        self.Z = Z = xp.zeros((T, 5, K, B, H))
+        self.TC = TC = xp.zeros((T, K, B, H))
+        self.hseq = hseq = xp.zeros((T, K, B, H))
+        self.out = xp.zeros((K, T, B, H + 2))
+        self.out[..., H:] = 1
+        # The raw output network-major, for the recurrent weights' gradient.
+        self.hk = xp.zeros((K, T, B, H)) if dropout else self.out[..., :H]
+        self.dropped = dropout
+        rec = xp.zeros((K, B, 4 * H))
+        self.rec = _mat(rec)
+        rec_gates = xp.permute(rec.reshape(K, B, 4, H), (2, 0, 1, 3))
+        P = xp.zeros((2, K, B, H))
+        c_last = xp.zeros((K, B, H))
+        self.steps = [
+            (
+                _mat(hseq[t - 1]) if t else None,
+                rec_gates,
+                Z[t, :4],
+                Z[t, :3],
+                Z[t, 1:3],
+                Z[t, 3:5],
+                P,
+                P[0],
+                P[1],
+                Z[t + 1, 4] if t < T - 1 else c_last,
+                TC[t],
+                Z[t, 0],
+                hseq[t],
+            )
+            for t in range(T)
+        ]
+
+
+class _Backward:
+    """The backward pass's arrays at one batch size (the layers share them).
+
+    ``R`` (T, 2, K, B, H) and ``Q`` (T, 4, K, B, H): the factors of the
+    step's ``dh`` and ``dc``, precomputed for every step at once. ``DZ`` (T,
+    6, K, B, H): per step ``[dc, dz_o, dz_i, dz_f, dz_g, dc f]``, so ``dc *
+    Q`` fills the last four blocks in one product. ``DZk`` (K, T, B, 4H): the
+    gate gradients network-major, copied in per step: the recurrent
+    product's input, then the weight gradients' rows. ``dH``: the gradient
+    of the layer's output (time-major), ``dA`` the same network-major.
+    """
+
+    def __init__(self, xp: Any, K: int, T: int, B: int, H: int) -> None:
+        self.R = R = xp.zeros((T, 2, K, B, H))
+        self.Q = Q = xp.zeros((T, 4, K, B, H))
+        self.DZ = DZ = xp.zeros((T, 6, K, B, H))
+        self.DZk = DZk = xp.zeros((K, T, B, 4 * H))
+        self.dH = dH = xp.zeros((T, K, B, H))
+        self.dA = xp.zeros((K, T, B, H))
+        dh = xp.zeros((K, B, H))  # dA's part and the recurrent part
+        self.dh = _mat(dh)
+        self.steps = [
+            (
+                dH[t],
+                dH[t] if t == T - 1 else dh,
+                R[t, 0],
+                R[t, 1],
+                DZ[t, 0],
+                DZ[t, 1],
+                DZ[t + 1, 5] if t < T - 1 else None,
+                DZ[t, 0:1],
+                Q[t],
+                DZ[t, 2:6],
+                DZ[t, 1:5],
+                xp.permute(DZk[:, t].reshape(K, B, 4, H), (2, 0, 1, 3)),
+                _mat(DZk[:, t]),
+            )
+            for t in range(T)
+        ]
 
 
 class LSTMStack(FlatStack):
@@ -65,9 +179,20 @@ class LSTMStack(FlatStack):
         return out
 
     def _bind(self) -> None:
+        xp, K, H = self.xp, self.flat.shape[0], self.H
         self.W = self._views(self.flat)
         self.G = self._views(self.grad)
-        self._buffers: dict[int, list] = {}
+        # Per layer: the weights scaled for the sigmoids (forward), and the
+        # backward's transposed weights, contiguous: filled at every step,
+        # the buffers (and the per-step views of them) kept.
+        self._wx_s = [xp.zeros(w.shape) for w in self.W[:-1:2]]
+        self._wh_s = [xp.zeros(w.shape) for w in self.W[1:-1:2]]
+        self._wx_t = [xp.zeros((K, 4 * H, H)) for _ in range(self.depth)]
+        self._wh_t = [xp.zeros((K, 4 * H, H)) for _ in range(self.depth)]
+        scale = np.ones(4 * H, dtype=np.float32)
+        scale[: 3 * H] = 0.5
+        self._scale = xp.asarray(scale)
+        self._buffers: dict[int, tuple[list, _Backward]] = {}
 
     def _gate_slices(self, h: int):
         H = self.H
@@ -138,8 +263,8 @@ class LSTMStack(FlatStack):
         )
 
     def arrange(self, permuted: tuple) -> tuple:
-        # Time-major (T, K, N, ...): each step's slice is contiguous.
-        return tuple(self.xp.time_major(a) for a in permuted)
+        # (K, T, N, ...): a batch is one block of rows per network and step.
+        return tuple(self.xp.time_rows(a) for a in permuted)
 
     def batch(self, arranged: tuple, lo: int, size: int) -> tuple:
         return tuple(a[:, :, lo : lo + size] for a in arranged)
@@ -150,70 +275,73 @@ class LSTMStack(FlatStack):
         return [
             self.xp.dropout_mask(
                 self._masks(rngs, active, bs, n, (self._T,))
-                .transpose(2, 0, 1, 3)
+                .transpose(0, 2, 1, 3)
                 .copy()
             )
             for _ in range(self.depth - 1)
         ]
 
-    def _outputs(self, T: int, K: int, B: int) -> list:
-        """Per batch size: each layer's output (T, K, B, H + 2), ones in the last two."""
+    def _layers(self, K: int, T: int, B: int) -> list[_Layer]:
+        dropout = self.dropout > 0
+        return [
+            _Layer(self.xp, K, T, B, self.H, dropout and layer < self.depth - 1)
+            for layer in range(self.depth)
+        ]
+
+    def _trained(self, K: int, T: int, B: int) -> tuple[list[_Layer], _Backward]:
+        """A training batch size's buffers, made at its first batch and kept."""
         bufs = self._buffers.get(B)
         if bufs is None:
-            bufs = []
-            for _ in range(self.depth):
-                buf = self.xp.zeros((T, K, B, self.H + 2))
-                buf[..., self.H :] = 1
-                bufs.append(buf)
-            self._buffers[B] = bufs
+            bufs = self._buffers[B] = (
+                self._layers(K, T, B),
+                _Backward(self.xp, K, T, B, self.H),
+            )
         return bufs
 
-    def forward(self, X: Any, keeps: list | None) -> tuple[Any, Any, list]:
-        """Outputs (T, K, B, out), the head's input, and each layer's cache.
+    def forward(self, X: Any, keeps: list | None, layers: list[_Layer]) -> tuple:
+        """The outputs (K, T * B, out), and the first layer's input rows.
 
-        Time-major, ``X`` (T, K, B, features + 2) included; the gates are
-        kept gate-major (T, 4, K, B, H), in our order (i, f, o, g), so each
-        gate's block is contiguous; the products run per network on the
-        (K, ., 4H) weights, one matrix product per network and step.
+        ``X`` (K, T, B, features + 2). Each layer's input terms for every
+        step are one product before the loop; per step the recurrent
+        product and its sum into the gates, one tanh over the four gates
+        (the sigmoid gates' weights are halved, exactly: ``sigmoid(x) = (1 +
+        tanh(x / 2)) / 2``), two passes finishing the sigmoids, one product
+        and one sum for the cell state, its tanh, and the output: nine
+        operations, on views made once per batch size.
         """
         xp = self.xp
-        T, K, B = X.shape[:3]
+        K, T, B = X.shape[:3]
         H = self.H
-        A = X
-        caches = []
-        bufs = self._outputs(T, K, B)
-        for layer in range(self.depth):
-            wx, wh = self.W[2 * layer], self.W[2 * layer + 1]
-            # every step's input terms at once: (K, T*B, a) @ (K, a, 4H)
-            gates = xp.gates_major(xp.mm(xp.k_major(A), wx), T, B)
-            C = xp.zeros((T, K, B, H))
-            TC = xp.zeros((T, K, B, H))
-            hseq = xp.zeros((T, K, B, H))
-            for t in range(T):
-                z = gates[t]
-                if t:
-                    z += xp.split_gates(xp.mm(hseq[t - 1], wh))
-                # sigmoid(x) = (1 + tanh(x / 2)) / 2: one tanh over all four gates.
-                sig = z[:3]
-                sig *= 0.5
-                xp.tanh(z, out=z)
-                sig *= 0.5
-                sig += 0.5
-                c = C[t]
-                xp.mul(z[0], z[3], out=c)
-                if t:
-                    c += z[1] * C[t - 1]
-                xp.tanh(c, out=TC[t])
-                xp.mul(z[2], TC[t], out=hseq[t])
-            out = bufs[layer]
-            if keeps is not None and layer < self.depth - 1:
-                xp.mul(hseq, keeps[layer], out=out[..., :H])
+        mm, mul, add, tanh = xp.mm, xp.mul, xp.add, xp.tanh
+        A0 = A = xp.contiguous(X).reshape(K, T * B, X.shape[3])
+        for layer, buf in enumerate(layers):
+            wx_s, wh_s = self._wx_s[layer], self._wh_s[layer]
+            mul(self.W[2 * layer], self._scale, out=wx_s)
+            mul(self.W[2 * layer + 1], self._scale, out=wh_s)
+            z_in = xp.mm(A, wx_s).reshape(K, T, B, 4, H)
+            xp.copy(xp.permute(z_in, (1, 3, 0, 2, 4)), out=buf.Z[:, :4])
+            wh, rec = _mat(wh_s), buf.rec
+            for step in buf.steps:
+                h_prev, rec_gates, z4, z3, z_if, z_gc, P, P0, P1, c, tc, z_o, h = step
+                if h_prev is not None:
+                    mm(h_prev, wh, out=rec)
+                    add(z4, rec_gates, out=z4)
+                tanh(z4, out=z4)
+                mul(z3, 0.5, out=z3)
+                add(z3, 0.5, out=z3)
+                mul(z_if, z_gc, out=P)
+                add(P0, P1, out=c)
+                tanh(c, out=tc)
+                mul(z_o, tc, out=h)
+            hseq = buf.hseq.swapaxes(0, 1)
+            if buf.dropped:
+                xp.copy(hseq, out=buf.hk)
+            if buf.dropped and keeps is not None:
+                mul(hseq, keeps[layer], out=buf.out[..., :H])
             else:
-                out[..., :H] = hseq
-            caches.append((A, gates, C, TC, hseq))
-            A = out
-        head_in = A[..., : H + 1]
-        return xp.mm(head_in, self.W[-1]), head_in, caches
+                xp.copy(hseq, out=buf.out[..., :H])
+            A = _merged(buf.out, (K, T * B, H + 2))
+        return mm(A[..., : H + 1], self.W[-1]), A0
 
     def _loss(self, out: Any, Y: Any, M: Any) -> tuple[Any, np.ndarray]:
         """The residual masked to the scored targets, and their count per network."""
@@ -222,72 +350,105 @@ class LSTMStack(FlatStack):
         cnt = self.xp.numpy(self.xp.per_network_sum(M))
         return out, np.maximum(cnt, 1)
 
+    def _factors(self, buf: _Layer, back: _Backward) -> None:
+        """The backward's per-step factors of ``dh`` and ``dc``, every step at once.
+
+        ``R = [o (1 - tc^2), tc o (1 - o)]`` and ``Q = [g i (1 - i), c_prev
+        f (1 - f), i (1 - g^2), f]``: ``dc = dh R[0] + (dc f)`` of the step
+        after, the gate gradients ``dz_o = dh R[1]`` and ``[dz_i, dz_f, dz_g,
+        dc f] = dc Q``.
+        """
+        xp = self.xp
+        mul, sub = xp.mul, xp.sub
+        Z, Q, R, TC = buf.Z, back.Q, back.R, buf.TC
+        zo, zi, zf, zg = Z[:, 0], Z[:, 1], Z[:, 2], Z[:, 3]
+        q = Q[:, 0:2]
+        mul(Z[:, 1:3], Z[:, 1:3], out=q)
+        sub(Z[:, 1:3], q, out=q)
+        q *= Z[:, 3:5]
+        q = Q[:, 2]
+        mul(zg, zg, out=q)
+        q *= zi
+        sub(zi, q, out=q)
+        xp.copy(zf, out=Q[:, 3])
+        r = R[:, 0]
+        mul(TC, TC, out=r)
+        r *= zo
+        sub(zo, r, out=r)
+        r = R[:, 1]
+        mul(zo, zo, out=r)
+        sub(zo, r, out=r)
+        r *= TC
+
     def step(self, batch: tuple, counts: np.ndarray | None, keeps: list | None):
         xp = self.xp
+        mm, mul, add, copy = xp.mm, xp.mul, xp.add, xp.copy
         X, Y, M = batch
-        T, K, B = X.shape[:3]
+        K, T, B = X.shape[:3]
         H = self.H
         if counts is not None:
-            M = M * xp.row_mask(counts, B)[None]
-        out, head_in, caches = self.forward(X, keeps)
-        g, cnt = self._loss(out, Y, M)
+            M = M * xp.row_mask(counts, B)[:, None]
+        layers, back = self._trained(K, T, B)
+        out, A0 = self.forward(X, keeps, layers)
+        g, cnt = self._loss(out.reshape(K, T, B, -1), Y, M)
         loss = xp.numpy(xp.per_network_sumsq(g)) / cnt
         windows = np.full(K, B) if counts is None else counts
-        g *= xp.asarray((2.0 / cnt)[:, None, None].astype(np.float32))
-        xp.mm(xp.k_major(head_in).swapaxes(1, 2), xp.k_major(g), out=self.G[-1])
-        dA = xp.mm(g, xp.contiguous(self.W[-1][:, :H, :].swapaxes(1, 2)))
+        g *= xp.asarray((2.0 / cnt)[:, None, None, None].astype(np.float32))
+        g = g.reshape(K, T * B, -1)
+        head_in = _merged(layers[-1].out, (K, T * B, H + 2))[..., : H + 1]
+        xp.mm(head_in.swapaxes(1, 2), g, out=self.G[-1])
+        dA = _merged(back.dA, (K, T * B, H))
+        mm(g, xp.contiguous(self.W[-1][:, :H, :].swapaxes(1, 2)), out=dA)
+        DZk = _merged(back.DZk, (K, T * B, 4 * H))
+        dh_rec = back.dh
         for layer in range(self.depth - 1, -1, -1):
-            A, gates, C, TC, hseq = caches[layer]
-            wx, wh = self.W[2 * layer], self.W[2 * layer + 1]
-            dH = dA
+            buf = layers[layer]
             if keeps is not None and layer < self.depth - 1:
-                dH = dH * keeps[layer]
-            # The gates' derivatives: a (1 - a) for the sigmoids, 1 - a^2 for tanh.
-            D = 1 - gates
-            D *= gates
-            tg = gates[:, 3]
-            D[:, 3] = 1 - tg * tg
-            # dL/dc through h = o tanh(c): dh * o * (1 - tanh(c)^2).
-            oD = TC * TC
-            oD -= 1
-            oD *= gates[:, 2]
-            oD *= -1
-            DZ = xp.zeros((T, 4, K, B, H))
-            wh_t = xp.contiguous(wh.swapaxes(1, 2))
-            dh_next = dc_next = None
+                back.dA *= keeps[layer]
+            xp.copy(back.dA.swapaxes(0, 1), out=back.dH)
+            self._factors(buf, back)
+            wh_t = self._wh_t[layer]
+            xp.copy(self.W[2 * layer + 1].swapaxes(1, 2), out=wh_t)
+            wh = _mat(wh_t)
             for t in range(T - 1, -1, -1):
-                dh = dH[t] if dh_next is None else dH[t] + dh_next
-                z, dz = gates[t], DZ[t]
-                xp.mul(dh, TC[t], out=dz[2])
-                dc = dh * oD[t]
-                if dc_next is not None:
-                    dc += dc_next
-                if t:
-                    xp.mul(dc, C[t - 1], out=dz[1])
-                xp.mul(dc, z[3], out=dz[0])
-                xp.mul(dc, z[0], out=dz[3])
-                dz *= D[t]
-                if t:
-                    dc_next = dc * z[1]
-                    dh_next = xp.mm(xp.join_gates(dz), wh_t)
-            # Weight gradients: sums over time and batch, per network.
-            DZk = xp.k_major_gates(DZ)  # (K, T * B, 4H)
-            xp.mm(xp.k_major(A).swapaxes(1, 2), DZk, out=self.G[2 * layer])
-            if T > 1:
-                xp.mm(
-                    xp.k_major(hseq[:-1]).swapaxes(1, 2),
-                    DZk[:, B:],
-                    out=self.G[2 * layer + 1],
+                dH, dh, R0, R1, dc, dz_o, dcf_next, dc_b, Q, dzQ, dz, dz_k, dz_rows = (
+                    back.steps[t]
                 )
+                if dcf_next is not None:  # not the last step
+                    add(dH, dh, out=dh)
+                mul(dh, R0, out=dc)
+                mul(dh, R1, out=dz_o)
+                if dcf_next is not None:
+                    add(dc, dcf_next, out=dc)
+                mul(dc_b, Q, out=dzQ)
+                copy(dz, out=dz_k)
+                if t:
+                    mm(dz_rows, wh, out=dh_rec)
+            # Weight gradients: sums over time and batch, per network.
+            A = A0 if layer == 0 else _merged(layers[layer - 1].out, (K, T * B, H + 2))
+            xp.mm(A.swapaxes(1, 2), DZk, out=self.G[2 * layer])
+            if T > 1:
+                hs = _merged(buf.hk, (K, T * B, H))[:, : (T - 1) * B]
+                xp.mm(hs.swapaxes(1, 2), DZk[:, B:], out=self.G[2 * layer + 1])
             else:
                 self.G[2 * layer + 1][...] = 0
             if layer:
-                wx_t = xp.contiguous(wx[:, :H, :].swapaxes(1, 2))
-                dA = xp.time_major_rows(xp.mm(DZk, wx_t), T, B)
+                wx_t = self._wx_t[layer]
+                xp.copy(self.W[2 * layer][:, :H, :].swapaxes(1, 2), out=wx_t)
+                xp.mm(DZk, wx_t, out=dA)
         return loss * windows  # batch mean loss x windows, summed over the epoch
 
     def evaluate(self, data: tuple, counts: np.ndarray) -> np.ndarray:
         X, Y, M = self.arrange(data)
-        out, _, _ = self.forward(X, None)
-        g, cnt = self._loss(out, Y, M)
+        K, T, B = X.shape[:3]
+        out, _ = self.forward(X, None, self._layers(K, T, B))
+        g, cnt = self._loss(out.reshape(K, T, B, -1), Y, M)
         return self.xp.numpy(self.xp.per_network_sumsq(g)) / cnt
+
+
+def _merged(a: Any, shape: tuple[int, ...]) -> Any:
+    """``a`` reshaped to ``shape`` as a view (the kernel writes through it)."""
+    out = a.reshape(shape)
+    if isinstance(out, np.ndarray) and not np.shares_memory(out, a):
+        raise AssertionError(f"a {a.shape} array does not merge to {shape} in place")
+    return out
