@@ -219,8 +219,13 @@ _STACK_BYTES = 256 * 2**20
 # (per layer and time step for the LSTM) plus each network's arithmetic at
 # the stack's width. Padding a narrow network to a wide one costs the
 # arithmetic of the wide one; a stack of its own costs another overhead.
-_OVERHEAD_S = {"mlp": (1.5e-4, 0.6e-4), "lstm": (0.0, 1.5e-4)}
-_FLOPS_PER_S = 8e9
+# The DFNN's constants: a least-squares fit to the kernel's step times over
+# depth 1, 3, 5 x width 10-80 x K = 1, 5, 10 (relative errors weighted
+# equally). The grid of the benchmark groups more with them than with the
+# last version's (150 us, 60 us, 8 GFLOP/s), and measured so its depth-2 and
+# depth-3 stacks trained 9 % and 17 % faster.
+_OVERHEAD_S = {"mlp": (2.2e-4, 0.45e-4), "lstm": (0.0, 1.5e-4)}
+_FLOPS_PER_S = {"mlp": 11.6e9, "lstm": 8e9}
 
 
 def _step_cost(specs: list[Any]) -> float:
@@ -238,7 +243,8 @@ def _step_cost(specs: list[Any]) -> float:
         inner = first.n_in * width + (first.n_layers - 1) * width * width
         flops = 6 * first.batch_size * (inner + width * first.n_out)
         overhead = fixed + per_layer * (first.n_layers + 1)
-    return overhead + len(specs) * flops / _FLOPS_PER_S
+    rate = _FLOPS_PER_S.get(first.kind, _FLOPS_PER_S["mlp"])
+    return overhead + len(specs) * flops / rate
 
 
 def _stack_cost(specs: list[Any]) -> float:

@@ -133,6 +133,7 @@ class FlatStack:
         self.v = xp.zeros((K, self.P))
         self.gmask = None if same else xp.asarray(mask)
         self._rows: dict[tuple[int, int], tuple] = {}
+        self._plans: dict[tuple, list] = {}
         self._bind()
 
     def _bind(self) -> None:
@@ -147,6 +148,7 @@ class FlatStack:
             if value is not None:
                 setattr(self, name, value[idx])
         self._rows = {}
+        self._plans = {}
         self._bind()
 
     def adam(self, runs: list[tuple[int, int, float, int]]) -> None:
@@ -162,22 +164,15 @@ class FlatStack:
         """
         if self.gmask is not None:
             self.grad *= self.gmask
-        by_lr: dict[float, list[tuple[int, int, int]]] = {}
-        for first, stop, lr, step in runs:
-            by_lr.setdefault(lr, []).append((first, stop, step))
-        used = 0
-        for lr, items in by_lr.items():
-            views = [self._row_tensors(first, stop) for first, stop, _ in items]
-            steps = self._step_tensors(used + len(items), views[0][0].device)
-            steps = steps[used : used + len(items)]
-            used += len(items)
-            for tensor, (_, _, step) in zip(steps, items, strict=True):
-                tensor.fill_(float(step))
+        key = tuple((first, stop, lr) for first, stop, lr, _ in runs)
+        plan = self._plans.get(key)
+        if plan is None:
+            plan = self._plans[key] = self._plan(runs)
+        for lr, tensors, steps, which in plan:
+            for tensor, i in zip(steps, which, strict=True):
+                tensor.fill_(float(runs[i][3]))
             torch._fused_adam_(
-                [v[0] for v in views],
-                [v[1] for v in views],
-                [v[2] for v in views],
-                [v[3] for v in views],
+                *tensors,
                 [],
                 steps,
                 lr=lr,
@@ -189,12 +184,21 @@ class FlatStack:
                 maximize=False,
             )
 
-    def _step_tensors(self, n: int, device: Any) -> list:
-        """At least ``n`` scalar tensors for Adam's step counts, kept between steps."""
-        tensors = self.__dict__.setdefault("_steps", [])
-        while len(tensors) < n:
-            tensors.append(torch.zeros((), device=device))
-        return tensors
+    def _plan(self, runs: list[tuple[int, int, float, int]]) -> list[tuple]:
+        """Per learning rate: the runs' flat weights, gradients and moments,
+        their step-count tensors and which runs they are; kept while the
+        same runs step (every full batch of an epoch)."""
+        by_lr: dict[float, list[int]] = {}
+        for i, (_, _, lr, _) in enumerate(runs):
+            by_lr.setdefault(lr, []).append(i)
+        plan = []
+        for lr, which in by_lr.items():
+            views = [self._row_tensors(*runs[i][:2]) for i in which]
+            tensors = tuple([v[j] for v in views] for j in range(4))
+            device = views[0][0].device
+            steps = [torch.zeros((), device=device) for _ in which]
+            plan.append((lr, tensors, steps, which))
+        return plan
 
     def _row_tensors(self, first: int, stop: int) -> tuple:
         """Rows ``first:stop`` of the weights, gradients and moments, flat torch tensors."""
