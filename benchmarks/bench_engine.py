@@ -16,6 +16,11 @@ Targets (issue 13), on one core unless said:
   study pipeline and trained with one ``fit_pending(jobs, n_jobs=2)`` call
   (stacks in two worker processes, one per core).
 
+- where a stacked DFNN step's time goes (:func:`dfnn_step_split`): one
+  stack's training under cProfile, split into the per-epoch gather, the
+  forward and backward products, activations and their derivatives, the
+  loss, Adam, the per-epoch work and the rest of the Python.
+
 ``HANDTOOL_BENCH_EPOCHS`` (default 200) sets the grid's epochs,
 ``HANDTOOL_BENCH_STACK_EPOCHS`` (default 20) the stacking comparison's;
 ``HANDTOOL_BENCH_GRID`` = ``dfnn``, ``lstm`` or ``both`` (default) picks the
@@ -24,7 +29,9 @@ grid's models.
 
 from __future__ import annotations
 
+import cProfile
 import os
+import pstats
 import time
 
 import numpy as np
@@ -99,6 +106,94 @@ def stacking() -> None:
             }
         )
     print_table(rows, list(rows[0]))
+
+
+def _dfnn_specs(K: int, depth: int, width: int, rows: int = 8000) -> list:
+    """K DFNN specs (seeds 0..K-1, one epoch) on the simulator's first ``rows`` rows."""
+    ds = make_hand_tool_dataset(random_state=0)
+    X = StandardScaler().fit_transform(ds.X[:rows])
+    y = StandardScaler().fit_transform(ds.y[:rows])
+    with collect_fits() as jobs:
+        for seed in range(K):
+            DFNNRegressor(
+                n_layers=depth, n_units=width, max_epochs=1, random_state=seed
+            ).fit(X, y)
+    return [job.estimator._net_spec(job) for job in jobs]
+
+
+# What each part of the split is: (function, caller) pairs whose time it takes
+# (caller None: the function's own time; "cum": its time with its callees).
+_PARTS = {
+    "gather (per epoch)": [("gather", "cum")],
+    "forward products": [("mm", "forward")],
+    "activations": [("relu_", "forward"), ("activate", "forward")],
+    "backward products": [("mm", "backward"), ("mm_t", "backward")],
+    "activation derivatives": [("relu_grad_", "backward"), ("backward", None)],
+    "loss": [("step", None), ("sumsq", "step"), ("row_mask", "step")],
+    "Adam": [("adam", "cum")],
+    "per epoch (permutations, evaluation, stopping, curves)": [
+        ("_train", None),
+        ("permutation", "_train"),
+    ],
+}
+
+
+def _split(stats: dict) -> dict[str, float]:
+    def part(name: str, caller: str | None) -> float:
+        total = 0.0
+        for key, (_, _, own, cum, callers) in stats.items():
+            if key[2] != name:
+                continue
+            if caller is None:
+                total += own
+            elif caller == "cum":
+                total += cum
+            else:
+                total += sum(c[3] for k, c in callers.items() if k[2] == caller)
+        return total
+
+    out = {k: sum(part(*p) for p in parts) for k, parts in _PARTS.items()}
+    out["other Python (calls, slicing, buffers)"] = sum(
+        v[2] for v in stats.values()
+    ) - sum(out.values())
+    return out
+
+
+def dfnn_step_split() -> None:
+    """One epoch of three stacks under cProfile, one thread: us per step by part."""
+    from threadpoolctl import threadpool_limits
+
+    from handtool.estimators._stacked import train_stack
+
+    print(
+        "\nwhere a stacked DFNN step's time goes: one epoch (250 steps of batch 32 "
+        "on 8,000 rows) under cProfile, one thread (the profiler adds some "
+        "microseconds to every call, most to the smallest stack)"
+    )
+    cases = [(25, 4, 80), (5, 5, 80), (25, 4, 10), (1, 2, 20)]
+    rows = []
+    with threadpool_limits(limits=1):
+        train_stack(_dfnn_specs(1, 1, 4, rows=256))  # warm-up
+        for K, depth, width in cases:
+            specs = _dfnn_specs(K, depth, width)
+            profile = cProfile.Profile()
+            profile.enable()
+            train_stack(specs)
+            profile.disable()
+            split = _split(pstats.Stats(profile).stats)  # type: ignore[attr-defined]
+            steps = 250
+            total = sum(split.values())
+            row = {"stack": f"K={K}, {depth} x {width}"}
+            for name, seconds in split.items():
+                row[name] = (
+                    f"{seconds / steps * 1e6:.0f} ({100 * seconds / total:.0f} %)"
+                )
+            row["step, us"] = f"{total / steps * 1e6:.0f}"
+            rows.append(row)
+    for row in rows:  # one block per stack: the table is too wide for a line
+        print(f"  {row['stack']}: {row['step, us']} us per step")
+        for name in [*_PARTS, "other Python (calls, slicing, buffers)"]:
+            print(f"    {name:55s} {row[name]:>12s} us")
 
 
 def _plain_torch_lstm_epochs(model, X, y, groups, epochs: int) -> float:
@@ -229,6 +324,7 @@ def grid() -> None:
 def main() -> None:
     grid()  # first: it uses both cores, and pinning is for good
     pin_one_core()
+    dfnn_step_split()
     stacking()
     lstm_stacking()
 

@@ -54,8 +54,8 @@ class Numpy:
         return out
 
     def relu_(self, a: Any) -> None:
-        """In place, with torch's kernel: numpy's ``maximum`` took 3-9x longer
-        on (K, 32, w + 1) blocks (K 1-25, w 10-80)."""
+        """In place, with torch's kernel: numpy's ``maximum`` on the (K, 32, w)
+        view of the block took 4-19x longer (K 1-25, w 10-80)."""
         torch.from_numpy(a).relu_()
 
     def relu_grad_(self, g: Any, h: Any) -> None:
@@ -78,7 +78,7 @@ class Numpy:
         """``a @ b.T`` per network into ``out`` (``b`` a strided view).
 
         torch's batched product (MKL) on the transposed view where ``b`` is
-        60 x 60 or more and K > 1 (1.1-1.7x faster than numpy's); below
+        60 x 60 or more and K > 1 (1.1-1.8x faster than numpy's); below
         that numpy's product of a contiguous transposed copy (OpenBLAS
         multiplies a transposed view at half speed).
         """
