@@ -77,19 +77,13 @@ class Numpy:
     def mm_t(self, a: Any, b: Any, out: Any) -> Any:
         """``a @ b.T`` per network into ``out`` (``b`` a strided view).
 
-        torch's batched product (MKL) on the transposed view where ``b`` is
-        60 x 60 or more and K > 1 (1.1-1.8x faster than numpy's); below
-        that numpy's product of a contiguous transposed copy (OpenBLAS
-        multiplies a transposed view at half speed).
+        numpy's product of a contiguous transposed copy (OpenBLAS multiplies
+        a transposed view at half speed). torch's batched product (MKL) on
+        the view was 1.1-1.8x faster from 60 x 60 up, but its results
+        depend on the stack's size: a network of a 3-network 2 x 100 stack
+        ended 6e-8 away from its own fit after 3 epochs (0 with numpy's).
         """
-        if b.shape[0] > 1 and b.shape[1] * b.shape[2] >= 3600:
-            torch.bmm(
-                torch.from_numpy(a),
-                torch.from_numpy(b).transpose(1, 2),
-                out=torch.from_numpy(out),
-            )
-        else:
-            np.matmul(a, np.ascontiguousarray(b.swapaxes(1, 2)), out=out)
+        np.matmul(a, np.ascontiguousarray(b.swapaxes(1, 2)), out=out)
         return out
 
     def mm(self, a: Any, b: Any, out: Any = None) -> Any:
