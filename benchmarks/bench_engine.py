@@ -138,15 +138,23 @@ def lstm_stacking(epochs: int = 3) -> None:
         f"{len(np.unique(groups))} sessions) as one stack vs single fits, one core"
     )
     LSTMRegressor(max_epochs=1, random_state=0).fit(X[:500], y[:500])  # warm-up
-    plain = _plain_torch_lstm_epochs(LSTMRegressor(), X, y, groups, epochs)
-    start = time.process_time()
-    single = LSTMRegressor(max_epochs=epochs, random_state=0).fit(X, y, groups=groups)
-    one = (time.process_time() - start) / epochs
+    # The plain loop and the single fit in turns, three times: on a loaded
+    # machine the median of the paired ratios moves less than one pair.
+    plains, ones = [], []
+    for _ in range(3):
+        plains.append(_plain_torch_lstm_epochs(LSTMRegressor(), X, y, groups, epochs))
+        start = time.process_time()
+        single = LSTMRegressor(max_epochs=epochs, random_state=0).fit(
+            X, y, groups=groups
+        )
+        ones.append((time.process_time() - start) / epochs)
+    plain, one = float(np.median(plains)), float(np.median(ones))
+    ratio = float(np.median(np.array(plains) / np.array(ones)))
     rows = [
         {
             "peer": "plain torch loop (nn.LSTM, autograd, fused Adam)",
             "CPU s per network-epoch": f"{plain:.3f}",
-            "cost / handtool single fit": f"{plain / one:.2f}",
+            "cost / handtool single fit": f"{ratio:.2f} (median of 3 pairs)",
         },
         {
             "peer": "handtool, one fit",

@@ -15,6 +15,7 @@ from sklearn.preprocessing import StandardScaler
 from handtool.estimators import (
     DFNNRegressor,
     LSTMRegressor,
+    _stacked_lstm,
     collect_fits,
     fit_pending,
     make_study_pipeline,
@@ -265,9 +266,21 @@ def test_verbose_prints_the_epoch_table(data, capsys):
     assert len(lines) == 2 + FAST["dfnn"]["max_epochs"]
 
 
+@pytest.fixture(params=["wavefront", "by layer"])
+def lstm_kernel(request, monkeypatch):
+    """Both LSTM kernels: the wavefront one (narrow, deep stacks), layer by layer."""
+    if request.param == "by layer":
+        monkeypatch.setattr(_stacked_lstm, "WAVEFRONT_UNITS", 0)
+    return request.param
+
+
 @pytest.mark.parametrize("n_layers", [1, 2])
-def test_the_lstm_kernel_trains_as_torch_autograd_and_adam_do(n_layers, data):
+def test_the_lstm_kernel_trains_as_torch_autograd_and_adam_do(
+    n_layers, lstm_kernel, data
+):
     """Manual back-propagation through time against torch's nn.LSTM."""
+    if n_layers == 1 and lstm_kernel == "wavefront":
+        pytest.skip("one layer trains layer by layer")
     X, y, groups = data
     model = LSTMRegressor(**{**FAST["lstm"], "max_epochs": 2}, n_layers=n_layers)
     with collect_fits() as jobs:
@@ -294,7 +307,7 @@ def test_the_lstm_kernel_trains_as_torch_autograd_and_adam_do(n_layers, data):
         )
 
 
-def test_an_lstm_stack_ends_each_network_as_its_own_fit(data):
+def test_an_lstm_stack_ends_each_network_as_its_own_fit(lstm_kernel, data):
     X, y, groups = data
     cases = [
         ({"n_units": 6, "random_state": 0, "dropout": 0.2}, 120),
@@ -327,7 +340,7 @@ def test_an_lstm_stack_ends_each_network_as_its_own_fit(data):
         )
 
 
-def test_the_torch_backend_trains_as_the_numpy_one(data):
+def test_the_torch_backend_trains_as_the_numpy_one(lstm_kernel, data):
     """The backend a CUDA device gets, run on the CPU here (no GPU needed)."""
     X, y, groups = data
     dfnns = [

@@ -493,9 +493,9 @@ def train_stack(specs: Sequence[NetSpec], device: str = "cpu") -> list[NetResult
 def _train(specs: list[NetSpec], xp: Numpy | Torch) -> list[NetResult]:
     K = len(specs)
     if specs[0].kind == "lstm":
-        from ._stacked_lstm import LSTMStack
+        from ._stacked_lstm import lstm_stack
 
-        stack: Any = LSTMStack(specs, xp)
+        stack: Any = lstm_stack(specs, xp)
     else:
         stack = _MLPStack(specs, xp)
     bs = specs[0].batch_size

@@ -29,6 +29,11 @@ time). torch's (MKL) products were 1.3-1.8x faster than numpy's on the
 large ones, but a network's result then depends on how many share its
 stack (it rounds differently), so the products stay with numpy, and a
 network in a stack ends bitwise where its own fit ends.
+
+Stacks of two or more layers at most :data:`WAVEFRONT_UNITS` wide (the
+study's 2 x 20 among them) run their layers as a wavefront instead
+(:mod:`._stacked_lstm_wave`, chosen by :func:`lstm_stack`): there a step is
+all call overhead, and the wavefront makes one call serve every layer.
 """
 
 from __future__ import annotations
@@ -40,7 +45,7 @@ import numpy as np
 
 from ._stacked import FlatStack, NetSpec, _padded
 
-__all__ = ["LSTMStack"]
+__all__ = ["LSTMStack", "lstm_stack"]
 
 # Our gate blocks are (o, i, f, g): the three sigmoids first (one pass each
 # of the activation covers them), then i, f next to g and the cell state
@@ -144,10 +149,34 @@ class _Backward:
         ]
 
 
+# Stacks of two or more layers at most this many units wide train with the
+# layers run as a wavefront (:mod:`._stacked_lstm_wave`); it measured faster
+# there, and slower at 80 units.
+WAVEFRONT_UNITS = 40
+
+
+def lstm_stack(specs: Sequence[NetSpec], xp: Any) -> LSTMStack:
+    """The stack for ``specs``: the wavefront kernel where it is the faster.
+
+    The choice depends on the depth and the width only, so a network trains
+    alike alone and in a stack of its width.
+    """
+    if specs[0].n_layers > 1 and max(s.n_units for s in specs) <= WAVEFRONT_UNITS:
+        from ._stacked_lstm_wave import WavefrontLSTMStack
+
+        return WavefrontLSTMStack(specs, xp)
+    return LSTMStack(specs, xp)
+
+
 class LSTMStack(FlatStack):
     """K LSTMs of one depth: per layer an input block ``(K, a + 2, 4H)`` whose
     last two rows are ``b_ih`` and ``b_hh`` (the inputs carry two columns of
     ones), a recurrent block ``(K, H, 4H)``; then the head ``(K, H + 1, out)``.
+
+    The layers run one after the other, each over the window; for stacks of
+    two or more layers at most :data:`WAVEFRONT_UNITS` wide,
+    :func:`lstm_stack` makes a
+    :class:`~._stacked_lstm_wave.WavefrontLSTMStack` instead.
     """
 
     def __init__(self, specs: Sequence[NetSpec], xp: Any) -> None:
@@ -327,12 +356,7 @@ class LSTMStack(FlatStack):
                     mm(h_prev, wh, out=rec)
                     add(z4, rec_gates, out=z4)
                 tanh(z4, out=z4)
-                mul(z3, 0.5, out=z3)
-                add(z3, 0.5, out=z3)
-                mul(z_if, z_gc, out=P)
-                add(P0, P1, out=c)
-                tanh(c, out=tc)
-                mul(z_o, tc, out=h)
+                _cell(xp, z3, z_if, z_gc, P, P0, P1, c, tc, z_o, h)
             hseq = buf.hseq.swapaxes(0, 1)
             if buf.dropped:
                 xp.copy(hseq, out=buf.hk)
@@ -360,7 +384,8 @@ class LSTMStack(FlatStack):
         """
         xp = self.xp
         mul, sub = xp.mul, xp.sub
-        Z, Q, R, TC = buf.Z, back.Q, back.R, buf.TC
+        TC, Q, R = buf.TC, back.Q, back.R
+        Z = buf.Z[: TC.shape[0]]  # the wavefront's has a step more
         zo, zi, zf, zg = Z[:, 0], Z[:, 1], Z[:, 2], Z[:, 3]
         q = Q[:, 0:2]
         mul(Z[:, 1:3], Z[:, 1:3], out=q)
@@ -444,6 +469,18 @@ class LSTMStack(FlatStack):
         out, _ = self.forward(X, None, self._layers(K, T, B))
         g, cnt = self._loss(out.reshape(K, T, B, -1), Y, M)
         return self.xp.numpy(self.xp.per_network_sumsq(g)) / cnt
+
+
+def _cell(xp: Any, z3, z_if, z_gc, P, P0, P1, c, tc, z_o, h) -> None:
+    """One step's cell after the gates' tanh: the sigmoids finished, then
+    ``c = [i, f] . [g, c_prev]``, its tanh ``tc`` and the output ``h = o tc``."""
+    mul, add = xp.mul, xp.add
+    mul(z3, 0.5, out=z3)
+    add(z3, 0.5, out=z3)
+    mul(z_if, z_gc, out=P)
+    add(P0, P1, out=c)
+    xp.tanh(c, out=tc)
+    mul(z_o, tc, out=h)
 
 
 def _merged(a: Any, shape: tuple[int, ...]) -> Any:
