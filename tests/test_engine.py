@@ -374,3 +374,17 @@ def test_stacks_train_in_worker_processes(data):
     for model in models:
         alone = DFNNRegressor(**FAST["dfnn"], n_layers=model.n_layers).fit(X, y)
         np.testing.assert_array_equal(model.predict(X), alone.predict(X))
+
+
+def test_a_stacked_network_ends_bitwise_where_its_own_fit_ends(data):
+    """Rows whose size is no multiple of the vector width: Adam's scalar tail."""
+    X, y, _ = data
+    params = [{**FAST["dfnn"], "n_units": 7, "random_state": s} for s in range(4)]
+    stacked = [DFNNRegressor(**p) for p in params]
+    with collect_fits() as jobs:
+        for model in stacked:
+            model.fit(X, y)
+    fit_pending(jobs)
+    for model, p in zip(stacked, params, strict=True):
+        alone = DFNNRegressor(**p).fit(X, y)
+        np.testing.assert_array_equal(model.predict(X), alone.predict(X))

@@ -47,6 +47,8 @@ __all__ = ["NetResult", "NetSpec", "stack_key", "train_stack"]
 _BETA1, _BETA2, _EPS = 0.9, 0.999, 1e-8
 # Early stopping as skorch's EarlyStopping: relative improvement threshold.
 _THRESHOLD = 1e-4
+# Each network's row of the flat buffers is a multiple of this many floats.
+_ROW_FLOATS = 64
 
 
 @dataclass
@@ -125,12 +127,22 @@ class FlatStack:
     xp: Any
 
     def _allocate(self, flat: np.ndarray, mask: np.ndarray, same: bool) -> None:
+        # Rows padded to a multiple of 64 floats, which the layers' views
+        # never reach (they stay zero): torch's fused Adam runs its vector
+        # loop over whole vectors and a scalar loop over the rest, which
+        # rounds differently, so with unpadded rows a network's last
+        # parameters took the other loop in a stack than alone (a 5-network
+        # 3 x 60 stack: 1e-6 away from the single fits after 3 epochs).
         xp = self.xp
         K = flat.shape[0]
+        pad = -flat.shape[1] % _ROW_FLOATS
+        flat = np.pad(flat, ((0, 0), (0, pad)))
+        mask = np.pad(mask, ((0, 0), (0, pad)))
+        width = flat.shape[1]
         self.flat = xp.asarray(flat)
-        self.grad = xp.zeros((K, self.P))
-        self.m = xp.zeros((K, self.P))
-        self.v = xp.zeros((K, self.P))
+        self.grad = xp.zeros((K, width))
+        self.m = xp.zeros((K, width))
+        self.v = xp.zeros((K, width))
         self.gmask = None if same else xp.asarray(mask)
         self._rows: dict[tuple[int, int], tuple] = {}
         self._plans: dict[tuple, list] = {}
