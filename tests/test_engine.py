@@ -423,3 +423,22 @@ def test_a_stacked_network_ends_bitwise_where_its_own_fit_ends(data):
     for model, p in zip(stacked, params, strict=True):
         alone = DFNNRegressor(**p).fit(X, y)
         np.testing.assert_array_equal(model.predict(X), alone.predict(X))
+
+
+def test_lstms_of_both_kernels_never_share_a_stack(monkeypatch, data):
+    """A 4-unit 2-layer LSTM trains on the wavefront alone, a 6-unit one layer
+    by layer; stacked together the narrow one would be padded onto the other
+    kernel, which agrees to rounding only."""
+    monkeypatch.setattr(_stacked_lstm, "WAVEFRONT_UNITS", 4)
+    X, y, groups = data
+    params = [{**FAST["lstm"], "n_layers": 2, "n_units": u} for u in (4, 6)]
+    stacked = [LSTMRegressor(**p) for p in params]
+    with collect_fits() as jobs:
+        for model in stacked:
+            model.fit(X, y, groups=groups)
+    fit_pending(jobs)
+    for model, p in zip(stacked, params, strict=True):
+        alone = LSTMRegressor(**p).fit(X, y, groups=groups)
+        np.testing.assert_array_equal(
+            model.predict(X, groups=groups), alone.predict(X, groups=groups)
+        )

@@ -97,8 +97,14 @@ class NetResult:
 
 def stack_key(spec: NetSpec, device: str) -> tuple:
     """Networks with equal keys can share a stack (widths may differ)."""
+    wavefront = False
+    if spec.kind == "lstm":  # the kernel it gets alone (module imports this one)
+        from ._stacked_lstm import uses_wavefront
+
+        wavefront = uses_wavefront(spec.n_layers, spec.n_units)
     return (
         spec.kind,
+        wavefront,
         spec.X.shape[1:],
         spec.n_in,
         spec.n_out,

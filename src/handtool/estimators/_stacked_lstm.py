@@ -155,13 +155,19 @@ class _Backward:
 WAVEFRONT_UNITS = 40
 
 
-def lstm_stack(specs: Sequence[NetSpec], xp: Any) -> LSTMStack:
-    """The stack for ``specs``: the wavefront kernel where it is the faster.
+def uses_wavefront(n_layers: int, n_units: int) -> bool:
+    """Whether LSTMs of this depth and (widest) width train on the wavefront kernel.
 
-    The choice depends on the depth and the width only, so a network trains
-    alike alone and in a stack of its width.
+    The two kernels agree to rounding only, so networks that would choose
+    differently alone never share a stack (:func:`~._stacked.stack_key`):
+    a network then ends bitwise where its own fit ends.
     """
-    if specs[0].n_layers > 1 and max(s.n_units for s in specs) <= WAVEFRONT_UNITS:
+    return n_layers > 1 and n_units <= WAVEFRONT_UNITS
+
+
+def lstm_stack(specs: Sequence[NetSpec], xp: Any) -> LSTMStack:
+    """The stack for ``specs``: the wavefront kernel where it is the faster."""
+    if uses_wavefront(specs[0].n_layers, max(s.n_units for s in specs)):
         from ._stacked_lstm_wave import WavefrontLSTMStack
 
         return WavefrontLSTMStack(specs, xp)
