@@ -48,6 +48,8 @@ class Numpy:
         """
         K, n = idx.shape
         flat_out = out.reshape(K * n, -1)
+        # The indices are in range; mode="clip" lets take write straight into
+        # out (with "raise" it goes through a temporary first).
         np.take(
             a.reshape(K * n, -1), idx.reshape(-1), axis=0, out=flat_out, mode="clip"
         )

@@ -331,7 +331,7 @@ class _MLPStack(FlatStack):
     def _bind(self) -> None:
         self.W = self._views(self.flat)
         self.G = self._views(self.grad)
-        self._buffers: dict[int, list] = {}
+        self._buffers: dict[tuple[str, int], list] = {}
 
     def weights(self, k: int, flat: Any = None) -> dict[str, np.ndarray]:
         """Network k's weights, unpadded, named and shaped as the torch MLP's."""
@@ -350,7 +350,7 @@ class _MLPStack(FlatStack):
 
     def _hidden(self, n: int) -> list:
         """Per batch size: the hidden layers' outputs, each with its ones column."""
-        bufs = self._buffers.get(n)
+        bufs = self._buffers.get(("hidden", n))
         if bufs is None:
             K = self.flat.shape[0]
             bufs = []
@@ -358,16 +358,16 @@ class _MLPStack(FlatStack):
                 buf = self.xp.zeros((K, n, self.width + 1))
                 buf[:, :, -1] = 1
                 bufs.append(buf)
-            self._buffers[n] = bufs
+            self._buffers[("hidden", n)] = bufs
         return bufs
 
     def _grads(self, n: int) -> list:
         """Per batch size: the gradients of the hidden layers' outputs."""
-        bufs = self._buffers.get(-n)
+        bufs = self._buffers.get(("grad", n))
         if bufs is None:
             K = self.flat.shape[0]
             bufs = [self.xp.zeros((K, n, self.width)) for _ in range(self.depth)]
-            self._buffers[-n] = bufs
+            self._buffers[("grad", n)] = bufs
         return bufs
 
     def forward(self, x: Any, keep: list | None = None) -> tuple[list, list]:
